@@ -1,0 +1,126 @@
+"""Any field carried by a rigid motion, with the exact material motion that tests and experiments need."""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import Tensor, nn
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from kornia.geometry.liegroup import So2
+
+from .._checks import as_time, check_points
+from .base import Field, ImplicitField, check_field_time, field_dim
+
+__all__ = ["RigidMotion", "rotation_matrix"]
+
+
+def rotation_matrix(angle: Tensor, dim: int) -> Tensor:
+    """``exp([θ]×)``: 3D from an axis-angle vector ``(3,)`` (kornia), 2D from an angle ``()`` (kornia So2)."""
+    if dim == 3:
+        return axis_angle_to_rotation_matrix(angle)
+    return So2.exp(angle).matrix()
+
+
+class RigidMotion(ImplicitField):
+    r"""A field carried by a rigid motion.
+
+    A material point ``X`` is at ``x(t) = p + R(t)(X − p) + u t`` with ``R(t) = exp(t [ω]×)``, so
+    ``f(x, t) = g(p + R(t)ᵀ(x − u t − p), t)``.
+
+    Args:
+        field: the carried field ``g(x, t)``.
+        angular_velocity: ω: a 3-vector (rad per unit time) in 3D, a scalar in 2D.
+        linear_velocity: u, ``(D,)`` or a scalar broadcast to it; default 0.
+        pivot: p, ``(D,)`` or a scalar; default 0.
+
+    The three motion tensors are used as given (not copied), so gradients reach the tensors the caller
+    passed; ``nn.Parameter`` arguments are registered as parameters. Plain floats become tensors of the
+    points' dtype and device at call time.
+
+    Example:
+        >>> blob = BlobField(torch.tensor([[1.0, 0.0, 0.0]]), radii=1.0)
+        >>> field = RigidMotion(blob, angular_velocity=torch.tensor([0.0, 0.0, 1.0]))
+        >>> x = torch.tensor([[0.0, 1.0, 0.0]])
+        >>> bool(torch.isclose(field(x, torch.pi / 2), blob(torch.tensor([[1.0, 0.0, 0.0]]))).all())
+        True
+    """
+
+    def __init__(self, field: Field, angular_velocity, linear_velocity=0.0, pivot=0.0) -> None:
+        super().__init__()
+        if not callable(field):
+            raise TypeError(f"field must be callable f(x, t), got {type(field).__name__}")
+        self.field = field
+        dim = field_dim(field)
+        w = angular_velocity
+        if isinstance(w, Tensor):
+            wdim = 2 if w.numel() == 1 and w.dim() <= 1 and dim != 3 else 3
+            if wdim == 3 and w.shape != (3,):
+                raise ValueError(f"angular_velocity must be a 3-vector in 3D or a scalar in 2D, got shape {tuple(w.shape)}")
+        elif isinstance(w, (int, float)):
+            wdim = 2
+        else:
+            wdim = 3
+            w = torch.as_tensor(w, dtype=torch.get_default_dtype())
+            if w.shape != (3,):
+                raise ValueError(f"angular_velocity must be a 3-vector in 3D or a scalar in 2D, got {angular_velocity!r}")
+        if dim is not None and dim != wdim:
+            raise ValueError(f"angular_velocity is for D={wdim} but the field has D={dim}")
+        self.dim = wdim
+        for name, value in (("angular_velocity", w), ("linear_velocity", linear_velocity), ("pivot", pivot)):
+            if isinstance(value, nn.Parameter):
+                self.register_parameter(name, value)
+            else:
+                if isinstance(value, Tensor) and name != "angular_velocity" and value.numel() not in (1, self.dim):
+                    raise ValueError(f"{name} must have shape ({self.dim},) or be a scalar, got {tuple(value.shape)}")
+                setattr(self, name, value)  # kept as given: no copy, so gradients reach the caller's tensor
+
+    def _motion(self, like: Tensor):
+        def t_(v, shape):
+            v = torch.as_tensor(v, dtype=like.dtype, device=like.device)
+            return v.expand(shape) if v.numel() == 1 else v.reshape(shape)
+
+        D = self.dim
+        w = t_(self.angular_velocity, (3,) if D == 3 else ())
+        return w, t_(self.linear_velocity, (D,)), t_(self.pivot, (D,))
+
+    def rotation(self, t: Tensor | float, like: Optional[Tensor] = None) -> Tensor:
+        """``R(t)``, ``(D, D)``."""
+        like = like if like is not None else torch.zeros((), dtype=torch.get_default_dtype())
+        w, _, _ = self._motion(like)
+        t = as_time(t, like, check=False)
+        return rotation_matrix(w * t, self.dim)
+
+    def check_time(self, t: Tensor) -> None:
+        check_field_time(self.field, t)
+
+    def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
+        w, u, p = self._motion(x)
+        t = as_time(t, x, check=False)
+        R = rotation_matrix(w * t, self.dim)
+        X = p + (x - u * t - p) @ R  # row-vector form of p + Rᵀ(x − u t − p)
+        return self.field(X, t)
+
+    def material_position(self, X0: Tensor, t: Tensor | float) -> Tensor:
+        """Where the material points ``X0`` (at t = 0), ``(..., D)``, are at time ``t``: ``(..., D)``."""
+        X0 = check_points(X0, "X0", dims=(self.dim,), batched=False)
+        w, u, p = self._motion(X0)
+        t = as_time(t, X0, check=False)
+        R = rotation_matrix(w * t, self.dim)
+        return p + (X0 - p) @ R.transpose(-1, -2) + u * t
+
+    def material_velocity(self, x: Tensor, t: Tensor | float) -> Tensor:
+        """Exact velocity of the material point at ``x`` at time ``t``: ``ω × (x − p − u t) + u``, ``(..., D)``."""
+        x = check_points(x, "x", dims=(self.dim,), batched=False)
+        w, u, p = self._motion(x)
+        t = as_time(t, x, check=False)
+        r = x - p - u * t
+        if self.dim == 3:
+            rot = torch.linalg.cross(w.expand_as(r), r, dim=-1)
+        else:
+            rot = w * torch.stack([-r[..., 1], r[..., 0]], dim=-1)
+        return rot + u
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}"

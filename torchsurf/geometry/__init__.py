@@ -1,0 +1,7 @@
+"""Differential geometry of level sets: jets, normals, curvatures and their space-time gradients."""
+from .curvature import CURVATURE_NAMES, curvatures, curve_curvature, gaussian_curvature, mean_curvature
+from .jet import JET_BACKENDS, SurfaceJet, autodiff_derivatives, jet, register_jet_backend, surface_jet_from_derivatives
+
+__all__ = ["CURVATURE_NAMES", "curvatures", "curve_curvature", "gaussian_curvature", "mean_curvature",
+           "JET_BACKENDS", "SurfaceJet", "autodiff_derivatives", "jet", "register_jet_backend",
+           "surface_jet_from_derivatives"]

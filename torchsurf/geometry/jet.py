@@ -1,0 +1,203 @@
+"""The jet: every derivative of ``f`` that the velocity estimators need, computed once per call.
+
+One batched call returns f, ∇f, ∇²f, ∇³f, f_t, ∇f_t, ∇²f_t, the unit normal, the curvatures and their
+space-time gradients (the rows of the curvature-invariance conditions, eq 8). Backends produce the raw
+derivatives; the rest is derived here, the same way for every backend, so that every method and every
+backend share one code path.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields as dc_fields
+from typing import Callable, Dict, Optional
+
+import torch
+from torch import Tensor
+from torch.func import grad_and_value, jacfwd, jvp, vmap
+
+from .._checks import as_time, check_finite, check_points
+from ..fields.base import Field, check_field_time, field_dim
+from .curvature import CURVATURE_NAMES, curvatures
+
+__all__ = ["SurfaceJet", "jet", "JET_BACKENDS", "register_jet_backend", "surface_jet_from_derivatives",
+           "autodiff_derivatives"]
+
+#: Raw-derivative names every backend must return.
+RAW_KEYS = ("f", "grad", "hess", "third", "f_t", "grad_t", "hess_t")
+
+
+@dataclass
+class SurfaceJet:
+    r"""Derivatives and differential geometry of a field at ``N`` points.
+
+    Attributes (``N`` points, ``D`` dimensions, ``C`` curvatures: 2 = (K, H) in 3D, 1 = (κ,) in 2D):
+        f: ``(N,)``; grad: ``(N, D)``; hess: ``(N, D, D)``; third: ``(N, D, D, D)`` with
+        ``third[n, i, j, k] = ∂³f/∂xᵢ∂xⱼ∂xₖ``; f_t: ``(N,)``; grad_t: ``(N, D)``; hess_t: ``(N, D, D)``.
+        grad_norm: ``|∇f|``, ``(N,)``. normal: ``∇f/|∇f|`` (points inside), ``(N, D)``, zero where invalid.
+        valid: ``(N,)`` bool, False where ``|∇f|`` vanishes (outside every particle's support, critical
+            points) or a derived quantity is not finite; derived quantities are zero there.
+        curvature: ``(N, C)``; curvature_grad: ``∇C``, ``(N, C, D)``; curvature_t: ``∂C/∂t``, ``(N, C)``.
+    """
+
+    f: Tensor
+    grad: Tensor
+    hess: Tensor
+    third: Tensor
+    f_t: Tensor
+    grad_t: Tensor
+    hess_t: Tensor
+    grad_norm: Tensor
+    normal: Tensor
+    valid: Tensor
+    curvature: Tensor
+    curvature_grad: Tensor
+    curvature_t: Tensor
+
+    @property
+    def dim(self) -> int:
+        return int(self.grad.shape[-1])
+
+    @property
+    def curvature_names(self):
+        return CURVATURE_NAMES[self.dim]
+
+    @property
+    def mean_curvature(self) -> Tensor:
+        """``(N,)``, 3D only."""
+        self._need(3, "mean_curvature")
+        return self.curvature[:, 1]
+
+    @property
+    def gaussian_curvature(self) -> Tensor:
+        """``(N,)``, 3D only."""
+        self._need(3, "gaussian_curvature")
+        return self.curvature[:, 0]
+
+    @property
+    def kappa(self) -> Tensor:
+        """``(N,)``, 2D only."""
+        self._need(2, "kappa")
+        return self.curvature[:, 0]
+
+    def _need(self, d: int, name: str) -> None:
+        if self.dim != d:
+            raise AttributeError(f"{name} is defined for D={d}, this jet has D={self.dim}")
+
+    def __getitem__(self, index) -> "SurfaceJet":
+        """The jet at a subset of points (any index of the point dimension)."""
+        return SurfaceJet(**{f.name: getattr(self, f.name)[index] for f in dc_fields(self)})
+
+
+JetBackend = Callable[[Field, Tensor, Tensor], Dict[str, Tensor]]
+JET_BACKENDS: Dict[str, JetBackend] = {}
+
+
+def register_jet_backend(name: str):
+    """Register ``fn(field, x (N, D), t ()) -> dict`` of the raw derivatives :data:`RAW_KEYS`."""
+
+    def deco(fn: JetBackend) -> JetBackend:
+        JET_BACKENDS[name] = fn
+        return fn
+
+    return deco
+
+
+@register_jet_backend("autodiff")
+def autodiff_derivatives(field: Field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
+    """Generic derivatives of any field with torch.func: vmap over points of nested forward-mode jets."""
+
+    def f0(xi, ti):
+        return field(xi, ti)
+
+    def order1(xi, ti):
+        g, f = grad_and_value(f0)(xi, ti)
+        return g, (g, f)
+
+    def order2(xi, ti):
+        h, (g, f) = jacfwd(order1, has_aux=True)(xi, ti)
+        return (h, g, f), (h, g, f)
+
+    def order3(xi, ti):
+        jac, (h, g, f) = jacfwd(order2, argnums=(0, 1), has_aux=True)(xi, ti)
+        (third, hess_t), (_, grad_t), (_, f_t) = jac
+        return dict(f=f, grad=g, hess=h, third=third, f_t=f_t, grad_t=grad_t, hess_t=hess_t)
+
+    return vmap(order3, in_dims=(0, None))(x, t)
+
+
+def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
+    """Derive normals, curvatures and the curvature rows from raw derivatives (shared by all backends)."""
+    q, hess = d["grad"], d["hess"]
+    D = q.shape[-1]
+    tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)  # keeps |q|⁵ (in ∇K) representable
+    grad_norm = torch.linalg.vector_norm(q, dim=-1)
+    ok = (grad_norm > tiny) & torch.isfinite(q).all(-1) & torch.isfinite(hess).flatten(1).all(-1)
+    # Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
+    e0 = torch.zeros_like(q)
+    e0[:, 0] = 1.0
+    okv = ok.unsqueeze(-1)
+    q_s = torch.where(okv, q, e0)
+    h_s = torch.where(okv.unsqueeze(-1), hess, torch.zeros_like(hess))
+    third = torch.where(okv[..., None, None], d["third"], torch.zeros_like(d["third"]))
+    grad_t = torch.where(okv, d["grad_t"], torch.zeros_like(q))
+    hess_t = torch.where(okv.unsqueeze(-1), d["hess_t"], torch.zeros_like(hess))
+
+    # ∇C and ∂C/∂t by the chain rule through (q, ∇²f): D spatial directions and one time direction.
+    dq = torch.cat([h_s.permute(2, 0, 1), grad_t[None]], dim=0)  # (D+1, N, D)
+    dh = torch.cat([third.permute(3, 0, 1, 2), hess_t[None]], dim=0)  # (D+1, N, D, D)
+    curv, tang = vmap(lambda a, b: jvp(curvatures, (q_s, h_s), (a, b)), in_dims=(0, 0), out_dims=(None, 0))(dq, dh)
+    curv_grad = tang[:D].permute(1, 2, 0)  # (N, C, D)
+    curv_t = tang[D]  # (N, C)
+    ok = ok & torch.isfinite(curv).all(-1) & torch.isfinite(curv_grad).flatten(1).all(-1) & torch.isfinite(curv_t).all(-1)
+    okv = ok.unsqueeze(-1)
+    zero = lambda a: torch.zeros_like(a)  # noqa: E731
+    return SurfaceJet(
+        f=d["f"], grad=q, hess=hess, third=d["third"], f_t=d["f_t"], grad_t=d["grad_t"], hess_t=d["hess_t"],
+        grad_norm=grad_norm,
+        normal=torch.where(okv, q_s / torch.where(ok, grad_norm, torch.ones_like(grad_norm)).unsqueeze(-1), zero(q)),
+        valid=ok,
+        curvature=torch.where(okv, curv, zero(curv)),
+        curvature_grad=torch.where(okv.unsqueeze(-1), curv_grad, zero(curv_grad)),
+        curvature_t=torch.where(okv, curv_t, zero(curv_t)),
+    )
+
+
+def _auto_backend(field: Field) -> str:
+    name = getattr(field, "jet_backend", None)
+    return name if name in JET_BACKENDS else "autodiff"
+
+
+def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> SurfaceJet:
+    r"""Compute the :class:`SurfaceJet` of ``field`` at points ``x`` and time ``t``.
+
+    Args:
+        field: any field ``f(x, t)`` (see :mod:`torchsurf.fields`).
+        x: points ``(N, D)``, D = 2 or 3, finite. Dtype and device of all outputs follow ``x``.
+        t: time, a float or 0-dim tensor.
+        backend: ``"auto"`` (the field's fast backend if it declares one, else ``"autodiff"``) or a name
+            in :data:`JET_BACKENDS`.
+
+    Returns:
+        :class:`SurfaceJet`. Gradients flow to ``x``, ``t`` and the field's parameters.
+
+    Raises:
+        ValueError: wrong shape of ``x``, non-finite ``x``, ``t`` outside the field's time range, or an
+            unknown backend. TypeError: ``x`` not a floating tensor.
+
+    Example:
+        >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> j = jet(field, torch.tensor([[0.3, 0.0, 0.0]], dtype=torch.float64), 0.0)
+        >>> round(float(j.mean_curvature[0]), 6)
+        3.333333
+    """
+    x = check_points(x, "x")
+    check_finite(x, "x")
+    d = field_dim(field)
+    if d is not None and d != x.shape[-1]:
+        raise ValueError(f"x must have shape (N, {d}) for this field, got {tuple(x.shape)}")
+    t = as_time(t, x)
+    check_field_time(field, t)
+    name = _auto_backend(field) if backend == "auto" else backend
+    if name not in JET_BACKENDS:
+        raise ValueError(f"backend must be 'auto' or one of {sorted(JET_BACKENDS)}, got {backend!r}")
+    raw = JET_BACKENDS[name](field, x, t)
+    return surface_jet_from_derivatives(raw)
