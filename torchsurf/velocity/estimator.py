@@ -1,0 +1,167 @@
+"""The public surface: :func:`surface_velocity` and its module form :class:`VelocityEstimator`."""
+from __future__ import annotations
+
+from typing import Callable, Dict, Optional, Tuple, Union
+
+import torch
+from torch import Tensor, nn
+
+from .._checks import as_time, check_finite, check_points
+from ..fields.base import Field
+from ..geometry.jet import SurfaceJet, jet as compute_jet
+from .frame import SurfaceFrame, surface_frame
+from .normal import level_set_residual
+from .solvers import SOLVERS, SolveContext
+from .system import LinearSystem, assemble
+
+__all__ = ["METHODS", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
+
+#: Default weight of the Total-Velocity rows in ``method="curvature"`` (see the README for the measurement).
+DEFAULT_TOTAL_WEIGHT = 1e-2
+
+MethodFn = Callable[..., Dict[str, float]]
+#: A method maps its options to the weights of the row groups (:data:`~torchsurf.velocity.system.ROW_GROUPS`).
+METHODS: Dict[str, MethodFn] = {}
+
+
+def register_method(name: str):
+    def deco(fn: MethodFn) -> MethodFn:
+        METHODS[name] = fn
+        return fn
+
+    return deco
+
+
+@register_method("normal")
+def _normal(**_) -> Dict[str, float]:
+    """Eq 4: no tangential rows, the tangential part is zero."""
+    return {}
+
+
+@register_method("total")
+def _total(**_) -> Dict[str, float]:
+    """Stam & Schmidt's Total Velocity (eq 5 with eq 2)."""
+    return {"total": 1.0}
+
+
+@register_method("curvature")
+def _curvature(total_weight: float = DEFAULT_TOTAL_WEIGHT, **_) -> Dict[str, float]:
+    """The paper's estimator (eq 10): curvature invariance (eq 8/7) plus Total Velocity × ``total_weight``."""
+    return {"curvature": 1.0, "total": float(total_weight)}
+
+
+def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: str,
+           options: Dict) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
+    frame = surface_frame(j)
+    method_opts = {k: options[k] for k in ("total_weight",) if k in options}
+    system = assemble(j, frame, METHODS[method](**method_opts))
+    solver_opts = {k: v for k, v in options.items() if k not in method_opts}
+    ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options)
+    a, sinfo = SOLVERS[solver](system, ctx, **solver_opts)
+    v = sinfo.pop("velocity", None)
+    if v is None:
+        v = frame.normal_velocity + (frame.tangents @ a.unsqueeze(-1)).squeeze(-1)
+    v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
+    return v, sinfo, system, frame
+
+
+def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: str = "curvature",
+                     solver: str = "lstsq", return_info: bool = False, jet: Optional[SurfaceJet] = None,
+                     backend: str = "auto", **options):
+    r"""Surface velocity of material points on the zero set of ``field`` at time ``t``.
+
+    Every method solves, per point, one weighted least-squares system in the tangential velocity ``a``
+    with the normal part fixed by eq 4 (``v = −f_t ∇f/|∇f|² + T a``); the methods differ by their rows:
+
+    - ``"normal"``: eq 4 alone (``a = 0``).
+    - ``"total"``: Total Velocity, ``P(∇f_t + ∇²f v) = 0`` (eq 5).
+    - ``"curvature"``: the paper's eq 10: ``dK/dt = dH/dt = 0`` (3D) or ``dκ/dt = 0`` (2D), plus the
+      Total-Velocity rows weighted by ``total_weight`` (default :data:`DEFAULT_TOTAL_WEIGHT`; 1 is the paper's
+      plain sum, 0 pure curvature invariance).
+
+    Rows are dimensionless (scaled to speeds by the length ``ℓ = |∇f|/‖∇²f‖``), so the answer does not
+    change when space is scaled or ``f`` is multiplied by a constant.
+
+    Args:
+        field: a field ``f(x, t)``.
+        x: points on (or near) the zero set, ``(N, D)``, D = 2 or 3.
+        t: time, float or 0-dim tensor.
+        method: a name in :data:`METHODS`.
+        solver: a name in :data:`~torchsurf.velocity.solvers.SOLVERS` (``"lstsq"``, ``"adam"``, ``"lbfgs"``,
+            ``"finite_step"``).
+        return_info: also return per-point diagnostics.
+        jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse.
+        backend: jet backend (see :func:`torchsurf.jet`).
+        **options: ``total_weight``; solver options (``tol`` — eigenvalue threshold of the dimensionless
+            normal matrix below which a point is not determined, default 1e-6; ``steps``; ``dt`` for
+            ``"finite_step"``).
+
+    Returns:
+        ``v`` ``(N, D)``, or ``(v, info)`` with ``info`` a dict of ``(N, ...)`` tensors: ``residuals`` (dict:
+        ``level_set`` ``(N,)`` and one ``(N, m)`` entry per row group, in speed units), ``objective`` ``(N,)``,
+        ``eigenvalues`` ``(N, D-1)`` of the normal matrix, ``rcond`` ``(N,)`` (smallest over largest
+        eigenvalue, 0 where undetermined), ``determined`` ``(N,)`` bool, ``valid`` ``(N,)`` bool (False where
+        ``|∇f| = 0`` or the jet is not finite; ``v`` is zero there).
+
+    Raises:
+        ValueError: unknown method or solver, bad shapes, non-finite points. TypeError: non-float points.
+
+    Example:
+        >>> blob = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> field = RigidMotion(blob, torch.zeros(3, dtype=torch.float64), linear_velocity=torch.tensor([1.0, 0, 0]))
+        >>> x = torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64)
+        >>> surface_velocity(field, x, 0.0, method="total")
+        tensor([[1.0000e+00, 0.0000e+00, 0.0000e+00]], dtype=torch.float64)
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    x = check_points(x, "x")
+    check_finite(x, "x")
+    t = as_time(t, x)
+    j = jet if jet is not None else compute_jet(field, x, t, backend=backend)
+    if j.f.shape[0] != x.shape[0]:
+        raise ValueError(f"jet has {j.f.shape[0]} points but x has {x.shape[0]}")
+    v, sinfo, system, frame = _solve(field, x, t, j, method, solver, options)
+    if not return_info:
+        return v
+    with torch.no_grad():
+        a = (frame.tangents.transpose(-1, -2) @ v.unsqueeze(-1)).squeeze(-1)
+        res = system.residuals(a)
+        residuals = {"level_set": level_set_residual(j, frame, v)}
+        residuals.update({g: res[:, s] for g, s in system.groups.items()})
+        eig = sinfo.get("eigenvalues")
+        rcond = torch.where(eig[:, -1] > 0, eig[:, 0].clamp_min(0) / eig[:, -1].clamp_min(torch.finfo(v.dtype).tiny),
+                            torch.zeros_like(eig[:, 0])) if eig is not None and eig.shape[-1] else torch.zeros_like(v[:, 0])
+    info = {"residuals": residuals, "objective": system.objective(a), "rcond": rcond,
+            "determined": sinfo["determined"] & frame.valid, "valid": frame.valid}
+    info.update({k: val for k, val in sinfo.items() if k not in info})
+    return v, info
+
+
+class VelocityEstimator(nn.Module):
+    """Module form of :func:`surface_velocity` with the same options; ``estimator(field, x, t)``.
+
+    Example:
+        >>> est = VelocityEstimator(method="total")
+        >>> blob = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> est(blob, torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64), 0.0).shape
+        torch.Size([1, 3])
+    """
+
+    def __init__(self, method: str = "curvature", solver: str = "lstsq", backend: str = "auto", **options) -> None:
+        super().__init__()
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+        self.method, self.solver, self.backend, self.options = method, solver, backend, dict(options)
+
+    def forward(self, field: Field, x: Tensor, t: Union[float, Tensor], return_info: bool = False,
+                jet: Optional[SurfaceJet] = None):
+        return surface_velocity(field, x, t, method=self.method, solver=self.solver, return_info=return_info,
+                                jet=jet, backend=self.backend, **self.options)
+
+    def extra_repr(self) -> str:
+        return f"method={self.method!r}, solver={self.solver!r}, options={self.options}"

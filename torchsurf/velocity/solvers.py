@@ -1,0 +1,230 @@
+"""Solvers of the per-point weighted least-squares problem ``min_a Σ w (A a − b)²`` (a registry).
+
+- ``"lstsq"``: closed form through the ``k×k`` normal equations (k = D−1 ≤ 2), rank-aware: where the
+  system is rank-deficient the minimal-norm ``a`` is taken (the eq-4 normal part is kept by construction)
+  and the point is marked not determined. No LAPACK call, so no NaN/inf can reach one.
+- ``"adam"``, ``"lbfgs"``: few-step batched iterative solvers of the same objective, differentiable by
+  unrolling; they converge to the closed form.
+- ``"finite_step"`` (in :mod:`torchsurf.velocity.finite_step`): finite-difference curvature conditions
+  between ``t`` and ``t + dt``, solved by L-BFGS from the closed-form solution.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, Optional, Tuple
+
+import torch
+from torch import Tensor
+
+from .system import LinearSystem
+
+__all__ = ["SOLVERS", "register_solver", "SolveContext", "sym_eigvalsh", "lstsq_solve", "adam_solve",
+           "lbfgs_solve", "batched_lbfgs"]
+
+
+@dataclass
+class SolveContext:
+    """What a solver may need beyond the linear system: the field, points, time, jet and frame."""
+
+    field: Any
+    x: Tensor
+    t: Tensor
+    jet: Any
+    frame: Any
+    options: Dict[str, Any]
+
+
+SolverFn = Callable[..., Tuple[Tensor, Dict[str, Tensor]]]
+SOLVERS: Dict[str, SolverFn] = {}
+
+
+def register_solver(name: str):
+    """Register ``fn(system, ctx, **options) -> (a (N, k), info)``."""
+
+    def deco(fn: SolverFn) -> SolverFn:
+        SOLVERS[name] = fn
+        return fn
+
+    return deco
+
+
+def sym_eigvalsh(M: Tensor) -> Tensor:
+    """Ascending eigenvalues of symmetric ``(N, k, k)`` matrices, k ∈ {0, 1, 2}, in closed form: ``(N, k)``."""
+    k = M.shape[-1]
+    if k <= 1:
+        return M.diagonal(dim1=-2, dim2=-1)
+    a, b, d = M[:, 0, 0], 0.5 * (M[:, 0, 1] + M[:, 1, 0]), M[:, 1, 1]
+    mean = 0.5 * (a + d)
+    rad = torch.sqrt((0.5 * (a - d)) ** 2 + b * b)
+    return torch.stack([mean - rad, mean + rad], dim=-1)
+
+
+def _rank_aware_solve(Nm: Tensor, r: Tensor, tol: float) -> Tuple[Tensor, Tensor, Tensor]:
+    """Minimal-norm solution of ``Nm a = r`` with eigenvalues ≤ ``tol`` treated as zero.
+
+    Returns ``a (N, k)``, ``determined (N,)`` (full rank) and the eigenvalues ``(N, k)``.
+    """
+    k = Nm.shape[-1]
+    with torch.no_grad():
+        eig = sym_eigvalsh(Nm)
+    if k == 1:
+        lam = Nm[:, 0, 0]
+        full = eig[:, 0] > tol
+        a = torch.where(full, r[:, 0] / torch.where(full, lam, torch.ones_like(lam)), torch.zeros_like(lam))
+        return a.unsqueeze(-1), full, eig
+    full = eig[:, 0] > tol
+    rank1 = ~full & (eig[:, 1] > tol)
+    eye = torch.eye(2, dtype=Nm.dtype, device=Nm.device).expand_as(Nm)
+    Ns = torch.where(full[:, None, None], Nm, eye)
+    det = Ns[:, 0, 0] * Ns[:, 1, 1] - Ns[:, 0, 1] * Ns[:, 1, 0]
+    adj = torch.stack([torch.stack([Ns[:, 1, 1], -Ns[:, 0, 1]], -1), torch.stack([-Ns[:, 1, 0], Ns[:, 0, 0]], -1)], -2)
+    a_full = (adj @ r.unsqueeze(-1)).squeeze(-1) / det.unsqueeze(-1)
+    # Rank one: Nm ≈ λ u uᵀ, whose pseudo-inverse is Nm / tr(Nm)² (smooth, no eigenvectors needed).
+    tr = torch.where(rank1, Nm[:, 0, 0] + Nm[:, 1, 1], torch.ones_like(det))
+    a_r1 = (Nm @ r.unsqueeze(-1)).squeeze(-1) / (tr * tr).unsqueeze(-1)
+    zero = torch.zeros_like(a_full)
+    a = torch.where(full[:, None], a_full, torch.where(rank1[:, None], a_r1, zero))
+    return a, full, eig
+
+
+@register_solver("lstsq")
+def lstsq_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
+    """Closed-form minimiser. ``tol``: eigenvalues of the (dimensionless) normal matrix at or below it count
+    as zero; such points are not determined."""
+    Nm, r = system.normal_equations()
+    a, full, eig = _rank_aware_solve(Nm, r, tol)
+    return a, {"determined": full, "eigenvalues": eig}
+
+
+def _scale(Nm: Tensor, r: Tensor) -> Tensor:
+    """A per-point size of the solution, ``|r| / λ_max`` — the step-size unit of the iterative solvers."""
+    with torch.no_grad():
+        lmax = sym_eigvalsh(Nm)[:, -1] if Nm.shape[-1] else torch.zeros(Nm.shape[0], dtype=Nm.dtype, device=Nm.device)
+        s = torch.linalg.vector_norm(r, dim=-1) / lmax.clamp_min(torch.finfo(Nm.dtype).tiny)
+        return torch.where(lmax > 0, s, torch.zeros_like(s))
+
+
+@register_solver("adam")
+def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: int = 500, lr: float = 0.1,
+               betas: Tuple[float, float] = (0.9, 0.999), tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
+    """Batched Adam on ``e(a)`` from ``a = 0`` with a cosine-decayed step ``lr · |r|/λ_max`` per point."""
+    Nm, r = system.normal_equations()
+    scale = _scale(Nm, r).unsqueeze(-1)
+    a = torch.zeros_like(r)
+    m = torch.zeros_like(r)
+    v = torch.zeros_like(r)
+    b1, b2 = betas
+    eps = torch.finfo(r.dtype).tiny ** 0.5
+    for i in range(steps):
+        g = 2.0 * ((Nm @ a.unsqueeze(-1)).squeeze(-1) - r)
+        m = b1 * m + (1 - b1) * g
+        v = b2 * v + (1 - b2) * g * g
+        mhat = m / (1 - b1 ** (i + 1))
+        vhat = v / (1 - b2 ** (i + 1))
+        step = lr * 0.5 * (1 + math.cos(math.pi * i / steps))
+        a = a - step * scale * mhat / (vhat.sqrt() + eps)
+    with torch.no_grad():
+        eig = sym_eigvalsh(Nm)
+    return a, {"determined": eig[:, 0] > tol if eig.shape[-1] else torch.zeros_like(r[:, 0], dtype=torch.bool), "eigenvalues": eig}
+
+
+def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, steps: int = 20, history: int = 5,
+                  exact_step: Optional[Callable[[Tensor, Tensor], Tensor]] = None, max_backtracks: int = 30,
+                  gtol: float = 0.0) -> Tuple[Tensor, Tensor]:
+    """Independent L-BFGS minimisations of ``N`` objectives, vectorised over the batch.
+
+    Args:
+        fun: ``a (N, k) -> (loss (N,), grad (N, k))``.
+        a0: start ``(N, k)``.
+        steps: iterations.
+        history: curvature pairs kept.
+        exact_step: optional ``(a, p) -> α (N,)`` exact line search (for quadratics); else Armijo backtracking.
+        gtol: points whose gradient norm falls below it stop moving.
+
+    Returns:
+        ``(a (N, k), loss (N,))``. Differentiable by unrolling.
+    """
+    a = a0
+    loss, g = fun(a)
+    S, Y = [], []
+    for _ in range(steps):
+        # Two-loop recursion, batched.
+        q = g
+        alphas = []
+        for s, y in reversed(list(zip(S, Y))):
+            rho = 1.0 / (y * s).sum(-1, keepdim=True)
+            al = rho * (s * q).sum(-1, keepdim=True)
+            q = q - al * y
+            alphas.append((rho, al))
+        if S:
+            s, y = S[-1], Y[-1]
+            gamma = (s * y).sum(-1, keepdim=True) / (y * y).sum(-1, keepdim=True)
+            q = q * gamma
+        for (s, y), (rho, al) in zip(zip(S, Y), reversed(alphas)):
+            be = rho * (y * q).sum(-1, keepdim=True)
+            q = q + s * (al - be)
+        p = -q
+        active = torch.linalg.vector_norm(g, dim=-1) > gtol
+        if exact_step is not None:
+            alpha = exact_step(a, p)
+            a_new = a + alpha.unsqueeze(-1) * p
+            loss_new, g_new = fun(a_new)
+        else:
+            alpha = torch.ones_like(loss)
+            slope = (g * p).sum(-1)
+            a_new, loss_new, g_new = a, loss, g
+            done = torch.zeros_like(active)
+            for _ in range(max_backtracks):
+                cand = a + alpha.unsqueeze(-1) * p
+                lc, gc = fun(cand)
+                ok = (lc <= loss + 1e-4 * alpha * slope) & ~done
+                a_new = torch.where(ok[:, None], cand, a_new)
+                loss_new = torch.where(ok, lc, loss_new)
+                g_new = torch.where(ok[:, None], gc, g_new)
+                done = done | ok
+                if bool(done.all()):
+                    break
+                alpha = torch.where(done, alpha, 0.5 * alpha)
+            active = active & done
+        a_new = torch.where(active[:, None], a_new, a)
+        loss_new = torch.where(active, loss_new, loss)
+        g_new = torch.where(active[:, None], g_new, g)
+        s, y = a_new - a, g_new - g
+        # Keep a pair only where it carries curvature; elsewhere store a harmless identity pair.
+        sy = (s * y).sum(-1, keepdim=True)
+        good = sy > torch.finfo(a.dtype).eps * (s * s).sum(-1, keepdim=True).sqrt() * (y * y).sum(-1, keepdim=True).sqrt()
+        good = good & (sy > 0)
+        unit = torch.ones_like(s)
+        S.append(torch.where(good, s, unit))
+        Y.append(torch.where(good, y, unit))
+        S, Y = S[-history:], Y[-history:]
+        a, loss, g = a_new, loss_new, g_new
+    return a, loss
+
+
+@register_solver("lbfgs")
+def lbfgs_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: int = 10, history: int = 5,
+                tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
+    """Batched L-BFGS from ``a = 0`` with exact line search (the objective is quadratic)."""
+    Nm, r = system.normal_equations()
+    k = r.shape[-1]
+    with torch.no_grad():
+        eig = sym_eigvalsh(Nm)
+    if system.A.shape[1] == 0:
+        return torch.zeros_like(r), {"determined": torch.zeros_like(r[:, 0], dtype=torch.bool), "eigenvalues": eig}
+
+    def fun(a):
+        Na = (Nm @ a.unsqueeze(-1)).squeeze(-1)
+        return system.objective(a), 2.0 * (Na - r)
+
+    def exact(a, p):
+        g = 2.0 * ((Nm @ a.unsqueeze(-1)).squeeze(-1) - r)
+        curv = 2.0 * (p * (Nm @ p.unsqueeze(-1)).squeeze(-1)).sum(-1)
+        ok = curv > torch.finfo(a.dtype).tiny
+        return torch.where(ok, -(g * p).sum(-1) / torch.where(ok, curv, torch.ones_like(curv)), torch.zeros_like(curv))
+
+    a0 = torch.zeros_like(r)
+    a, _ = batched_lbfgs(fun, a0, steps=steps, history=max(history, k), exact_step=exact,
+                         gtol=0.0)
+    return a, {"determined": eig[:, 0] > tol, "eigenvalues": eig}

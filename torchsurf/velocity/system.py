@@ -1,0 +1,94 @@
+"""One weighted least-squares system per point; every method is a choice of row groups and weights.
+
+Unknowns are the tangential velocity ``a`` (``D−1`` numbers) with ``v = v_n n + T a``: eq 2 is met exactly
+by the eq-4 normal part, as in the paper (§3.3: "unknown = tangential velocity"). Row groups:
+
+- ``"total"``: Total Velocity (eq 5), D−1 rows;
+- ``"curvature"``: curvature invariance (eq 8 / eq 7), 2 rows in 3D, 1 in 2D.
+
+The objective of a point is ``e(a) = Σ_g w_g ‖A_g a − b_g‖²`` (eq 10 with squared residuals).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Dict, Mapping, Tuple
+
+import torch
+from torch import Tensor
+
+from ..geometry.jet import SurfaceJet
+from .curvature_invariance import curvature_rows
+from .frame import SurfaceFrame
+from .total_velocity import total_velocity_rows
+
+__all__ = ["ROW_GROUPS", "register_row_group", "LinearSystem", "assemble"]
+
+RowBuilder = Callable[[SurfaceJet, SurfaceFrame], Tuple[Tensor, Tensor]]
+ROW_GROUPS: Dict[str, RowBuilder] = {"total": total_velocity_rows, "curvature": curvature_rows}
+
+
+def register_row_group(name: str):
+    """Register ``fn(jet, frame) -> (A (N, m, D-1), b (N, m))`` as a row group."""
+
+    def deco(fn: RowBuilder) -> RowBuilder:
+        ROW_GROUPS[name] = fn
+        return fn
+
+    return deco
+
+
+@dataclass
+class LinearSystem:
+    """Stacked rows: ``A`` ``(N, m, k)``, ``b`` ``(N, m)``, per-row weights ``w`` ``(m,)``; ``groups`` maps a
+    group name to its row slice. ``k = D − 1``."""
+
+    A: Tensor
+    b: Tensor
+    w: Tensor
+    groups: Dict[str, slice]
+
+    @property
+    def num_unknowns(self) -> int:
+        return int(self.A.shape[-1])
+
+    def normal_equations(self) -> Tuple[Tensor, Tensor]:
+        """``(AᵀWA (N, k, k), AᵀWb (N, k))``."""
+        Aw = self.A * self.w[:, None]
+        return Aw.transpose(-1, -2) @ self.A, (Aw.transpose(-1, -2) @ self.b.unsqueeze(-1)).squeeze(-1)
+
+    def residuals(self, a: Tensor) -> Tensor:
+        """Unweighted row residuals ``A a − b``, ``(N, m)``."""
+        return (self.A @ a.unsqueeze(-1)).squeeze(-1) - self.b
+
+    def objective(self, a: Tensor) -> Tensor:
+        """``e(a) = Σ w (A a − b)²`` per point, ``(N,)``."""
+        r = self.residuals(a)
+        return (self.w * r * r).sum(-1)
+
+
+def assemble(j: SurfaceJet, frame: SurfaceFrame, weights: Mapping[str, float]) -> LinearSystem:
+    """Stack the row groups with non-zero weight. Rows of invalid points (and non-finite rows) are zeroed,
+    so no NaN or inf reaches a solver."""
+    As, bs, ws, groups, start = [], [], [], {}, 0
+    N, k = j.f.shape[0], j.dim - 1
+    for name, weight in weights.items():
+        if name not in ROW_GROUPS:
+            raise ValueError(f"unknown row group {name!r}; known: {sorted(ROW_GROUPS)}")
+        if weight < 0:
+            raise ValueError(f"weight of row group {name!r} must be >= 0, got {weight}")
+        if weight == 0:
+            continue
+        A, b = ROW_GROUPS[name](j, frame)
+        As.append(A)
+        bs.append(b)
+        ws.append(torch.full((b.shape[-1],), float(weight), dtype=b.dtype, device=b.device))
+        groups[name] = slice(start, start + b.shape[-1])
+        start += b.shape[-1]
+    like = frame.normal
+    if not As:
+        return LinearSystem(like.new_zeros(N, 0, k), like.new_zeros(N, 0), like.new_zeros(0), {})
+    A, b, w = torch.cat(As, dim=1), torch.cat(bs, dim=1), torch.cat(ws)
+    ok = frame.valid & torch.isfinite(A).flatten(1).all(-1) & torch.isfinite(b).all(-1)
+    A = torch.where(ok[:, None, None], A, torch.zeros_like(A))
+    b = torch.where(ok[:, None], b, torch.zeros_like(b))
+    return LinearSystem(A, b, w, groups)
