@@ -6,19 +6,24 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
-from kornia.geometry.liegroup import So2
 
-from .._checks import as_time, check_points
+from .._checks import as_time, check_finite, check_points
 from .base import Field, ImplicitField, check_field_time, field_dim
 
 __all__ = ["RigidMotion", "rotation_matrix"]
 
 
 def rotation_matrix(angle: Tensor, dim: int) -> Tensor:
-    """``exp([θ]×)``: 3D from an axis-angle vector ``(3,)`` (kornia), 2D from an angle ``()`` (kornia So2)."""
+    """``exp([θ]×)`` by kornia: 3D from an axis-angle vector ``(3,)``, 2D from an angle ``()``.
+
+    2D is the upper-left block of the 3D rotation about z. (kornia's ``So2`` is not used: it goes through
+    complex numbers and a parameter, and its forward-mode derivative in ``t`` under ``torch.func`` came out
+    wrong — ``f_t`` disagreed with finite differences.)
+    """
     if dim == 3:
         return axis_angle_to_rotation_matrix(angle)
-    return So2.exp(angle).matrix()
+    z = torch.zeros_like(angle)
+    return axis_angle_to_rotation_matrix(torch.stack([z, z, angle]))[:2, :2]
 
 
 class RigidMotion(ImplicitField):
@@ -67,6 +72,11 @@ class RigidMotion(ImplicitField):
             raise ValueError(f"angular_velocity is for D={wdim} but the field has D={dim}")
         self.dim = wdim
         for name, value in (("angular_velocity", w), ("linear_velocity", linear_velocity), ("pivot", pivot)):
+            if isinstance(value, (list, tuple)):
+                value = torch.as_tensor(value, dtype=torch.get_default_dtype())
+            if not isinstance(value, (Tensor, int, float)):
+                raise TypeError(f"{name} must be a float or a torch.Tensor, got {type(value).__name__}")
+            check_finite(torch.as_tensor(value).detach(), name)
             if isinstance(value, nn.Parameter):
                 self.register_parameter(name, value)
             else:

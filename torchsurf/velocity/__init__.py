@@ -1,6 +1,6 @@
 """Surface-velocity estimators: normal (eq 4), Total Velocity (eq 5), curvature invariance (eq 8/10)."""
 from .curvature_invariance import curvature_rows
-from .estimator import DEFAULT_TOTAL_WEIGHT, METHODS, VelocityEstimator, register_method, surface_velocity
+from .estimator import DEFAULT_TOTAL_WEIGHT, METHODS, MethodRows, VelocityEstimator, register_method, surface_velocity
 from .frame import SurfaceFrame, surface_frame, tangent_basis
 from .normal import level_set_residual, normal_velocity
 from .solvers import SOLVERS, SolveContext, batched_lbfgs, register_solver
@@ -8,7 +8,7 @@ from .system import ROW_GROUPS, LinearSystem, assemble, register_row_group
 from .total_velocity import total_velocity_rows
 from . import finite_step  # noqa: F401  (registers the "finite_step" solver)
 
-__all__ = ["curvature_rows", "DEFAULT_TOTAL_WEIGHT", "METHODS", "VelocityEstimator", "register_method",
+__all__ = ["curvature_rows", "DEFAULT_TOTAL_WEIGHT", "METHODS", "MethodRows", "VelocityEstimator", "register_method",
            "surface_velocity", "SurfaceFrame", "surface_frame", "tangent_basis", "level_set_residual",
            "normal_velocity", "SOLVERS", "SolveContext", "batched_lbfgs", "register_solver", "ROW_GROUPS",
            "LinearSystem", "assemble", "register_row_group", "total_velocity_rows"]

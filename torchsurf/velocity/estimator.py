@@ -1,6 +1,7 @@
 """The public surface: :func:`surface_velocity` and its module form :class:`VelocityEstimator`."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Dict, Optional, Tuple, Union
 
 import torch
@@ -11,20 +12,33 @@ from ..fields.base import Field
 from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
 from .normal import level_set_residual
-from .solvers import SOLVERS, SolveContext
+from .solvers import SOLVERS, SolveContext, sym_eigvalsh
 from .system import LinearSystem, assemble
 
-__all__ = ["METHODS", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
+__all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
 
 #: Default weight of the Total-Velocity rows in ``method="curvature"`` (see the README for the measurement).
-DEFAULT_TOTAL_WEIGHT = 1e-2
+DEFAULT_TOTAL_WEIGHT = 1e-3
 
-MethodFn = Callable[..., Dict[str, float]]
-#: A method maps its options to the weights of the row groups (:data:`~torchsurf.velocity.system.ROW_GROUPS`).
+@dataclass(frozen=True)
+class MethodRows:
+    """What a method is: the weight of each row group (:data:`~torchsurf.velocity.system.ROW_GROUPS`) and the
+    *primary* groups, the method's own conditions. A point is ``determined`` when the primary rows alone fix
+    its tangential velocity; the other groups (the Total-Velocity rows of ``"curvature"``) only fill in
+    directions the primary rows leave free."""
+
+    weights: Dict[str, float]
+    primary: Tuple[str, ...]
+
+
+MethodFn = Callable[..., MethodRows]
+#: Registry of methods: ``name -> fn(**method_options) -> MethodRows``.
 METHODS: Dict[str, MethodFn] = {}
 
 
 def register_method(name: str):
+    """Register ``fn(**options) -> MethodRows`` under ``name`` (options it does not know are ignored)."""
+
     def deco(fn: MethodFn) -> MethodFn:
         METHODS[name] = fn
         return fn
@@ -33,28 +47,36 @@ def register_method(name: str):
 
 
 @register_method("normal")
-def _normal(**_) -> Dict[str, float]:
+def _normal(**_) -> MethodRows:
     """Eq 4: no tangential rows, the tangential part is zero."""
-    return {}
+    return MethodRows({}, ())
 
 
 @register_method("total")
-def _total(**_) -> Dict[str, float]:
+def _total(**_) -> MethodRows:
     """Stam & Schmidt's Total Velocity (eq 5 with eq 2)."""
-    return {"total": 1.0}
+    return MethodRows({"total": 1.0}, ("total",))
 
 
 @register_method("curvature")
-def _curvature(total_weight: float = DEFAULT_TOTAL_WEIGHT, **_) -> Dict[str, float]:
+def _curvature(total_weight: float = DEFAULT_TOTAL_WEIGHT, **_) -> MethodRows:
     """The paper's estimator (eq 10): curvature invariance (eq 8/7) plus Total Velocity × ``total_weight``."""
-    return {"curvature": 1.0, "total": float(total_weight)}
+    tw = float(total_weight)
+    if not tw >= 0 or tw != tw or tw == float("inf"):
+        raise ValueError(f"total_weight must be a finite number >= 0, got {total_weight!r}")
+    return MethodRows({"curvature": 1.0, "total": tw}, ("curvature",))
+
+
+#: Options consumed by the methods (the rest go to the solver).
+METHOD_OPTIONS = ("total_weight",)
 
 
 def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: str,
            options: Dict) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
-    method_opts = {k: options[k] for k in ("total_weight",) if k in options}
-    system = assemble(j, frame, METHODS[method](**method_opts))
+    method_opts = {k: options[k] for k in METHOD_OPTIONS if k in options}
+    rows = METHODS[method](**method_opts)
+    system = assemble(j, frame, rows.weights)
     solver_opts = {k: v for k, v in options.items() if k not in method_opts}
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options)
     a, sinfo = SOLVERS[solver](system, ctx, **solver_opts)
@@ -62,6 +84,15 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
     if v is None:
         v = frame.normal_velocity + (frame.tangents @ a.unsqueeze(-1)).squeeze(-1)
     v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
+    # Determined: the primary rows alone have full rank (eigenvalues of their normal matrix above tol).
+    tol = float(solver_opts.get("tol", 1e-6))
+    with torch.no_grad():
+        primary = system.subset(rows.primary)
+        if primary.A.shape[1]:
+            eig = sym_eigvalsh(primary.normal_equations()[0])
+            sinfo["determined"] = eig[:, 0] > tol
+        else:
+            sinfo["determined"] = torch.zeros_like(frame.valid)
     return v, sinfo, system, frame
 
 

@@ -44,7 +44,8 @@ def value_grad_hess(field, y: Tensor, t: Tensor) -> Tuple[Tensor, Tensor, Tensor
 
 @register_solver("finite_step")
 def finite_step_solve(system: LinearSystem, ctx: SolveContext, dt: float | None = None, steps: int = 20,
-                      history: int = 5, level_set_weight: float = 100.0, tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
+                      history: int = 5, level_set_weight: float = 100.0, tol: float = 1e-6, max_move: float = 0.1,
+                      **_) -> Tuple[Tensor, Dict]:
     if dt is None or not float(dt) > 0:
         raise ValueError(f"solver 'finite_step' needs a positive time step dt, got {dt!r}")
     a_lin, info = lstsq_solve(system, ctx, tol=tol)
@@ -73,17 +74,23 @@ def finite_step_solve(system: LinearSystem, ctx: SolveContext, dt: float | None 
             dn = q1 / q1n.unsqueeze(-1) - n0
             r = ell.unsqueeze(-1) * (T0.transpose(-1, -2) @ dn.unsqueeze(-1)).squeeze(-1) / float(dt)
             loss = loss + ws["total"] * (r * r).sum(-1)
-        return torch.where(ok & torch.isfinite(loss), loss, torch.zeros_like(loss))
+        # y must stay where the field is regular: elsewhere the step is infeasible (value inf, so the line
+        # search rejects it; a zero there would make leaving the field's support look like a solution).
+        feasible = torch.isfinite(loss) & (q1n > torch.finfo(x.dtype).tiny ** (1.0 / 6.0))
+        return torch.where(feasible, loss, torch.zeros_like(loss)), feasible
 
     def fun(u: Tensor):
         with torch.enable_grad():
             u = u.detach().requires_grad_(True)
-            loss = residual_terms(u)
+            loss, feasible = residual_terms(u)
             (g,) = torch.autograd.grad(loss.sum(), u)
-        return loss.detach(), g.detach()
+        value = torch.where(feasible | ~ok, loss.detach(), torch.full_like(loss, float("inf")))
+        return torch.where(ok, value, torch.zeros_like(value)), torch.where(ok[:, None], g.detach(), torch.zeros_like(g))
 
     u0 = torch.cat([vn.unsqueeze(-1), a_lin.detach()], dim=-1)
-    u, _ = batched_lbfgs(fun, u0, steps=steps, history=history)
+    # Trust radius: one search step moves y = x + v dt by at most max_move · ℓ.
+    radius = max_move * ell / float(dt)
+    u, _ = batched_lbfgs(fun, u0, steps=steps, history=history, max_step=torch.where(ok, radius, torch.zeros_like(radius)))
     v = (B @ u.unsqueeze(-1)).squeeze(-1)
     info = dict(info)
     info["velocity"] = v

@@ -97,41 +97,69 @@ def lstsq_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, tol: f
     return a, {"determined": full, "eigenvalues": eig}
 
 
-def _scale(Nm: Tensor, r: Tensor) -> Tensor:
-    """A per-point size of the solution, ``|r| / λ_max`` — the step-size unit of the iterative solvers."""
+def _scale(Nm: Tensor, r: Tensor, tol: float) -> Tensor:
+    """A per-point bound on the size of the solution, ``|r| / λ`` with ``λ`` the smallest eigenvalue above
+    ``tol`` (``|a*| ≤ |r|/λ_min``) — the step-size unit of Adam, so that ill-conditioned points still reach
+    the minimiser within the step budget."""
     with torch.no_grad():
-        lmax = sym_eigvalsh(Nm)[:, -1] if Nm.shape[-1] else torch.zeros(Nm.shape[0], dtype=Nm.dtype, device=Nm.device)
-        s = torch.linalg.vector_norm(r, dim=-1) / lmax.clamp_min(torch.finfo(Nm.dtype).tiny)
-        return torch.where(lmax > 0, s, torch.zeros_like(s))
+        if not Nm.shape[-1]:
+            return torch.zeros(Nm.shape[0], dtype=Nm.dtype, device=Nm.device)
+        eig = sym_eigvalsh(Nm)
+        lam = torch.where(eig[:, 0] > tol, eig[:, 0], eig[:, -1])
+        s = torch.linalg.vector_norm(r, dim=-1) / lam.clamp_min(torch.finfo(Nm.dtype).tiny)
+        return torch.where(lam > tol, s, torch.zeros_like(s))
+
+
+def _eigenbasis(Nm: Tensor) -> Tensor:
+    """Orthonormal eigenvectors of symmetric ``(N, k, k)`` matrices, k ≤ 2, in closed form (no gradient: a
+    change of coordinates only)."""
+    k = Nm.shape[-1]
+    with torch.no_grad():
+        if k <= 1:
+            return torch.ones_like(Nm)
+        theta = 0.5 * torch.atan2(Nm[:, 0, 1] + Nm[:, 1, 0], Nm[:, 0, 0] - Nm[:, 1, 1])
+        c, s = torch.cos(theta), torch.sin(theta)
+        return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
 
 
 @register_solver("adam")
 def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: int = 500, lr: float = 0.1,
                betas: Tuple[float, float] = (0.9, 0.999), tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
-    """Batched Adam on ``e(a)`` from ``a = 0`` with a cosine-decayed step ``lr · |r|/λ_max`` per point."""
+    """Batched Adam on ``e(a)`` from ``a = 0`` with a cosine-decayed step ``lr · |r|/λ_min`` per point.
+
+    Adam runs in the coordinates of the normal matrix's eigenvectors (a rotation, computed in closed form):
+    its per-coordinate step normalisation is then a diagonal preconditioner in the right axes, which is
+    what lets it reach the closed form at points with condition numbers of 1e4 and more in a few hundred
+    steps. In the raw tangent coordinates it stalled there (relative error up to 0.5 after 500 steps).
+    """
     Nm, r = system.normal_equations()
-    scale = _scale(Nm, r).unsqueeze(-1)
-    a = torch.zeros_like(r)
+    U = _eigenbasis(Nm)  # a = U b
+    Nb = U.transpose(-1, -2) @ Nm @ U
+    rb = (U.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
+    scale = _scale(Nm, r, tol).unsqueeze(-1)
+    b = torch.zeros_like(r)
     m = torch.zeros_like(r)
     v = torch.zeros_like(r)
     b1, b2 = betas
     eps = torch.finfo(r.dtype).tiny ** 0.5
     for i in range(steps):
-        g = 2.0 * ((Nm @ a.unsqueeze(-1)).squeeze(-1) - r)
+        g = 2.0 * ((Nb @ b.unsqueeze(-1)).squeeze(-1) - rb)
         m = b1 * m + (1 - b1) * g
         v = b2 * v + (1 - b2) * g * g
         mhat = m / (1 - b1 ** (i + 1))
         vhat = v / (1 - b2 ** (i + 1))
         step = lr * 0.5 * (1 + math.cos(math.pi * i / steps))
-        a = a - step * scale * mhat / (vhat.sqrt() + eps)
+        b = b - step * scale * mhat / (vhat.sqrt() + eps)
+    a = (U @ b.unsqueeze(-1)).squeeze(-1)
     with torch.no_grad():
         eig = sym_eigvalsh(Nm)
-    return a, {"determined": eig[:, 0] > tol if eig.shape[-1] else torch.zeros_like(r[:, 0], dtype=torch.bool), "eigenvalues": eig}
+    determined = eig[:, 0] > tol if eig.shape[-1] else torch.zeros_like(r[:, 0], dtype=torch.bool)
+    return a, {"determined": determined, "eigenvalues": eig}
 
 
 def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, steps: int = 20, history: int = 5,
                   exact_step: Optional[Callable[[Tensor, Tensor], Tensor]] = None, max_backtracks: int = 30,
-                  gtol: float = 0.0) -> Tuple[Tensor, Tensor]:
+                  gtol: float = 0.0, max_step: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
     """Independent L-BFGS minimisations of ``N`` objectives, vectorised over the batch.
 
     Args:
@@ -141,6 +169,9 @@ def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, st
         history: curvature pairs kept.
         exact_step: optional ``(a, p) -> α (N,)`` exact line search (for quadratics); else Armijo backtracking.
         gtol: points whose gradient norm falls below it stop moving.
+        max_step: optional ``(N,)`` trust radius: a search direction longer than it is shortened to it, so the
+            first (unscaled gradient) step of a badly scaled objective cannot jump far from ``a0``. Objectives
+            may return ``inf`` where ``a`` is infeasible; Armijo backtracking then rejects the step.
 
     Returns:
         ``(a (N, k), loss (N,))``. Differentiable by unrolling.
@@ -165,6 +196,10 @@ def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, st
             be = rho * (y * q).sum(-1, keepdim=True)
             q = q + s * (al - be)
         p = -q
+        if max_step is not None:
+            pn = torch.linalg.vector_norm(p, dim=-1)
+            shrink = torch.where(pn > max_step, max_step / pn.clamp_min(torch.finfo(p.dtype).tiny), torch.ones_like(pn))
+            p = p * shrink.unsqueeze(-1)
         active = torch.linalg.vector_norm(g, dim=-1) > gtol
         if exact_step is not None:
             alpha = exact_step(a, p)

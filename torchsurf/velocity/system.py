@@ -56,6 +56,20 @@ class LinearSystem:
         Aw = self.A * self.w[:, None]
         return Aw.transpose(-1, -2) @ self.A, (Aw.transpose(-1, -2) @ self.b.unsqueeze(-1)).squeeze(-1)
 
+    def subset(self, names) -> "LinearSystem":
+        """The system restricted to the row groups ``names`` (those present)."""
+        keep = [g for g in self.groups if g in names]
+        if not keep:
+            N, k = self.A.shape[0], self.A.shape[-1]
+            return LinearSystem(self.A.new_zeros(N, 0, k), self.b.new_zeros(N, 0), self.w.new_zeros(0), {})
+        idx = torch.cat([torch.arange(self.groups[g].start, self.groups[g].stop, device=self.A.device) for g in keep])
+        groups, start = {}, 0
+        for g in keep:
+            m = self.groups[g].stop - self.groups[g].start
+            groups[g] = slice(start, start + m)
+            start += m
+        return LinearSystem(self.A[:, idx], self.b[:, idx], self.w[idx], groups)
+
     def residuals(self, a: Tensor) -> Tensor:
         """Unweighted row residuals ``A a − b``, ``(N, m)``."""
         return (self.A @ a.unsqueeze(-1)).squeeze(-1) - self.b
