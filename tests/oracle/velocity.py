@@ -133,8 +133,26 @@ def velocity_objective(jet, dim, method, a, total_weight=1.0):
     return np.sum(velocity_rows(jet, dim, method, a, total_weight) ** 2, axis=-1)
 
 
+def _search_directions(fun, k, h=1e-3):
+    """Powell's initial direction set: eigenvectors of the Hessian of e at a = 0 by central differences.
+
+    e is quadratic in a, so these are its principal axes and Powell's line searches decouple; with the
+    coordinate axes Powell needed ~1e4 iterations to reach 1e-3 at points with condition number 1e4.
+    """
+    H = np.zeros((k, k))
+    I = np.eye(k) * h
+    f0 = fun(np.zeros(k))
+    for i in range(k):
+        for j in range(k):
+            H[i, j] = (fun(I[i] + I[j]) - fun(I[i] - I[j]) - fun(-I[i] + I[j]) + fun(-I[i] - I[j])) / (4 * h * h)
+    if not np.all(np.isfinite(H)) or f0 != f0:
+        return np.eye(k)
+    _, vecs = np.linalg.eigh(0.5 * (H + H.T))
+    return vecs.T
+
+
 def powell_velocity(jet, dim, method, total_weight=1.0, xtol=1e-12, ftol=1e-14,
-                    maxiter=100000, return_info=False):
+                    maxiter=10000, return_info=False):
     """Surface velocity by minimising e(a) of eq 10 with scipy's Powell method, per point.
 
     Args:
@@ -159,7 +177,8 @@ def powell_velocity(jet, dim, method, total_weight=1.0, xtol=1e-12, ftol=1e-14,
             def fun(a, ci=ci):
                 return float(np.sum(_rows(ci, dim, method, a[None, :], total_weight) ** 2))
 
-            res = minimize(fun, np.zeros(dim - 1), method="Powell", options=opts)
+            res = minimize(fun, np.zeros(dim - 1), method="Powell",
+                           options=dict(opts, direc=_search_directions(fun, dim - 1)))
             a_opt[i] = np.atleast_1d(res.x)
             e_opt[i] = res.fun
     v = _velocity(ctx, a_opt)

@@ -20,10 +20,12 @@ def rotation_matrix(angle: Tensor, dim: int) -> Tensor:
     complex numbers and a parameter, and its forward-mode derivative in ``t`` under ``torch.func`` came out
     wrong — ``f_t`` disagreed with finite differences.)
     """
+    # A batch of one, not a 0-dim batch: forward-mode AD of ``0-dim tensor / python float`` (inside kornia's
+    # small-angle branch) returns float64 tangents for float32 inputs in torch 2.13, which breaks float32 jets.
     if dim == 3:
-        return axis_angle_to_rotation_matrix(angle)
+        return axis_angle_to_rotation_matrix(angle.reshape(1, 3))[0]
     z = torch.zeros_like(angle)
-    return axis_angle_to_rotation_matrix(torch.stack([z, z, angle]))[:2, :2]
+    return axis_angle_to_rotation_matrix(torch.stack([z, z, angle]).reshape(1, 3))[0, :2, :2]
 
 
 class RigidMotion(ImplicitField):
