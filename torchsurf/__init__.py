@@ -1,13 +1,20 @@
 """torchsurf: differentiable tracking of meshes on moving implicit surfaces.
 
 The pipeline, one subpackage per stage: :mod:`~torchsurf.fields` → :mod:`~torchsurf.geometry` (jets) →
-:mod:`~torchsurf.velocity` (estimators) → integration and fairing → tracker.
+:mod:`~torchsurf.velocity` (estimators) → :mod:`~torchsurf.mesh` (extraction, projection) and
+:mod:`~torchsurf.fairing` → :mod:`~torchsurf.tracking` (integrators, tracker).
 """
 from .fields import BlobField, Field, ImplicitField, KeyframedBlobField, RigidMotion
 from .geometry import SurfaceJet, jet
 from .velocity import METHODS, SOLVERS, VelocityEstimator, surface_velocity
+from .mesh import MeshTopology, from_field, icosphere, load_mesh, project, save_mesh
+from .fairing import LaplacianFairing, SpringFairing, laplacian_fairing, spring_fairing
+from .tracking import INTEGRATORS, SurfaceTracker
 
 __version__ = "0.1.0"
 
 __all__ = ["BlobField", "Field", "ImplicitField", "KeyframedBlobField", "RigidMotion", "SurfaceJet", "jet",
-           "METHODS", "SOLVERS", "VelocityEstimator", "surface_velocity"]
+           "METHODS", "SOLVERS", "VelocityEstimator", "surface_velocity",
+           "MeshTopology", "from_field", "icosphere", "load_mesh", "project", "save_mesh",
+           "LaplacianFairing", "SpringFairing", "laplacian_fairing", "spring_fairing",
+           "INTEGRATORS", "SurfaceTracker"]

@@ -1,0 +1,256 @@
+"""Mesh extraction, eq-11 projection, topology, validation, quality and I/O (torchsurf.mesh)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from hypothesis import given, settings, strategies as st
+
+from torchsurf import BlobField, RigidMotion
+from torchsurf.mesh import (MeshTopology, field_bounds, from_field, icosphere, load_mesh, min_triangle_angle, project,
+                            save_mesh, triangle_angles)
+
+F64 = torch.float64
+R_SURF = math.sqrt(1.0 - 0.5 ** (1.0 / 3.0))  # lone unit blob, threshold 0.5
+
+
+def sphere_blob(dtype=F64, dim=3):
+    return BlobField(torch.zeros(1, dim, dtype=dtype), radii=1.0)
+
+
+def two_blobs(dtype=F64):
+    return BlobField(torch.tensor([[0.0, 0.0, 0.0], [0.4, 0.1, 0.0]], dtype=dtype), radii=1.0)
+
+
+# ----------------------------------------------------------------------------------------------- projection
+class TestProject:
+    def test_converges_to_sphere(self):
+        torch.manual_seed(0)
+        d = torch.nn.functional.normalize(torch.randn(50, 3, dtype=F64), dim=1)
+        x = d * torch.empty(50, 1, dtype=F64).uniform_(0.3, 0.6)
+        y = project(sphere_blob(), x, 0.0, iterations=6)
+        assert torch.allclose(y.norm(dim=1), torch.full((50,), R_SURF, dtype=F64), atol=1e-12)
+        assert torch.allclose(torch.nn.functional.normalize(y, dim=1), d, atol=1e-12)  # moves along ∇f
+
+    @settings(max_examples=25, deadline=None)
+    @given(st.floats(0.65, 1.45), st.floats(0.1, 10.0), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1),
+           st.floats(-5, 5))
+    def test_property_scaled_blob(self, rel, sigma, a, b, c, shift):
+        # a blob of any size and place; start anywhere on a ray between 0.65 and 1.45 surface radii
+        d = torch.tensor([[a, b, c + 1e-3]], dtype=F64)
+        center = torch.tensor([[shift, -shift, 0.5 * shift]], dtype=F64)
+        field = BlobField(center, radii=sigma)
+        x = center + rel * R_SURF * sigma * d / d.norm()
+        y = project(field, x, 0.0, iterations=10)
+        assert float((y - center).norm() / sigma - R_SURF) == pytest.approx(0.0, abs=1e-9)
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_shape_dtype(self, dtype):
+        x = torch.rand(7, 3, dtype=dtype) * 0.3 + 0.2
+        y = project(sphere_blob(dtype), x, 0.0)
+        assert y.shape == (7, 3) and y.dtype == dtype
+
+    def test_zero_iterations_identity(self):
+        x = torch.rand(4, 3, dtype=F64)
+        assert torch.equal(project(sphere_blob(), x, 0.0, iterations=0), x)
+
+    def test_outside_support_left_in_place(self):
+        x = torch.tensor([[3.0, 0.0, 0.0], [0.4, 0.0, 0.0]], dtype=F64)
+        y = project(sphere_blob(), x, 0.0, iterations=3)
+        assert torch.isfinite(y).all() and torch.equal(y[0], x[0])
+
+    def test_2d(self):
+        x = torch.tensor([[0.3, 0.1], [-0.2, 0.5]], dtype=F64)
+        y = project(sphere_blob(dim=2), x, 0.0, iterations=8)
+        assert torch.allclose(y.norm(dim=1), torch.full((2,), R_SURF, dtype=F64), atol=1e-12)
+
+    def test_max_step(self):
+        y = project(sphere_blob(), torch.tensor([[0.05, 0.0, 0.0]], dtype=F64), 0.0, iterations=1, max_step=0.01)
+        assert float((y[0, 0] - 0.05).abs()) <= 0.01 + 1e-15
+
+    @pytest.mark.parametrize("x, err, match", [
+        (torch.zeros(3, 4, dtype=F64), ValueError, "shape"),
+        (torch.zeros(3, dtype=F64), ValueError, "shape"),
+        (torch.zeros(3, 3, dtype=torch.long), TypeError, "floating"),
+        (torch.tensor([[float("nan"), 0.0, 0.0]], dtype=F64), ValueError, "finite"),
+        (torch.zeros(3, 2, dtype=F64), ValueError, r"\(N, 3\)"),
+    ])
+    def test_bad_input(self, x, err, match):
+        with pytest.raises(err, match=match):
+            project(sphere_blob(), x, 0.0)
+
+    def test_bad_iterations(self):
+        with pytest.raises(ValueError, match="iterations"):
+            project(sphere_blob(), torch.zeros(1, 3, dtype=F64), 0.0, iterations=-1)
+
+    def test_gradcheck_points_and_field(self):
+        x = torch.tensor([[0.3, 0.1, 0.05], [-0.1, 0.45, 0.1], [0.1, -0.2, -0.4]], dtype=F64, requires_grad=True)
+        c = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.0]], dtype=F64, requires_grad=True)
+
+        def fn(x, c):
+            return project(BlobField(c, radii=1.0), x, 0.0, iterations=2)
+
+        assert torch.autograd.gradcheck(fn, (x, c))
+
+    def test_gradcheck_time_through_moving_field(self):
+        blob = sphere_blob()
+        w = torch.tensor([0.0, 0.0, 1.0], dtype=F64, requires_grad=True)
+        x = torch.tensor([[0.5, 0.1, 0.0], [0.0, 0.35, 0.2]], dtype=F64)
+
+        def fn(w):
+            return project(RigidMotion(blob, w, pivot=torch.tensor([0.1, 0.0, 0.0], dtype=F64)), x, 0.3, iterations=2)
+
+        assert torch.autograd.gradcheck(fn, (w,))
+
+
+# ----------------------------------------------------------------------------------------------- extraction
+class TestFromField:
+    def test_sphere_3d(self):
+        v, f = from_field(sphere_blob(), 0.0, resolution=12)
+        assert v.dtype == F64 and f.dtype == torch.long and v.shape[1] == 3 and f.shape[1] == 3
+        assert torch.allclose(v.norm(dim=1), torch.full((v.shape[0],), R_SURF, dtype=F64), atol=1e-10)
+        m = trimesh.Trimesh(v.numpy(), f.numpy(), process=False)
+        assert m.is_watertight and m.is_winding_consistent and m.volume > 0  # outward faces
+        assert abs(m.volume - 4 / 3 * math.pi * R_SURF ** 3) < 0.1 * m.volume  # inscribed polyhedron
+        MeshTopology(f, vertices=v)  # a valid manifold mesh
+
+    def test_raw_marching_cubes_off_surface(self):
+        field = two_blobs()
+        v0, _ = from_field(field, 0.0, resolution=10, project_iterations=0)
+        v1, _ = from_field(field, 0.0, resolution=10)
+        assert float(field(v0, 0.0).abs().max()) > 1e-4 > 1e-10 > float(field(v1, 0.0).abs().max())
+
+    def test_2d_contour(self):
+        field = BlobField(torch.tensor([[0.0, 0.0], [0.5, 0.0]], dtype=F64), radii=1.0)
+        v, s = from_field(field, 0.0, resolution=16)
+        assert v.shape[1] == 2 and s.shape[1] == 2
+        topo = MeshTopology(s, vertices=v)
+        assert bool((topo.valence == 2).all())  # one closed polyline
+        assert float(field(v, 0.0).abs().max()) < 1e-10
+
+    def test_moving_and_rigid_bounds(self):
+        blob = BlobField(torch.zeros(1, 3, dtype=F64), radii=1.0, velocities=torch.tensor([[2.0, 0, 0]], dtype=F64))
+        b = field_bounds(blob, 1.0)
+        assert torch.allclose(b, torch.tensor([[1.0, -1, -1], [3.0, 1, 1]], dtype=F64))
+        rig = RigidMotion(BlobField(torch.tensor([[1.0, 0, 0]], dtype=F64), radii=1.0),
+                          torch.tensor([0, 0, math.pi / 2], dtype=F64))
+        v, _ = from_field(rig, 1.0, resolution=10)
+        assert torch.allclose(v.mean(0), torch.tensor([0.0, 1.0, 0.0], dtype=F64), atol=1e-2)
+
+    def test_plain_function_needs_bounds(self):
+        def field(x, t):
+            return 0.25 - (x * x).sum(-1)
+
+        with pytest.raises(ValueError, match="bounds"):
+            from_field(field, 0.0, resolution=8)
+        box = torch.tensor([[-1.0, -1, -1], [1.0, 1, 1]], dtype=F64)
+        v, f = from_field(field, 0.0, resolution=10, bounds=box)
+        assert torch.allclose(v.norm(dim=1), torch.full((v.shape[0],), 0.5, dtype=F64), atol=1e-10)
+
+    @pytest.mark.parametrize("kwargs, match", [
+        (dict(resolution=1), "resolution"),
+        (dict(bounds=torch.tensor([[1.0, 1, 1], [-1.0, -1, -1]])), "max > min"),
+        (dict(bounds=torch.zeros(3, 3)), "bounds must have shape"),
+        (dict(bounds=torch.tensor([[-1.0, -1], [1.0, 1]])), "bounds must have shape"),
+        (dict(bounds=torch.tensor([[2.0, 2, 2], [3.0, 3, 3]], dtype=F64)), "no zero crossing"),
+    ])
+    def test_bad_input(self, kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            from_field(sphere_blob(), 0.0, **kwargs)
+
+
+def test_icosphere():
+    v, f = icosphere(2, radius=2.0, center=[1.0, 0.0, 0.0], dtype=F64)
+    assert v.shape == (162, 3) and f.shape == (320, 3) and v.dtype == F64
+    assert torch.allclose((v - torch.tensor([1.0, 0, 0], dtype=F64)).norm(dim=1), torch.full((162,), 2.0, dtype=F64))
+    with pytest.raises(ValueError, match="radius"):
+        icosphere(1, radius=-1.0)
+    with pytest.raises(ValueError, match="center"):
+        icosphere(1, center=[0.0, 0.0])
+
+
+# ----------------------------------------------------------------------------------------------- topology
+class TestTopology:
+    def test_against_trimesh(self):
+        v, f = icosphere(2, dtype=F64)
+        topo = MeshTopology(f, vertices=v)
+        m = trimesh.Trimesh(v.numpy(), f.numpy(), process=False)
+        assert topo.edges.shape == (len(m.edges_unique), 2)
+        assert set(map(tuple, topo.edges.tolist())) == set(map(tuple, np.sort(m.edges_unique, axis=1).tolist()))
+        assert topo.neighbors.shape == (162, 6) and topo.neighbor_mask.dtype == torch.bool
+        for i in (0, 17, 161):
+            ring = set(topo.neighbors[i][topo.neighbor_mask[i]].tolist())
+            assert ring == set(m.vertex_neighbors[i])
+        assert int(topo.valence.sum()) == 2 * topo.edges.shape[0]
+        # neighbor_edges points at the edge joining i and its neighbour
+        e = topo.edges[topo.neighbor_edges]  # (V, K, 2)
+        i = torch.arange(162).unsqueeze(1).expand_as(topo.neighbors)
+        ok = ((e[..., 0] == i) & (e[..., 1] == topo.neighbors)) | ((e[..., 1] == i) & (e[..., 0] == topo.neighbors))
+        assert bool(ok[topo.neighbor_mask].all())
+        assert np.allclose(np.sort(topo.initial_edge_lengths.numpy()), np.sort(np.asarray(m.edges_unique_length)))
+        assert not bool(topo.boundary_edges.any())
+
+    def test_padding_and_boundary(self):
+        faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
+        topo = MeshTopology(faces, num_vertices=5)  # vertex 4 unreferenced
+        assert topo.neighbors.shape == (5, 3)
+        assert topo.valence.tolist() == [3, 2, 3, 2, 0]
+        assert torch.equal(topo.neighbors[4], torch.full((3,), 4))  # padding holds the vertex itself
+        assert int(topo.boundary_edges.sum()) == 4 and topo.initial_edge_lengths is None
+
+    def test_polyline(self):
+        seg = torch.tensor([[0, 1], [1, 2], [2, 3]])
+        topo = MeshTopology(seg, vertices=torch.tensor([[0.0, 0], [1, 0], [1, 1], [0, 1]]))
+        assert topo.is_polyline and topo.valence.tolist() == [1, 2, 2, 1]
+        assert torch.allclose(topo.initial_edge_lengths, torch.ones(3))
+
+    @pytest.mark.parametrize("faces, V, match", [
+        (torch.tensor([[0, 1, 5]]), 4, "out of range"),
+        (torch.tensor([[0, 1, -1]]), 4, "out of range"),
+        (torch.tensor([[0, 1, 1], [0, 1, 2]]), 4, "degenerate"),
+        (torch.tensor([[0, 1, 2], [2, 0, 1]]), 4, "duplicate"),
+        (torch.tensor([[0, 1, 2], [0, 1, 3], [0, 1, 4]]), 5, "non-manifold edge"),
+        (torch.tensor([[0, 1], [0, 2], [0, 3]]), 4, "non-manifold vertices"),
+        (torch.zeros(0, 3, dtype=torch.long), 4, "empty"),
+        (torch.zeros(2, 4, dtype=torch.long), 4, "shape"),
+    ])
+    def test_invalid_faces(self, faces, V, match):
+        with pytest.raises(ValueError, match=match):
+            MeshTopology(faces, num_vertices=V)
+
+    def test_invalid_types_and_vertices(self):
+        with pytest.raises(TypeError, match="integer"):
+            MeshTopology(torch.tensor([[0.0, 1.0, 2.0]]), num_vertices=3)
+        with pytest.raises(ValueError, match="finite"):
+            MeshTopology(torch.tensor([[0, 1, 2]]), vertices=torch.tensor([[0.0, 0, 0], [1, 0, 0], [float("inf"), 0, 0]]))
+        with pytest.raises(ValueError, match="empty"):
+            MeshTopology(torch.tensor([[0, 1, 2]]), vertices=torch.zeros(0, 3))
+        with pytest.raises(ValueError, match="num_vertices"):
+            MeshTopology(torch.tensor([[0, 1, 2]]))
+        with pytest.raises(ValueError, match="3D vertices"):
+            MeshTopology(torch.tensor([[0, 1, 2]]), vertices=torch.zeros(3, 2))
+
+
+# ----------------------------------------------------------------------------------------------- quality, I/O
+def test_triangle_angles_match_trimesh():
+    v, f = from_field(two_blobs(), 0.0, resolution=8)
+    ours = triangle_angles(v, f)
+    ref = trimesh.triangles.angles(v[f].numpy())
+    assert np.allclose(ours.numpy(), ref, atol=1e-10)
+    assert torch.allclose(ours.sum(1), torch.full((f.shape[0],), math.pi, dtype=F64))
+    assert float(min_triangle_angle(v, f)) == pytest.approx(float(ref.min()))
+
+
+def test_ply_roundtrip_with_colours(tmp_path):
+    v, f = icosphere(1, dtype=F64)
+    colors = torch.rand(v.shape[0], 3)
+    path = str(tmp_path / "mesh.ply")
+    save_mesh(path, v, f, colors=colors)
+    v2, f2, c2 = load_mesh(path, dtype=F64)
+    assert torch.allclose(v2, v, atol=1e-6) and torch.equal(f2, f)
+    assert c2.shape == (v.shape[0], 4) and torch.allclose(c2[:, :3].float(), (colors * 255).round() / 255, atol=1e-6)
+    with pytest.raises(ValueError, match="colors"):
+        save_mesh(path, v, f, colors=torch.rand(3, 3))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        save_mesh(path, v, f, colors=torch.full((v.shape[0], 3), 2.0))

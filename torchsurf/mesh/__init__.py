@@ -1,0 +1,13 @@
+"""Meshes as plain tensors: extraction from a field, eq-11 projection, topology, quality and I/O.
+
+A mesh is ``vertices`` ``(V, D)`` with ``faces`` ``(F, 3)`` (3D triangles) or ``(E, 2)`` (2D segments).
+"""
+from .extraction import field_bounds, from_field, icosphere
+from .io import load_mesh, save_mesh, to_trimesh
+from .projection import field_value_and_grad, project
+from .quality import min_triangle_angle, triangle_angles
+from .topology import MeshTopology, edge_lengths, validate_faces, validate_vertices
+
+__all__ = ["field_bounds", "from_field", "icosphere", "load_mesh", "save_mesh", "to_trimesh",
+           "field_value_and_grad", "project", "min_triangle_angle", "triangle_angles", "MeshTopology",
+           "edge_lengths", "validate_faces", "validate_vertices"]
