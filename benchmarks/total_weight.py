@@ -27,25 +27,26 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--dim", type=int, default=3)
     args = ap.parse_args()
-    settings = [("normal", None), ("total", None)] + [("curvature", w) for w in (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)]
+    settings = [("normal", None), ("total", None)] + [("curvature", w) for w in (0.0, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)]
     out = {"machine": machine(), "points": args.points, "dim": args.dim, "median_rel_error": {},
-           "determined_fraction": []}
+           "median_rel_error_at_determined": {}, "determined_fraction": []}
     for seed in range(args.seeds):
         field = random_rigid_motion(blob_cluster(args.dim), seed, args.dim)
         x = zero_set_points(field, 0.0, args.points, cluster_inside(field), seed=seed)
         vt = field.material_velocity(x, 0.0)
         j = ts.jet(field, x, 0.0)
+        _, info = ts.surface_velocity(field, x, 0.0, method="curvature", jet=j, return_info=True)
+        det = info["determined"]  # where the curvature rows alone fix the tangential velocity
+        out["determined_fraction"].append(float(det.double().mean()))
         for m, w in settings:
             opts = {} if w is None else {"total_weight": w}
-            v, info = ts.surface_velocity(field, x, 0.0, method=m, jet=j, return_info=True, **opts)
+            v = ts.surface_velocity(field, x, 0.0, method=m, jet=j, **opts)
             e = (v - vt).norm(dim=-1) / vt.norm(dim=-1)
             key = m if w is None else f"curvature(total_weight={w:g})"
             out["median_rel_error"].setdefault(key, []).append(float(e.median()))
-            if m == "curvature" and w == 0.0:
-                out["determined_fraction"].append(float(info["determined"].double().mean()))
-                out.setdefault("median_rel_error_at_determined(total_weight=0)", []).append(
-                    float(e[info["determined"]].median()))
+            out["median_rel_error_at_determined"].setdefault(key, []).append(float(e[det].median()))
     out["mean_of_medians"] = {k: sum(v) / len(v) for k, v in out["median_rel_error"].items()}
+    out["mean_of_medians_at_determined"] = {k: sum(v) / len(v) for k, v in out["median_rel_error_at_determined"].items()}
     print(json.dumps(out, indent=1))
 
 

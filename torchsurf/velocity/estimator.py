@@ -17,8 +17,11 @@ from .system import LinearSystem, assemble
 
 __all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
 
-#: Default weight of the Total-Velocity rows in ``method="curvature"`` (see the README for the measurement).
-DEFAULT_TOTAL_WEIGHT = 1e-3
+#: Default weight of the Total-Velocity rows in ``method="curvature"``. Chosen by ``benchmarks/total_weight.py``
+#: (random rigid motions of a 3-blob cluster): 1e-5…1e-4 gave the lowest median error over all points (0.299;
+#: 1e-2: 0.300, 1: 0.325, 0: 0.78) while the error where curvature alone is determined grows linearly with
+#: the weight (1e-4: 1.9e-4, 1e-2: 1.8e-2, 1: 0.33); 1e-4 keeps a margin above the rank tolerance ``tol``.
+DEFAULT_TOTAL_WEIGHT = 1e-4
 
 @dataclass(frozen=True)
 class MethodRows:
