@@ -270,15 +270,17 @@ def test_closed_form_matches_oracle_powell(dim, method, tw):
 def test_finite_step_helps_for_large_steps():
     """One explicit step of size dt along the finite-step velocity lands closer to the material position."""
     field = random_rigid_motion(blob_cluster(3), 1, 3)
-    x = surface_points(field, 60, seed=1)
+    x = surface_points(field, 200, seed=1)
     dt = 0.2
     v_lin, info = ts.surface_velocity(field, x, 0.0, method="curvature", total_weight=0.0, return_info=True)
     v_fs = ts.surface_velocity(field, x, 0.0, method="curvature", total_weight=0.0, solver="finite_step", dt=dt)
     target = field.material_position(x, dt)
     det = info["determined"]
+    assert det.sum() >= 8
     e_lin = (x + dt * v_lin - target).norm(dim=-1)[det]
     e_fs = (x + dt * v_fs - target).norm(dim=-1)[det]
     assert e_fs.median() < 1e-2 * e_lin.median()
+    assert (e_fs < e_lin).double().mean() >= 0.75
     assert torch.isfinite(v_fs).all()
 
 
