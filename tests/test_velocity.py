@@ -321,7 +321,8 @@ def test_gradcheck_field_parameters(method, solver):
         return ts.surface_velocity(f, x, 0.0, method=method, solver=solver, total_weight=1e-2)
 
     args = tuple(a.requires_grad_(True) for a in (c0, r0, w0))
-    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-5)
+    # fast_mode: checks a random projection of the Jacobian (the full one costs ~13 s per case here)
+    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-5, fast_mode=True)
 
 
 def test_default_total_weight_is_used():
