@@ -27,7 +27,10 @@ def blob_value(x: Tensor, centers: Tensor, radii: Tensor, weights: Tensor, thres
     """
     d = x.unsqueeze(-2) - centers  # (..., P, D)
     s = torch.relu(1.0 - (d * d).sum(-1) / (radii * radii))
-    return (weights * s * s * s).sum(-1) - threshold
+    value = (weights * s * s * s).sum(-1)
+    # Subtract T as a tensor of the value's dtype: under torch.func.jvp/jacfwd, a 0-dim tensor minus a
+    # Python float gets a float64 tangent (torch 2.13), which made f_t float64 for float32 fields.
+    return value - torch.as_tensor(threshold, dtype=value.dtype, device=value.device)
 
 
 def _as_param(value: Tensor, learnable: bool) -> Tensor:
@@ -59,6 +62,8 @@ class BlobField(ImplicitField):
         >>> field(torch.zeros(2, 3), 0.0)
         tensor([0.5000, 0.5000])
     """
+
+    jet_backend = "blob"  # closed-form jet (torchsurf.geometry.blob_jet) used by jet(..., backend="auto")
 
     def __init__(
         self,

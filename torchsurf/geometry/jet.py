@@ -200,4 +200,7 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
     if name not in JET_BACKENDS:
         raise ValueError(f"backend must be 'auto' or one of {sorted(JET_BACKENDS)}, got {backend!r}")
     raw = JET_BACKENDS[name](field, x, t)
+    # Outputs follow x's dtype even where the field computes in another one (e.g. a float64 field at
+    # float32 points gives float64 f and f_t but float32 spatial derivatives).
+    raw = {k: v if v.dtype == x.dtype else v.to(x.dtype) for k, v in raw.items()}
     return surface_jet_from_derivatives(raw)
