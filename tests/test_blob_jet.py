@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+import torchsurf as ts
+
 from torchsurf.fields import BlobField, KeyframedBlobField, blob_value
 from torchsurf.geometry import JET_BACKENDS, jet, radius_candidates
 from torchsurf.geometry import blob_jet
@@ -271,3 +273,26 @@ def test_radius_candidates_sparse_grid_and_edge_cases():
         radius_candidates(torch.zeros(2, 3), torch.zeros(3, 3), torch.tensor([1.0, 0.0, 1.0]))
     with pytest.raises(ValueError):
         radius_candidates(torch.zeros(2, 3), torch.zeros(3, 2), 1.0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rigid_motion_of_blobs_uses_blob_backend(dim):
+    """A RigidMotion of a (moving) BlobField is the same kernels at moved centres: the closed-form backend
+    must equal the torch.func jet of RigidMotion.forward."""
+    from torchsurf.testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
+
+    g = torch.Generator().manual_seed(dim)
+    b = blob_cluster(dim)
+    moving = ts.BlobField(b.centers, b.radii, b.weights, threshold=b.threshold,
+                          velocities=0.3 * torch.randn(3, dim, generator=g, dtype=torch.float64))
+    field = random_rigid_motion(moving, 2, dim)
+    assert field.jet_backend == "blob"
+    x = zero_set_points(field, 0.7, 40, cluster_inside(field, 0.7))
+    x = torch.cat([x, x[:5] * 1.1, torch.full((1, dim), 9.0, dtype=torch.float64)])  # off the surface, outside
+    ja, jb = ts.jet(field, x, 0.7, backend="autodiff"), ts.jet(field, x, 0.7)
+    for k in ("f", "grad", "hess", "third", "f_t", "grad_t", "hess_t", "curvature", "curvature_grad", "curvature_t"):
+        a, b_ = getattr(ja, k), getattr(jb, k)
+        assert torch.allclose(b_, a, rtol=1e-10, atol=1e-10 * float(a.abs().max())), k
+    assert torch.equal(ja.valid, jb.valid)
+    plain = ts.RigidMotion(lambda y, t: moving(y, t), field.angular_velocity, field.linear_velocity, field.pivot)
+    assert plain.jet_backend is None and not hasattr(plain, "radii")

@@ -105,6 +105,48 @@ class RigidMotion(ImplicitField):
     def check_time(self, t: Tensor) -> None:
         check_field_time(self.field, t)
 
+    # A rigid motion of a blob field is itself a blob field: every kernel is radially symmetric, so rotating
+    # it about its own centre changes nothing, and the field is the same kernels centred at the moved
+    # particle positions. Exposing them lets jet() use the closed-form "blob" backend (exact, not an
+    # approximation; the tests hold it equal to the torch.func jet of ``forward``).
+    def _carries_blobs(self) -> bool:
+        g = self.field
+        return callable(getattr(g, "particles", None)) and hasattr(g, "radii") and hasattr(g, "weights") \
+            and getattr(g, "jet_backend", None) == "blob"
+
+    @property
+    def jet_backend(self) -> Optional[str]:
+        """``"blob"`` when the carried field is a blob field (see :meth:`particles`), else ``None``."""
+        return "blob" if self._carries_blobs() else None
+
+    @property
+    def radii(self) -> Tensor:
+        if not self._carries_blobs():
+            raise AttributeError("radii: the carried field is not a blob field")
+        return self.field.radii
+
+    @property
+    def weights(self) -> Tensor:
+        if not self._carries_blobs():
+            raise AttributeError("weights: the carried field is not a blob field")
+        return self.field.weights
+
+    @property
+    def threshold(self) -> float:
+        if not self._carries_blobs():
+            raise AttributeError("threshold: the carried field is not a blob field")
+        return self.field.threshold
+
+    def particles(self, t: Tensor | float):
+        """For a carried blob field: particle centres ``p + R(t)(c(t) − p) + u t`` and their velocities
+        ``ω × (C − p − u t) + u + R(t) ċ(t)``, both ``(P, D)``."""
+        if not self._carries_blobs():
+            raise AttributeError("particles: the carried field is not a blob field")
+        c, cdot = self.field.particles(t)
+        C = self.material_position(c, t)
+        R = self.rotation(t, like=c)
+        return C, self.material_velocity(C, t) + cdot @ R.transpose(-1, -2)
+
     def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
         if x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
