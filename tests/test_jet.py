@@ -410,3 +410,24 @@ if __name__ == "__main__":
                 v = worst[(b, k, fl)] if k != "(all)" else max(e for (bb, _, ff), e in worst.items() if bb == b and ff == fl)
                 row += f"{v:{w}.2e}"
         print(row)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_closed_form_curvature_partials_equal_forward_mode(dim):
+    """The hand-derived ∂C/∂q, ∂C/∂M (used by every jet) equal forward-mode AD through ``curvatures``."""
+    from torch.func import jvp
+
+    from torchsurf.geometry.curvature import curvature_partials, curvatures
+
+    g = torch.Generator().manual_seed(dim)
+    q = torch.randn(50, dim, generator=g, dtype=torch.float64)
+    M = torch.randn(50, dim, dim, generator=g, dtype=torch.float64)
+    M = M + M.transpose(1, 2)
+    dq = torch.randn(50, dim, generator=g, dtype=torch.float64)
+    dM = torch.randn(50, dim, dim, generator=g, dtype=torch.float64)
+    dM = dM + dM.transpose(1, 2)  # the partials are the symmetric ones
+    C, dC_dq, dC_dM = curvature_partials(q, M)
+    C_ref, tangent = jvp(curvatures, (q, M), (dq, dM))
+    mine = torch.einsum("ncd,nd->nc", dC_dq, dq) + torch.einsum("ncij,nij->nc", dC_dM, dM)
+    assert torch.allclose(C, C_ref, rtol=1e-13, atol=0)
+    assert torch.allclose(mine, tangent, rtol=1e-11, atol=1e-11 * float(tangent.abs().max()))

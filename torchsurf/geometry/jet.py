@@ -12,11 +12,11 @@ from typing import Callable, Dict, Optional
 
 import torch
 from torch import Tensor
-from torch.func import grad_and_value, jacfwd, jvp, vmap
+from torch.func import grad_and_value, jacfwd, vmap
 
 from .._checks import as_time, check_finite, check_points
 from ..fields.base import Field, check_field_time, field_dim
-from .curvature import CURVATURE_NAMES, curvatures
+from .curvature import CURVATURE_NAMES, curvature_partials, curvatures
 
 __all__ = ["SurfaceJet", "jet", "JET_BACKENDS", "register_jet_backend", "surface_jet_from_derivatives",
            "autodiff_derivatives"]
@@ -141,15 +141,11 @@ def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
     grad_t = torch.where(okv, d["grad_t"], torch.zeros_like(q))
     hess_t = torch.where(okv.unsqueeze(-1), d["hess_t"], torch.zeros_like(hess))
 
-    # ∇C and ∂C/∂t by the chain rule through (q, ∇²f): D spatial directions and one time direction.
-    dq = torch.cat([h_s.permute(2, 0, 1), grad_t[None]], dim=0)  # (D+1, N, D)
-    dh = torch.cat([third.permute(3, 0, 1, 2), hess_t[None]], dim=0)  # (D+1, N, D, D)
-    # One forward-mode pass per direction (D + 1 of them, a fixed small count; each is batched over points).
-    # Measured on 20k points: 4 jvp calls 54 ms, the same under vmap 530 ms.
-    passes = [jvp(curvatures, (q_s, h_s), (dq[i], dh[i])) for i in range(D + 1)]
-    curv, tang = passes[0][0], torch.stack([p[1] for p in passes])
-    curv_grad = tang[:D].permute(1, 2, 0)  # (N, C, D)
-    curv_t = tang[D]  # (N, C)
+    # ∇C and ∂C/∂t by the chain rule through (q, ∇²f) (appendix A): ∂C/∂q · ∂q + ∂C/∂M : ∂M, with the D
+    # spatial directions (∂q = ∇²f, ∂M = ∇³f) and the time direction (∂q = ∇f_t, ∂M = ∇²f_t).
+    curv, dC_dq, dC_dM = curvature_partials(q_s, h_s)
+    curv_grad = torch.einsum("ncd,nde->nce", dC_dq, h_s) + torch.einsum("ncij,nijk->nck", dC_dM, third)  # (N, C, D)
+    curv_t = torch.einsum("ncd,nd->nc", dC_dq, grad_t) + torch.einsum("ncij,nij->nc", dC_dM, hess_t)  # (N, C)
     ok = ok & torch.isfinite(curv).all(-1) & torch.isfinite(curv_grad).flatten(1).all(-1) & torch.isfinite(curv_t).all(-1)
     okv = ok.unsqueeze(-1)
     zero = lambda a: torch.zeros_like(a)  # noqa: E731
