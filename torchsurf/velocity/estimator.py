@@ -32,6 +32,8 @@ class MethodRows:
 
     weights: Dict[str, float]
     primary: Tuple[str, ...]
+    #: The solver this method needs when the caller names none (``None``: ``"lstsq"``).
+    solver: Optional[str] = None
 
 
 MethodFn = Callable[..., MethodRows]
@@ -70,15 +72,28 @@ def _curvature(total_weight: float = DEFAULT_TOTAL_WEIGHT, **_) -> MethodRows:
     return MethodRows({"curvature": 1.0, "total": tw}, ("curvature",))
 
 
+@register_method("isometric")
+def _isometric(total_weight: float = 0.0, **_) -> MethodRows:
+    """Beyond the paper: curvature rows (and Total Velocity × ``total_weight``, default 0) of every vertex
+    plus the edge rows ``ê·(v_i − v_j) = 0``, solved together (:mod:`torchsurf.velocity.isometric`)."""
+    rows = _curvature(total_weight=total_weight)
+    return MethodRows(rows.weights, (), solver="isometric")
+
+
 #: Options consumed by the methods (the rest go to the solver).
 METHOD_OPTIONS = ("total_weight",)
 
 
-def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: str,
+def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: Optional[str],
            options: Dict) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
     method_opts = {k: options[k] for k in METHOD_OPTIONS if k in options}
     rows = METHODS[method](**method_opts)
+    solver = solver or rows.solver or "lstsq"
+    if rows.solver is not None and solver != rows.solver:
+        raise ValueError(f"method {method!r} is solved by solver {rows.solver!r}, got solver={solver!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     system = assemble(j, frame, rows.weights)
     solver_opts = {k: v for k, v in options.items() if k not in method_opts}
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options)
@@ -91,7 +106,9 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
     tol = float(solver_opts.get("tol", 1e-6))
     with torch.no_grad():
         primary = system.subset(rows.primary)
-        if primary.A.shape[1]:
+        if not rows.primary and "determined" in sinfo:  # a global solve decides for itself
+            pass
+        elif primary.A.shape[1]:
             eig = sym_eigvalsh(primary.normal_equations()[0])
             sinfo["determined"] = eig[:, 0] > tol
         else:
@@ -100,7 +117,7 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
 
 
 def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: str = "curvature",
-                     solver: str = "lstsq", return_info: bool = False, jet: Optional[SurfaceJet] = None,
+                     solver: Optional[str] = None, return_info: bool = False, jet: Optional[SurfaceJet] = None,
                      backend: str = "auto", **options):
     r"""Surface velocity of material points on the zero set of ``field`` at time ``t``.
 
@@ -112,6 +129,9 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
     - ``"curvature"``: the paper's eq 10: ``dK/dt = dH/dt = 0`` (3D) or ``dκ/dt = 0`` (2D), plus the
       Total-Velocity rows weighted by ``total_weight`` (default :data:`DEFAULT_TOTAL_WEIGHT`; 1 is the paper's
       plain sum, 0 pure curvature invariance).
+    - ``"isometric"`` (beyond the paper): the curvature rows of every point plus the edge rows
+      ``ê·(v_i − v_j) = 0`` of a mesh, one global solve (needs ``edges``; see
+      :mod:`torchsurf.velocity.isometric`).
 
     Rows are dimensionless (scaled to speeds by the length ``ℓ = |∇f|/‖∇²f‖``), so the answer does not
     change when space is scaled or ``f`` is multiplied by a constant.
@@ -122,13 +142,14 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         t: time, float or 0-dim tensor.
         method: a name in :data:`METHODS`.
         solver: a name in :data:`~torchsurf.velocity.solvers.SOLVERS` (``"lstsq"``, ``"adam"``, ``"lbfgs"``,
-            ``"finite_step"``).
+            ``"finite_step"``); default: the method's own (``"isometric"`` for that method), else ``"lstsq"``.
         return_info: also return per-point diagnostics.
         jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse.
         backend: jet backend (see :func:`torchsurf.jet`).
         **options: ``total_weight``; solver options (``tol`` — eigenvalue threshold of the dimensionless
             normal matrix below which a point is not determined, default 1e-6; ``steps``; ``dt`` for
-            ``"finite_step"``).
+            ``"finite_step"``; ``edges`` ``(E, 2)``, ``isometry_weight``, ``a0``, ``rtol``, ``max_iter`` for
+            ``"isometric"``).
 
     Returns:
         ``v`` ``(N, D)``, or ``(v, info)`` with ``info`` a dict of ``(N, ...)`` tensors: ``residuals`` (dict:
@@ -149,7 +170,7 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-    if solver not in SOLVERS:
+    if solver is not None and solver not in SOLVERS:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     x = check_points(x, "x")
     check_finite(x, "x")
@@ -184,11 +205,11 @@ class VelocityEstimator(nn.Module):
         torch.Size([1, 3])
     """
 
-    def __init__(self, method: str = "curvature", solver: str = "lstsq", backend: str = "auto", **options) -> None:
+    def __init__(self, method: str = "curvature", solver: Optional[str] = None, backend: str = "auto", **options) -> None:
         super().__init__()
         if method not in METHODS:
             raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        if solver not in SOLVERS:
+        if solver is not None and solver not in SOLVERS:
             raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
         self.method, self.solver, self.backend, self.options = method, solver, backend, dict(options)
 

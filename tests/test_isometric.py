@@ -1,0 +1,124 @@
+"""The global as-isometric-as-possible velocity solve (issue 6, method="isometric")."""
+import math
+
+import pytest
+import torch
+
+import torchsurf as ts
+from torchsurf.testing import blob_cluster
+from torchsurf.velocity.isometric import _assemble_sparse
+
+F64 = torch.float64
+
+
+def rotation3(dim=3, resolution=20, omega=2 * math.pi):
+    """Three blobs on a circle about the origin, rotating about the viewing axis (the paper's Fig 4)."""
+    ang = torch.tensor([0.0, 2 * math.pi / 3, 4 * math.pi / 3], dtype=F64)
+    c = torch.stack([0.5 * ang.cos(), 0.5 * ang.sin(), torch.zeros(3, dtype=F64)], 1)[:, :dim]
+    blob = ts.BlobField(c, torch.tensor([0.9, 0.8, 0.85], dtype=F64), torch.tensor([1.0, 0.9, 1.1], dtype=F64),
+                        threshold=0.3)
+    w = torch.tensor([0.0, 0.0, omega], dtype=F64) if dim == 3 else torch.tensor(omega, dtype=F64)
+    field = ts.RigidMotion(blob, w, torch.zeros(dim, dtype=F64), torch.zeros(dim, dtype=F64))
+    v, f = ts.from_field(field, 0.0, resolution=resolution)
+    return field, v, f
+
+
+def rel(v, ref):
+    return (v - ref).norm(dim=-1) / ref.norm(dim=-1)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rigid_rotation_is_recovered(dim):
+    field, x, f = rotation3(dim, resolution=20 if dim == 3 else 48)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = field.material_velocity(x, 0.0)
+    v, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    v_curv = ts.surface_velocity(field, x, 0.0, method="curvature")
+    assert torch.isfinite(v).all() and info["determined"].all()
+    assert float(info["cg_relative_residual"]) <= 1e-10
+    assert rel(v, exact).median() < 1e-6
+    assert rel(v, exact).median() < 1e-3 * rel(v_curv, exact).median()
+    assert info["edge_residual"].abs().max() < 1e-6
+
+
+def test_translation_exact_and_module_equals_function():
+    blob = blob_cluster(3)
+    u = torch.tensor([0.3, -0.2, 0.5], dtype=F64)
+    field = ts.RigidMotion(blob, torch.zeros(3, dtype=F64), u)
+    x, f = ts.from_field(field, 0.0, resolution=14)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges)
+    assert rel(v, u.expand_as(v)).max() < 1e-8
+    est = ts.VelocityEstimator(method="isometric", edges=edges)
+    assert torch.equal(est(field, x, 0.0), v)
+
+
+def test_warm_start_reduces_iterations():
+    field, x, f = rotation3(3, resolution=16)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    _, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    _, warm = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True,
+                                  a0=info["tangential"])
+    assert int(warm["cg_iterations"]) < int(info["cg_iterations"]) // 4
+
+
+def test_sparse_operator_is_the_normal_matrix():
+    """The assembled sparse K equals the matrix-free operator (which the backward differentiates)."""
+    from torchsurf.velocity.isometric import _matvec
+
+    g = torch.Generator().manual_seed(0)
+    V, E, k = 7, 12, 2
+    B = torch.randn(V, k, k, generator=g, dtype=F64)
+    B = B @ B.transpose(1, 2)
+    edges = torch.randint(0, V, (E, 2), generator=g)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    gi, gj = torch.randn(edges.shape[0], k, generator=g, dtype=F64), torch.randn(edges.shape[0], k, generator=g, dtype=F64)
+    K = _assemble_sparse(B, gi, gj, edges, 3.0).to_dense()
+    a = torch.randn(V, k, generator=g, dtype=F64)
+    assert torch.allclose((K @ a.reshape(-1)).reshape(V, k), _matvec(B, gi, gj, edges, 3.0, a), atol=1e-12)
+    assert torch.allclose(K, K.T)
+
+
+def _tiny():
+    """The asymmetric cluster meshed coarsely (62 vertices). A near-spherical mesh would not do: rotations
+    about its centre are tangential and keep edge lengths, so the system is nearly singular there."""
+    blob = blob_cluster(3)
+    field = ts.RigidMotion(blob, torch.tensor([0.3, -0.2, 0.9], dtype=F64))
+    x, f = ts.from_field(field, 0.0, resolution=6)
+    return blob, field, x, ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+
+
+def test_gradcheck_points_implicit_differentiation():
+    _, field, x, edges = _tiny()
+    x = x.clone().requires_grad_(True)
+    fn = lambda y: ts.surface_velocity(field, y, 0.0, method="isometric", edges=edges, rtol=1e-13)  # noqa: E731
+    assert torch.autograd.gradcheck(fn, (x,), eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
+def test_gradcheck_field_parameters():
+    blob, field, x, edges = _tiny()
+    w0 = field.angular_velocity.clone().requires_grad_(True)
+    c0 = blob.centers.clone().requires_grad_(True)
+
+    def fn(w, c):
+        f = ts.RigidMotion(ts.BlobField(c, blob.radii, blob.weights, threshold=blob.threshold), w)
+        return ts.surface_velocity(f, x, 0.0, method="isometric", edges=edges, rtol=1e-13)
+
+    assert torch.autograd.gradcheck(fn, (w0, c0), eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
+def test_bad_input():
+    field, x, f = rotation3(3, resolution=10)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    with pytest.raises(ValueError, match="edges"):
+        ts.surface_velocity(field, x, 0.0, method="isometric")
+    with pytest.raises(ValueError, match="out of range"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges + x.shape[0])
+    with pytest.raises(ValueError, match="edges"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges[:, :1])
+    with pytest.raises(TypeError, match="edges"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges.double())
+    with pytest.raises(ValueError, match="solver"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, solver="lstsq")
+    with pytest.raises(ValueError, match="isometry_weight"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, isometry_weight=-1.0)
