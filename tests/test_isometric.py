@@ -122,3 +122,14 @@ def test_bad_input():
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, solver="lstsq")
     with pytest.raises(ValueError, match="isometry_weight"):
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, isometry_weight=-1.0)
+
+
+def test_invalid_vertices_get_zero_and_stay_finite():
+    """A vertex where |∇f| = 0 (here: moved outside every blob) gets v = 0; its edges are dropped."""
+    field, x, f = rotation3(3, resolution=10)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    x = x.clone()
+    x[0] = torch.tensor([9.0, 9.0, 9.0], dtype=F64)
+    v, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    assert torch.isfinite(v).all() and (v[0] == 0).all()
+    assert not info["valid"][0] and not info["determined"][0]

@@ -138,7 +138,7 @@ def test_robust_outside_support_and_critical_points():
     blob = ts.BlobField(torch.zeros(1, 3, dtype=F64), radii=1.0)
     field = ts.RigidMotion(blob, torch.tensor([0.3, 0.1, 0.2], dtype=F64), torch.tensor([1.0, 0, 0], dtype=F64))
     x = torch.tensor([[5.0, 0, 0], [0.0, 0, 0], [0.0, 0.45, 0.0], [0.0, 0, 1.0]], dtype=F64)
-    for method in ts.METHODS:
+    for method in ("normal", "total", "curvature"):  # the per-point methods ("isometric": test_isometric.py)
         for solver in ("lstsq", "adam", "lbfgs"):
             v, info = ts.surface_velocity(field, x, 0.0, method=method, solver=solver, return_info=True)
             assert torch.isfinite(v).all()
