@@ -1,0 +1,354 @@
+r"""Distances to a surface: exact point-to-mesh distance and the implicit residual ``|f(x, t)|``.
+
+:func:`closest_point_on_mesh` finds, for every point, the nearest point on a triangle mesh (or polyline)
+with the standard closest-point-on-triangle region test (Ericson, *Real-Time Collision Detection*, §5.1.5)
+evaluated for blocks of ``chunk_size`` points × ``chunk_size`` faces under ``torch.no_grad``; then the
+closest point on the selected face is recomputed with autograd, so the result is differentiable with
+respect to the points and the mesh vertices (piecewise: the formula of the Voronoi region the point is in).
+"""
+from __future__ import annotations
+
+from typing import Sequence, Tuple, Union
+
+import torch
+from torch import Tensor, nn
+
+from .._checks import as_time, check_finite, check_tensor
+from ..fields.base import Field, check_field_time, field_dim
+from ..mesh.projection import field_value_and_grad
+from ._common import check_chunk_size, check_point_batch, check_reduction, is_list, reduce, safe_sqrt
+from .sampling import _check_mesh
+
+__all__ = ["closest_point_on_triangles", "closest_point_on_segments", "closest_point_on_mesh",
+           "point_to_mesh_distance", "implicit_residual", "PointToMeshDistance", "ImplicitResidual"]
+
+
+def _safe_div(a: Tensor, b: Tensor) -> Tensor:
+    ok = b > 0
+    return torch.where(ok, a / torch.where(ok, b, torch.ones_like(b)), torch.zeros_like(a))
+
+
+def _triangle_coeffs(ap: Tensor, ab: Tensor, ac: Tensor) -> Tuple[Tensor, Tensor]:
+    """Coefficients ``(v, w)`` of the closest point ``a + v·ab + w·ac`` of triangle ``(a, b, c)`` to ``p``.
+
+    ``ap = p − a``, ``ab = b − a``, ``ac = c − a``, broadcasting ``(..., 3)``. Ericson's region test with
+    the vertex/edge regions in his order of precedence; every division is guarded, so no branch produces a
+    NaN that ``torch.where`` would pass on to the gradient. Degenerate (zero-area) triangles fall into an
+    edge or vertex region, or get clamped interior coefficients, i.e. a point on the triangle.
+    """
+    d1 = (ab * ap).sum(-1)
+    d2 = (ac * ap).sum(-1)
+    aa = (ab * ab).sum(-1)
+    bc = (ab * ac).sum(-1)
+    cc = (ac * ac).sum(-1)
+    d3, d4 = d1 - aa, d2 - bc  # ab·bp, ac·bp
+    d5, d6 = d1 - bc, d2 - cc  # ab·cp, ac·cp
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    zero, one = torch.zeros_like(d1), torch.ones_like(d1)
+    # interior (lowest precedence), clamped onto the triangle (only matters for degenerate triangles)
+    det = va + vb + vc
+    v = _safe_div(vb, det).clamp(0, 1)
+    w = torch.minimum(_safe_div(vc, det).clamp(0, 1), 1 - v)
+    # edge BC
+    e43, e56 = d4 - d3, d5 - d6
+    sel = (va <= 0) & (e43 >= 0) & (e56 >= 0)
+    wbc = _safe_div(e43, e43 + e56)
+    v, w = torch.where(sel, 1 - wbc, v), torch.where(sel, wbc, w)
+    # edge AC
+    sel = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    v, w = torch.where(sel, zero, v), torch.where(sel, _safe_div(d2, d2 - d6), w)
+    # vertex C
+    sel = (d6 >= 0) & (d5 <= d6)
+    v, w = torch.where(sel, zero, v), torch.where(sel, one, w)
+    # edge AB
+    sel = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    v, w = torch.where(sel, _safe_div(d1, d1 - d3), v), torch.where(sel, zero, w)
+    # vertex B
+    sel = (d3 >= 0) & (d4 <= d3)
+    v, w = torch.where(sel, one, v), torch.where(sel, zero, w)
+    # vertex A (highest precedence)
+    sel = (d1 <= 0) & (d2 <= 0)
+    v, w = torch.where(sel, zero, v), torch.where(sel, zero, w)
+    return v, w
+
+
+def closest_point_on_triangles(p: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
+    r"""Closest point to ``p`` on the triangle ``(a, b, c)``, elementwise with broadcasting.
+
+    Differentiable (piecewise) with respect to all four arguments. No input checks: shapes ``(..., 3)``
+    that broadcast together.
+
+    Example:
+        >>> a, b, c = torch.tensor([0.0, 0, 0]), torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0])
+        >>> closest_point_on_triangles(torch.tensor([[0.2, 0.2, 1.0], [2.0, -1.0, 0.0]]), a, b, c)
+        tensor([[0.2000, 0.2000, 0.0000],
+                [1.0000, 0.0000, 0.0000]])
+    """
+    ab, ac = b - a, c - a
+    v, w = _triangle_coeffs(p - a, ab, ac)
+    return a + v.unsqueeze(-1) * ab + w.unsqueeze(-1) * ac
+
+
+def _segment_coeff(ap: Tensor, ab: Tensor) -> Tensor:
+    return _safe_div((ap * ab).sum(-1), (ab * ab).sum(-1)).clamp(0, 1)
+
+
+def closest_point_on_segments(p: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """Closest point to ``p`` on the segment ``[a, b]``, elementwise with broadcasting, any dimension.
+
+    Example:
+        >>> closest_point_on_segments(torch.tensor([3.0, 1.0]), torch.tensor([0.0, 0.0]), torch.tensor([2.0, 0.0]))
+        tensor([2., 0.])
+    """
+    ab = b - a
+    return a + _segment_coeff(p - a, ab).unsqueeze(-1) * ab
+
+
+def _residual(p: Tensor, corners: Tensor) -> Tensor:
+    """``p − closest`` for points ``p`` ``(..., D)`` and face corners ``(..., k, D)`` (broadcasting)."""
+    a = corners[..., 0, :]
+    ap = p - a
+    ab = corners[..., 1, :] - a
+    if corners.shape[-2] == 2:
+        return ap - _segment_coeff(ap, ab).unsqueeze(-1) * ab
+    ac = corners[..., 2, :] - a
+    v, w = _triangle_coeffs(ap, ab, ac)
+    return ap - v.unsqueeze(-1) * ab - w.unsqueeze(-1) * ac
+
+
+def _nearest_face(p: Tensor, tri: Tensor, chunk_size: int) -> Tensor:
+    """Index ``(B, N)`` of the nearest face for points ``(B, N, D)`` and face corners ``(B, F, k, D)``."""
+    with torch.no_grad():
+        p, tri = p.detach(), tri.detach()
+        B, N, _ = p.shape
+        F = tri.shape[1]
+        best = torch.full((B, N), float("inf"), dtype=p.dtype, device=p.device)
+        idx = torch.zeros((B, N), dtype=torch.long, device=p.device)
+        for i in range(0, N, chunk_size):
+            pi = p[:, i:i + chunk_size, None, :]  # (B, c, 1, D)
+            bi, ii = best[:, i:i + chunk_size], idx[:, i:i + chunk_size]
+            for j in range(0, F, chunk_size):
+                r = _residual(pi, tri[:, None, j:j + chunk_size])  # (B, c, cf, D)
+                d = (r * r).sum(-1)
+                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) is ~1000x slower on CPU here
+                v = d.gather(-1, k.unsqueeze(-1)).squeeze(-1)
+                better = v < bi
+                bi.copy_(torch.where(better, v, bi))
+                ii.copy_(torch.where(better, k + j, ii))
+    return idx
+
+
+def _prepare(points, vertices, faces) -> Tuple[Tensor, Tensor, Tensor, bool]:
+    p3, bp = check_point_batch(points, "points")
+    v3, bv, f = _check_mesh(vertices, faces, "vertices", "faces")
+    if p3.shape[-1] != v3.shape[-1]:
+        raise ValueError(f"points and vertices must have the same dimension D, got {p3.shape[-1]} and {v3.shape[-1]}")
+    if p3.dtype != v3.dtype or p3.device != v3.device:
+        raise ValueError(f"points and vertices must have the same dtype and device, got {p3.dtype}/{p3.device} "
+                         f"and {v3.dtype}/{v3.device}")
+    if bv and not bp:
+        raise ValueError(f"batched vertices (B, V, D) need batched points (B, N, D), got points {tuple(points.shape)}")
+    if bv and v3.shape[0] != p3.shape[0]:
+        raise ValueError(f"points and vertices must have the same batch size, got {p3.shape[0]} and {v3.shape[0]}")
+    if bp and not bv:
+        v3 = v3.expand(p3.shape[0], -1, -1)
+    return p3, v3, f, bp
+
+
+def _closest(p3: Tensor, v3: Tensor, f: Tensor, chunk_size: int) -> Tuple[Tensor, Tensor]:
+    tri = v3[:, f]  # (B, F, k, D)
+    idx = _nearest_face(p3, tri, chunk_size)
+    sel = tri.gather(1, idx[:, :, None, None].expand(-1, -1, tri.shape[2], tri.shape[3]))  # (B, N, k, D)
+    return _residual(p3, sel), idx
+
+
+def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
+                          chunk_size: int = 512) -> Tuple[Tensor, Tensor, Tensor]:
+    r"""Nearest point on a triangle mesh (or polyline) for every point.
+
+    Args:
+        points: ``(N, D)`` or ``(B, N, D)``, floating, finite.
+        vertices: ``(V, D)`` (one mesh, shared by a batch of points) or ``(B, V, D)`` (one per batch entry,
+            sharing ``faces``); same dtype and device as ``points``.
+        faces: ``(F, 3)`` triangles (D = 3) or ``(F, 2)`` segments; need not be manifold.
+        chunk_size: block side of the search (``chunk_size²`` point–face pairs per block).
+
+    Returns:
+        ``(closest, sq_dist, face_index)``: ``(N, D)``, ``(N,)``, ``(N,)`` (batched: leading ``B``).
+        ``closest`` and ``sq_dist`` are differentiable with respect to ``points`` and ``vertices``.
+
+    Example:
+        >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
+        >>> q, d2, i = closest_point_on_mesh(torch.tensor([[0.2, 0.2, 0.5]]), v, torch.tensor([[0, 1, 2]]))
+        >>> q, d2
+        (tensor([[0.2000, 0.2000, 0.0000]]), tensor([0.2500]))
+    """
+    p3, v3, f, bp = _prepare(points, vertices, faces)
+    chunk_size = check_chunk_size(chunk_size)
+    r, idx = _closest(p3, v3, f, chunk_size)
+    q, d2 = p3 - r, (r * r).sum(-1)
+    return (q, d2, idx) if bp else (q[0], d2[0], idx[0])
+
+
+def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Union[Tensor, Sequence[Tensor]],
+                           faces: Union[Tensor, Sequence[Tensor]], squared: bool = False, reduction: str = "mean",
+                           chunk_size: int = 512):
+    r"""Exact distance from every point to a target triangle mesh (or polyline), reduced.
+
+    ``d_i = min_f |x_i − Π_f(x_i)|`` with ``Π_f`` the closest point on face ``f`` (see
+    :func:`closest_point_on_mesh`). Differentiable with respect to ``points`` and ``vertices`` (a zero
+    distance has a zero gradient when ``squared=False``).
+
+    Args:
+        points: ``(N, D)``, ``(B, N, D)`` or a list of ``(N_b, D)``.
+        vertices: ``(V, D)``, ``(B, V, D)`` or a list (one mesh per list entry of ``points``).
+        faces: ``(F, 3)`` / ``(F, 2)``, or a list for list inputs (a single tensor is shared).
+        squared: squared distances instead of distances (default ``False``).
+        reduction: ``"mean"`` (over points, then over the batch), ``"sum"`` or ``"none"``.
+        chunk_size: block side of the search.
+
+    Returns:
+        0-dim tensor, or per-point distances ``(N,)`` / ``(B, N)`` / a list for ``reduction="none"``.
+
+    Raises:
+        ValueError: bad shapes, indices or options, non-finite inputs, mismatched dtype/device/batch.
+        TypeError: non-tensor inputs, non-floating points, non-integer faces.
+
+    Example:
+        >>> v, f = icosphere(2, dtype=torch.float64)
+        >>> x = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
+        >>> round(float(point_to_mesh_distance(x, v, f)), 6)
+        1.0
+    """
+    reduction = check_reduction(reduction)
+    chunk_size = check_chunk_size(chunk_size)
+    if is_list(points) or is_list(vertices):
+        if not (is_list(points) and is_list(vertices)) or len(points) != len(vertices) or len(points) == 0:
+            raise ValueError("points and vertices must both be non-empty lists of the same length, or both tensors")
+        fs = list(faces) if is_list(faces) else [faces] * len(points)
+        if len(fs) != len(points):
+            raise ValueError(f"faces must be a tensor or a list of length {len(points)}, got {len(fs)}")
+        out = [point_to_mesh_distance(p, v, fb, squared, "none", chunk_size) for p, v, fb in zip(points, vertices, fs)]
+        if reduction == "none":
+            return out
+        return torch.stack([reduce(d, reduction) for d in out]).mean() if reduction == "mean" else \
+            torch.stack([d.sum() for d in out]).sum()
+    p3, v3, f, bp = _prepare(points, vertices, faces)
+    r, _ = _closest(p3, v3, f, chunk_size)
+    d = (r * r).sum(-1)
+    if not squared:
+        d = safe_sqrt(d)
+    if not bp:
+        d = d[0]
+    if reduction == "mean" and bp:
+        return d.mean(-1).mean()
+    return reduce(d, reduction)
+
+
+def implicit_residual(field: Field, x: Tensor, t: Union[Tensor, float], normalize: bool = False,
+                      squared: bool = False, reduction: str = "mean", eps: float = 1e-12) -> Tensor:
+    r"""Residual of the implicit surface equation at points: ``|f(x, t)|`` (or ``|f| / |∇f|``).
+
+    With ``normalize=True`` the residual is the first-order distance estimate ``|f| / max(|∇f|, eps)`` of
+    a point to the zero set (the length of one eq-11 Newton step), with ``∇f`` by ``torch.func``
+    (:func:`torchsurf.mesh.field_value_and_grad`), so the result stays differentiable with respect to
+    ``x``, ``t`` and the field's parameters. Where ``|∇f| <= eps`` (e.g. outside a blob field's support,
+    where ``f`` is constant) the estimate is ``|f| / eps``, a very large value with a zero gradient in ``x``:
+    keep such points out of the loss, or use ``normalize=False``.
+
+    Args:
+        field: any field ``f(x, t)``.
+        x: points ``(..., D)``, floating, finite; D must match ``field.dim`` when the field declares one.
+        t: time, float or 0-dim tensor.
+        normalize: divide by ``|∇f|``.
+        squared: return the square of the residual.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"`` (shape ``(...)``).
+        eps: floor of ``|∇f|`` when normalising, positive.
+
+    Returns:
+        0-dim tensor, or ``(...)`` for ``reduction="none"``.
+
+    Example:
+        >>> field = lambda x, t: 1.0 - (x * x).sum(-1)  # unit sphere, positive inside
+        >>> x = torch.tensor([[0.0, 0.0, 2.0]])
+        >>> implicit_residual(field, x, 0.0), implicit_residual(field, x, 0.0, normalize=True)
+        (tensor(3.), tensor(0.7500))
+    """
+    x = check_tensor(x, "x")
+    if x.dim() < 1 or x.shape[-1] not in (2, 3):
+        raise ValueError(f"x must have shape (..., D) with D in (2, 3), got {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise TypeError(f"x must be a floating point tensor, got {x.dtype}")
+    check_finite(x, "x")
+    d = field_dim(field)
+    if d is not None and d != x.shape[-1]:
+        raise ValueError(f"x must have shape (..., {d}) for this field, got {tuple(x.shape)}")
+    reduction = check_reduction(reduction)
+    if not (isinstance(eps, (int, float)) and eps > 0):
+        raise ValueError(f"eps must be a positive float, got {eps!r}")
+    t = as_time(t, x)
+    check_field_time(field, t)
+    lead = x.shape[:-1]
+    xf = x.reshape(-1, x.shape[-1])
+    if normalize:
+        f, g = field_value_and_grad(field, xf, t)
+        r = f.abs() / torch.linalg.vector_norm(g, dim=-1).clamp_min(eps)
+    else:
+        r = field(xf, t).abs()
+    if squared:
+        r = r * r
+    return reduce(r.reshape(lead), reduction)
+
+
+class PointToMeshDistance(nn.Module):
+    r"""Module form of :func:`point_to_mesh_distance`: ``PointToMeshDistance(...)(points, vertices, faces)``.
+
+    Args:
+        squared, reduction, chunk_size: as :func:`point_to_mesh_distance`.
+
+    Example:
+        >>> v, f = icosphere(2, dtype=torch.float64)
+        >>> PointToMeshDistance(reduction="none")(torch.zeros(1, 3, dtype=torch.float64), v, f).shape
+        torch.Size([1])
+    """
+
+    def __init__(self, squared: bool = False, reduction: str = "mean", chunk_size: int = 512) -> None:
+        super().__init__()
+        self.squared = bool(squared)
+        self.reduction = check_reduction(reduction)
+        self.chunk_size = check_chunk_size(chunk_size)
+
+    def forward(self, points, vertices, faces):
+        return point_to_mesh_distance(points, vertices, faces, self.squared, self.reduction, self.chunk_size)
+
+    def extra_repr(self) -> str:
+        return f"squared={self.squared}, reduction={self.reduction!r}, chunk_size={self.chunk_size}"
+
+
+class ImplicitResidual(nn.Module):
+    r"""Module form of :func:`implicit_residual`: ``ImplicitResidual(...)(field, x, t)``.
+
+    Args:
+        normalize, squared, reduction, eps: as :func:`implicit_residual`.
+
+    Example:
+        >>> field = lambda x, t: 1.0 - (x * x).sum(-1)
+        >>> ImplicitResidual(normalize=True)(field, torch.tensor([[0.0, 0.0, 2.0]]), 0.0)
+        tensor(0.7500)
+    """
+
+    def __init__(self, normalize: bool = False, squared: bool = False, reduction: str = "mean",
+                 eps: float = 1e-12) -> None:
+        super().__init__()
+        if not (isinstance(eps, (int, float)) and eps > 0):
+            raise ValueError(f"eps must be a positive float, got {eps!r}")
+        self.normalize, self.squared, self.eps = bool(normalize), bool(squared), float(eps)
+        self.reduction = check_reduction(reduction)
+
+    def forward(self, field: Field, x: Tensor, t: Union[Tensor, float]) -> Tensor:
+        return implicit_residual(field, x, t, self.normalize, self.squared, self.reduction, self.eps)
+
+    def extra_repr(self) -> str:
+        return f"normalize={self.normalize}, squared={self.squared}, reduction={self.reduction!r}, eps={self.eps}"
