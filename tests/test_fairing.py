@@ -4,9 +4,11 @@ import math
 import pytest
 import torch
 
-from torchsurf import BlobField
-from torchsurf.fairing import LaplacianFairing, SpringFairing, laplacian_fairing, spring_displacement, spring_fairing
+from torchsurf import BlobField, RigidMotion
+from torchsurf.fairing import (LaplacianFairing, SpringFairing, laplacian_fairing, spring_displacement, spring_fairing,
+                               spring_rest_lengths)
 from torchsurf.mesh import MeshTopology, from_field, icosphere, min_triangle_angle, project
+from torchsurf.testing import blob_cluster
 
 F64 = torch.float64
 CENTER = torch.tensor([0.15, 0.05, 0.0], dtype=F64)
@@ -63,11 +65,42 @@ def test_spring_returns_toward_initial_mesh(field, mesh):
     assert float((out - v).norm(dim=1).mean()) < 0.3 * float((vd - v).norm(dim=1).mean())
 
 
-def test_spring_near_fixed_point_on_good_mesh(field, mesh):
+def test_spring_fixed_point_on_start_mesh(field, mesh):
+    # rest lengths are measured as the springs measure them (tangent-plane one-ring lengths of the initial
+    # mesh), so the initial mesh is an exact fixed point; 3D chord lengths drifted ~2% of an edge
     v, f, topo, _ = mesh
-    out = spring_fairing(v, topo, field, 0.0, iterations=10)
     h = float(topo.initial_edge_lengths.mean())
-    assert float((out - v).norm(dim=1).max()) < 0.02 * h  # chord vs tangent-plane length: small, not zero
+    out = spring_fairing(v, topo, field, 0.0, iterations=10)
+    assert float((out - v).norm(dim=1).max()) < 1e-10 * h  # measured ~1e-16 h
+    chord = spring_fairing(v, topo, field, 0.0, iterations=10, rest_lengths=topo.initial_edge_lengths)
+    assert float((chord - v).norm(dim=1).max()) > 1e-3 * h  # the old default (measured 0.0045 h)
+
+
+def test_rest_lengths_per_slot(field, mesh):
+    v, f, topo, _ = mesh
+    rest = spring_rest_lengths(v, topo, field, 0.0)
+    assert rest.shape == topo.neighbors.shape and torch.all(rest[~topo.neighbor_mask] == 0)
+    chord = topo.one_ring_rest_lengths(topo.initial_edge_lengths)
+    m = topo.neighbor_mask
+    assert torch.all(rest[m] <= chord[m] + 1e-15) and torch.all(rest[m] > 0.95 * chord[m])  # shadow of the chord
+    assert torch.equal(spring_fairing(v, topo, field, 0.0, iterations=3, rest_lengths=rest),
+                       spring_fairing(v, topo, field, 0.0, iterations=3))
+
+
+def test_spring_fixed_point_after_rigid_motion():
+    # tangent-plane lengths are invariant under a rigid motion of mesh and field together
+    w = torch.tensor([0.3, -0.5, 0.8], dtype=F64)
+    field = RigidMotion(blob_cluster(), w, torch.tensor([0.2, 0.1, -0.3], dtype=F64), torch.tensor([0.1, 0.0, 0.2], dtype=F64))
+    v, f = from_field(field, 0.0, resolution=10)
+    topo = MeshTopology(f, vertices=v)
+    h = float(topo.initial_edge_lengths.mean())
+    rest = spring_rest_lengths(v, topo, field, 0.0)
+    assert float((spring_fairing(v, topo, field, 0.0, iterations=10) - v).norm(dim=1).max()) < 1e-10 * h
+    for t in (0.7, 2.3):
+        vt = field.material_position(v, t)
+        assert torch.allclose(spring_rest_lengths(vt, topo, field, t), rest, rtol=0, atol=1e-13)
+        out = spring_fairing(vt, topo, field, t, iterations=10, rest_lengths=rest)
+        assert float((out - vt).norm(dim=1).max()) < 1e-10 * h  # measured ~3e-15 h
 
 
 def test_anchors_held(field, mesh):
@@ -105,7 +138,7 @@ def test_module_equals_function(field, mesh):
     v, f, topo, vd = mesh
     mod = SpringFairing(iterations=3, step=0.7)
     assert torch.equal(mod(vd, topo, field, 0.0), spring_fairing(vd, topo, field, 0.0, iterations=3, step=0.7))
-    assert torch.equal(mod.rest_lengths, topo.initial_edge_lengths)  # captured at the first call
+    assert torch.equal(mod.rest_lengths, spring_rest_lengths(v, topo, field, 0.0))  # of the topology's initial mesh
     lap = LaplacianFairing(iterations=3, step=0.4)
     assert torch.equal(lap(vd, topo, field, 0.0), laplacian_fairing(vd, topo, field, 0.0, iterations=3, step=0.4))
 
@@ -113,8 +146,9 @@ def test_module_equals_function(field, mesh):
 def test_module_captures_first_call_lengths(field, mesh):
     v, f, topo, vd = mesh
     mod = SpringFairing(iterations=2)
-    mod(vd, f, field, 0.0)  # faces tensor: rest lengths of vd itself
-    assert torch.allclose(mod.rest_lengths, MeshTopology(f, vertices=vd).initial_edge_lengths)
+    out0 = mod(vd, f, field, 0.0)  # faces tensor: rest lengths of vd itself, so vd is a fixed point
+    assert torch.allclose(mod.rest_lengths, spring_rest_lengths(vd, f, field, 0.0))
+    assert float((out0 - vd).norm(dim=1).max()) < 1e-12
     out = mod(vd, topo, field, 0.0)  # stored lengths win over the topology's
     assert torch.equal(out, spring_fairing(vd, topo, field, 0.0, iterations=2, rest_lengths=mod.rest_lengths))
     v2, f2 = icosphere(1, radius=0.5, center=CENTER, dtype=F64)

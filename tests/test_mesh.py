@@ -8,8 +8,8 @@ import trimesh
 from hypothesis import given, settings, strategies as st
 
 from torchsurf import BlobField, RigidMotion
-from torchsurf.mesh import (MeshTopology, field_bounds, from_field, icosphere, load_mesh, min_triangle_angle, project,
-                            save_mesh, triangle_angles)
+from torchsurf.mesh import (MeshTopology, field_bounds, from_field, icosphere, load_mesh,
+                            min_triangle_angle, project, save_mesh, triangle_angles)
 
 F64 = torch.float64
 R_SURF = math.sqrt(1.0 - 0.5 ** (1.0 / 3.0))  # lone unit blob, threshold 0.5
@@ -198,6 +198,19 @@ class TestTopology:
         assert topo.valence.tolist() == [3, 2, 3, 2, 0]
         assert torch.equal(topo.neighbors[4], torch.full((3,), 4))  # padding holds the vertex itself
         assert int(topo.boundary_edges.sum()) == 4 and topo.initial_edge_lengths is None
+        assert topo.initial_vertices is None
+
+    def test_initial_vertices_and_one_ring_rest_lengths(self):
+        v, f = icosphere(1, dtype=F64)
+        topo = MeshTopology(f, vertices=v.clone().requires_grad_(True))
+        assert torch.equal(topo.initial_vertices, v) and not topo.initial_vertices.requires_grad
+        per_edge = topo.one_ring_rest_lengths(topo.initial_edge_lengths)
+        assert per_edge.shape == topo.neighbors.shape
+        assert torch.allclose(per_edge[topo.neighbor_mask], (v[topo.neighbors] - v[:, None]).norm(dim=-1)[topo.neighbor_mask])
+        slots = torch.rand(topo.neighbors.shape, dtype=F64)
+        assert torch.equal(topo.one_ring_rest_lengths(slots), torch.where(topo.neighbor_mask, slots, torch.zeros(())))
+        with pytest.raises(ValueError, match=r"\(E,\)"):
+            topo.one_ring_rest_lengths(torch.ones(7, dtype=F64))
 
     def test_polyline(self):
         seg = torch.tensor([[0, 1], [1, 2], [2, 3]])
@@ -254,3 +267,5 @@ def test_ply_roundtrip_with_colours(tmp_path):
         save_mesh(path, v, f, colors=torch.rand(3, 3))
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         save_mesh(path, v, f, colors=torch.full((v.shape[0], 3), 2.0))
+
+

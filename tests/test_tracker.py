@@ -1,12 +1,15 @@
 """Integrators and SurfaceTracker (torchsurf.tracking): physics, gradients, options, errors."""
 import math
+import warnings
 
 import pytest
 import torch
 
 from torchsurf import BlobField, RigidMotion
-from torchsurf.fairing import LaplacianFairing, SpringFairing
-from torchsurf.mesh import MeshTopology, from_field
+from torchsurf.fairing import LaplacianFairing, SpringFairing, laplacian_fairing
+from torchsurf.losses import chamfer_distance
+from torchsurf.mesh import MeshTopology, field_value_and_grad, from_field, icosphere, project
+from torchsurf.testing import blob_cluster, random_rigid_motion
 from torchsurf.tracking import INTEGRATORS, SurfaceTracker, register_integrator
 from torchsurf.velocity import surface_velocity
 
@@ -166,6 +169,8 @@ def test_anchor_determined_reduces_fairing_drift(rotating):
     (dict(integrator="rk3"), "integrator"),
     (dict(fairing_iterations=-1), "fairing_iterations"),
     (dict(projection_iterations=-2), "projection_iterations"),
+    (dict(max_displacement=0.0), "max_displacement"),
+    (dict(max_displacement=float("inf")), "max_displacement"),
 ])
 def test_bad_construction(translating, kwargs, match):
     field, v, f = translating
@@ -202,3 +207,160 @@ def test_float32_smoke_and_top_level_exports():
     traj = torchsurf.SurfaceTracker(field, method="total", fairing_iterations=1, progress=False)(v, f, 0.0, 0.1, 1)
     assert traj.dtype == torch.float32 and torch.isfinite(traj).all()
     assert float(field(traj[-1], 0.1).abs().max()) < 1e-5
+
+
+# ----------------------------------------------------------------------------------------------- speed guard
+@pytest.fixture(scope="module")
+def blowup():
+    """Total Velocity on the saddle-rich cluster: speeds ~26 at t0 where the exact maximum is 2.15."""
+    field = random_rigid_motion(blob_cluster(), 0)
+    v, f = from_field(field, 0.0, resolution=8)
+    return field, v, f
+
+
+def test_speed_guard_prevents_blowup(blowup):
+    field, v, f = blowup
+    exact = field.material_position(v, 0.2)
+    # unguarded: vertices are thrown out of every blob's support (∇f = 0) -- and that is not silent
+    raw = SurfaceTracker(field, method="total", fairing_iterations=0, max_displacement=None, progress=False)
+    with pytest.warns(RuntimeWarning, match="∇f = 0"):
+        traj = raw(v, f, 0.0, 0.2, 2)
+    assert int(raw.info["zero_gradient"][-1]) > 0 and int(raw.info["fallback"].sum()) == 0
+    assert float((traj[-1] - exact).norm(dim=1).max()) > 1.0  # measured 11.2
+    assert float(raw.info["max_speed"].max()) > 20.0  # measured 93
+    # guarded (default): the fast vertices get the normal velocity; none is lost
+    steps = []
+    tracker = SurfaceTracker(field, method="total", fairing_iterations=0, progress=False,
+                             callback=lambda k, t, x, info: steps.append(info))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        traj = tracker(v, f, 0.0, 0.2, 2)
+    info = tracker.info
+    assert info["fallback"].tolist() == [d["fallback"] for d in steps] and all(n > 0 for n in info["fallback"].tolist())
+    assert info["zero_gradient"].tolist() == [0, 0] and [d["step"] for d in steps] == [1, 2]
+    assert steps[0]["fallback_mask"].shape == (v.shape[0],) and int(steps[0]["fallback_mask"].sum()) == steps[0]["fallback"]
+    assert float((traj[-1] - exact).norm(dim=1).max()) < 0.5  # measured 0.35 (Total Velocity is wrong on rotation)
+    assert float(field(traj[-1], 0.2).abs().max()) < 1e-8
+    h = float(MeshTopology(f, vertices=v).edge_lengths(v).mean())
+    assert float(info["max_speed"].max()) <= tracker.max_displacement * 1.2 * h / 0.1  # the cap (h of each step)
+
+
+def test_speed_guard_uses_normal_velocity(blowup):
+    field, v, f = blowup
+    tracker = SurfaceTracker(field, method="total", progress=False)
+    vt = surface_velocity(field, v, 0.0, method="total")
+    vn = surface_velocity(field, v, 0.0, method="normal")
+    g, bad = tracker.guarded_velocity(v, 0.0, max_speed=5.0)
+    assert torch.equal(bad, vt.norm(dim=1) > 5.0) and 0 < int(bad.sum()) < v.shape[0] // 4
+    assert torch.allclose(g[bad], vn[bad], atol=1e-12) and torch.equal(g[~bad], vt[~bad])
+    g0, bad0 = tracker.guarded_velocity(v, 0.0, max_speed=None)
+    assert torch.equal(g0, vt) and not bool(bad0.any())
+
+
+# ----------------------------------------------------------------------------------------------- exactness
+@pytest.mark.parametrize("method", ["total", "curvature"])
+def test_translation_material_over_unit_travel(method):
+    u = torch.tensor([0.6, -0.48, 0.64], dtype=F64)  # |u| = 1: one unit of travel over t in [0, 1]
+    field = RigidMotion(blob_cluster(), torch.zeros(3, dtype=F64), linear_velocity=u)
+    v, f = from_field(field, 0.0, resolution=8)
+    tracker = SurfaceTracker(field, method=method, integrator="rk4", progress=False)  # default fairing (10)
+    traj = tracker(v, f, 0.0, 1.0, 4)
+    for k in range(5):
+        err = (traj[k] - field.material_position(v, k / 4)).norm(dim=1)
+        assert float(err.max()) < 1e-6, (k, float(err.max()))  # measured ~1e-13
+    assert tracker.info["fallback"].tolist() == [0] * 4 and tracker.info["zero_gradient"].tolist() == [0] * 4
+
+
+def paper_rotation_scene(resolution=10):
+    """Fig 4: three blobs on a circle about the origin, rotating about the viewing axis (z), one turn per unit.
+
+    The marching-cubes mesh has slivers (min angle 0.08° at resolution 12) whose normals flip under any
+    tangential jitter, so the start mesh is first evened out by tangential Laplacian smoothing (min angle 24°).
+    """
+    ang = torch.tensor([0.0, 2 * math.pi / 3, 4 * math.pi / 3], dtype=F64)
+    c = torch.stack([0.35 * ang.cos(), 0.35 * ang.sin(), torch.zeros(3, dtype=F64)], 1)
+    field = RigidMotion(BlobField(c, radii=1.0), torch.tensor([0.0, 0.0, 2 * math.pi], dtype=F64))
+    v, f = from_field(field, 0.0, resolution=resolution)
+    return field, laplacian_fairing(v, f, field, 0.0, iterations=10), f
+
+
+def face_alignment(field, x, faces, t):
+    """Per face: cosine between the face normal and −∇f at the centroid (+1: outward, not inverted)."""
+    p = x[faces]
+    nf = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], dim=-1)
+    _, g = field_value_and_grad(field, p.mean(1), torch.as_tensor(t, dtype=x.dtype))
+    return -(torch.nn.functional.normalize(nf, dim=1) * torch.nn.functional.normalize(g, dim=1)).sum(1)
+
+
+def test_fairing_on_paper_rotation_scene_keeps_surface_and_orientation():
+    field, v, f = paper_rotation_scene()
+    assert float(face_alignment(field, v, f, 0.0).min()) > 0.9
+    seen = []
+
+    def check(k, t, x):
+        seen.append((float(field(x, t).abs().max()), float(face_alignment(field, x, f, t).min())))
+
+    tracker = SurfaceTracker(field, method="curvature", fairing_iterations=10, progress=False, callback=check)
+    traj = tracker(v, f, 0.0, 0.25, 8)  # a quarter turn
+    assert len(seen) == 8
+    for fmax, align in seen:
+        # measured |f| <= 4.4e-16, min cosine 0.983: no triangle inverted. (Without fairing the curvature
+        # velocity alone inverts a few triangles here: min cosine -0.26 -- see benchmarks/tracker.py.)
+        assert fmax < 1e-8 and align > 0.5
+    err = (traj[-1] - field.material_position(v, 0.25)).norm(dim=1)
+    diag = float((v.max(0).values - v.min(0).values).norm())
+    assert float(err.mean()) / diag < 0.1  # measured 0.045 (normal velocity: 0.34)
+
+
+# ----------------------------------------------------------------------------------------------- gradients
+def test_gradcheck_one_tracker_step():
+    # one Euler step + eq-11 projection + 2 spring-fairing passes on a 12-vertex icosahedron on the cluster
+    blob = blob_cluster()
+    d, f = icosphere(0, dtype=F64)
+    inside = torch.tensor([0.15, 0.15, 0.05], dtype=F64)
+    lo, hi = torch.zeros(12, dtype=F64), torch.full((12,), 2.0, dtype=F64)
+    for _ in range(60):  # bisection along the rays: the icosahedron's vertices put on the surface
+        mid = 0.5 * (lo + hi)
+        inn = blob(inside + mid[:, None] * d, 0.0) > 0
+        lo, hi = torch.where(inn, mid, lo), torch.where(inn, hi, mid)
+    v0 = inside + lo[:, None] * d
+    assert float(blob(v0, 0.0).abs().max()) < 1e-12
+    topo = MeshTopology(f, vertices=v0)
+    g = torch.Generator().manual_seed(3)
+    x = (v0 + 1e-3 * torch.randn(v0.shape, generator=g, dtype=F64)).requires_grad_(True)
+    w = torch.tensor([0.3, -0.2, 0.9], dtype=F64, requires_grad=True)
+    c = blob.centers.clone().requires_grad_(True)
+
+    def step(x, w, c):
+        field = RigidMotion(BlobField(c, blob.radii, blob.weights, threshold=0.3), w)
+        tracker = SurfaceTracker(field, method="curvature", fairing=SpringFairing(2, projection_iterations=2),
+                                 integrator="euler", projection_iterations=2, progress=False)
+        return tracker(x, topo, 0.0, 0.05, 1)[-1]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no vertex lost
+        assert torch.autograd.gradcheck(step, (x, w, c), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_inverse_problem_recovers_angular_velocity():
+    """Recover ω of a rigid motion of the asymmetric cluster from the surface at t1 (a target mesh with its
+    own sampling, no vertex correspondence) by L-BFGS through 5 tracker steps on a symmetric Chamfer loss."""
+    blob = blob_cluster()
+    w_true = torch.tensor([1.0, -0.75, 1.5], dtype=F64)
+    v, f = from_field(RigidMotion(blob, w_true), 0.0, resolution=12)  # t = 0: does not depend on ω
+    target, _ = from_field(RigidMotion(blob, w_true), 1.0, resolution=40)  # dense, so sampling bias is small
+    w = (w_true + torch.tensor([0.15, 0.1, -0.12], dtype=F64)).requires_grad_(True)  # 11% off
+    tracker = SurfaceTracker(RigidMotion(blob, w), method="curvature", integrator="euler",
+                             fairing=SpringFairing(5, projection_iterations=1), progress=False)
+    opt = torch.optim.LBFGS([w], lr=1.0, max_iter=8, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = chamfer_distance(tracker(v, f, 0.0, 1.0, 5)[-1], target)
+        loss.backward()
+        assert w.grad is not None and torch.isfinite(w.grad).all()
+        return loss
+
+    opt.step(closure)
+    rel = float((w.detach() - w_true).norm() / w_true.norm())
+    assert rel < 0.01, rel  # measured 0.0029 after 11 evaluations

@@ -2,8 +2,15 @@
 
 Repeat ``iterations`` times: for every vertex, project its one-ring onto the vertex's tangent plane
 (normal ``∇f/|∇f|``), keep the neighbours fixed and relax the vertex inside the plane with springs whose
-rest lengths are the *initial* edge lengths; after all vertices (Jacobi: every vertex sees the same old
+rest lengths are those of the *initial* mesh; after all vertices (Jacobi: every vertex sees the same old
 positions), put every vertex back on the surface with eq 11.
+
+Rest lengths are measured the way the springs measure lengths: per one-ring slot ``(i, j)``, the length of
+``x_j − x_i`` projected onto the tangent plane at ``x_i`` (:func:`spring_rest_lengths`), on the initial mesh.
+So the initial mesh is an exact fixed point (up to the rounding of the eq-11 projection), and, because
+tangent-plane lengths do not change under a rigid motion of mesh and field together, so is any rigidly
+moved copy of it. (3D chord lengths as rest lengths, the older default, made an undistorted mesh drift by
+about 2% of an edge over 10 passes: a chord is longer than its tangent-plane shadow.)
 """
 from __future__ import annotations
 
@@ -12,11 +19,46 @@ from typing import Optional, Union
 import torch
 from torch import Tensor, nn
 
+from .._checks import as_time
 from ..fields.base import Field
 from ..mesh.topology import MeshTopology
 from ._common import prepare, reproject, safe_norm, tangent_one_rings, unit_normals
 
-__all__ = ["spring_fairing", "SpringFairing", "spring_displacement"]
+__all__ = ["spring_fairing", "SpringFairing", "spring_displacement", "spring_rest_lengths"]
+
+
+def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor], field: Field,
+                        t: Tensor | float) -> Tensor:
+    r"""Rest lengths of spring fairing, measured as the springs measure lengths: ``(V, K)`` per one-ring slot.
+
+    Slot ``(i, k)`` holds ``|P_i (x_j − x_i)|`` for the ``k``-th neighbour ``j`` of ``i``, with
+    ``P_i = I − n_i n_iᵀ`` and ``n_i = ∇f/|∇f|`` of ``field`` at ``(x_i, t)`` (0 at padding slots). The two
+    ends of an edge generally get different lengths. Invariant under a rigid motion of ``vertices`` and
+    ``field`` together. Differentiable with respect to ``vertices`` and the field's parameters (detach the
+    result to freeze it).
+
+    Args:
+        vertices: ``(V, D)`` the configuration to measure (the initial mesh). topology: a
+            :class:`~torchsurf.mesh.MeshTopology` or a faces tensor. field, t: the surface the mesh lies on.
+
+    Returns:
+        ``(V, K)``, ``K = topology.max_valence``.
+
+    Example:
+        >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
+        >>> topo = MeshTopology(f, vertices=v)
+        >>> rest = spring_rest_lengths(v, topo, field, 0.0)
+        >>> torch.equal(spring_fairing(v, topo, field, 0.0, rest_lengths=rest), spring_fairing(v, topo, field, 0.0))
+        True
+    """
+    topo = topology if isinstance(topology, MeshTopology) else MeshTopology(topology, vertices=vertices)
+    if topo.num_vertices != vertices.shape[0]:
+        raise ValueError(f"topology has {topo.num_vertices} vertices but vertices has {vertices.shape[0]}")
+    t = as_time(t, vertices, check=False)
+    n = unit_normals(field, vertices, t)
+    L, _ = safe_norm(tangent_one_rings(vertices, n, topo))
+    return torch.where(topo.neighbor_mask, L, torch.zeros_like(L))
 
 
 def spring_displacement(offsets: Tensor, rest: Tensor, mask: Tensor, step: float, inner_steps: int = 1) -> Tensor:
@@ -66,8 +108,14 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
         iterations: outer iterations (one Jacobi spring pass + one projection pass each); 0 returns the
             input.
         step: spring relaxation rate in ``(0, 2]`` (see :func:`spring_displacement`).
-        rest_lengths: ``(E,)`` rest lengths, one per ``topology.edges`` row. Default: the topology's
-            ``initial_edge_lengths`` if it has them, else the edge lengths of ``vertices``.
+        rest_lengths: ``(V, K)`` rest lengths per one-ring slot (see :func:`spring_rest_lengths`), or ``(E,)``
+            one per ``topology.edges`` row (both ends of an edge alike, e.g. a uniform target length).
+            Default: ``spring_rest_lengths(topology.initial_vertices, topology, field, t)`` (the input
+            ``vertices`` when the topology has no initial vertices), so the initial mesh is a fixed point.
+            The default measures the initial mesh with the normals of ``field`` at ``t``: when the initial
+            mesh lies on the surface of another time ``t0`` (tracking), pass
+            ``spring_rest_lengths(v0, topology, field, t0)`` instead (as
+            :class:`~torchsurf.tracking.SurfaceTracker` does).
         anchors: optional ``(V,)`` bool, True for vertices held in place (constraints).
         inner_steps: relaxation steps per vertex per iteration with the neighbours held.
         projection_iterations: eq-11 steps after each spring pass.
@@ -94,9 +142,13 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
     vertices, topo, t, free = prepare(vertices, topology, field, t, anchors, iterations, projection_iterations, check)
     if check:
         _check_step(step, inner_steps)
+    if rest_lengths is not None:
+        rest = topo.one_ring_rest_lengths(rest_lengths.to(vertices.dtype))  # validates the shape
+    if iterations == 0:
+        return vertices
     if rest_lengths is None:
-        rest_lengths = topo.initial_edge_lengths if topo.initial_edge_lengths is not None else topo.edge_lengths(vertices).detach()
-    rest = topo.one_ring_rest_lengths(rest_lengths.to(vertices.dtype))
+        ref = topo.initial_vertices if topo.initial_vertices is not None else vertices.detach()
+        rest = spring_rest_lengths(ref.to(vertices), topo, field, t)
     x = vertices
     for _ in range(iterations):
         n = unit_normals(field, x, t)
@@ -109,9 +161,9 @@ class SpringFairing(nn.Module):
     r"""Module form of :func:`spring_fairing`; the rest lengths are captured at the first call.
 
     ``fairing(vertices, topology, field, t, anchors=None, rest_lengths=None)``. Rest lengths: an explicit
-    ``rest_lengths`` argument wins; otherwise the lengths stored at the first call are reused (the
-    topology's ``initial_edge_lengths`` if it has them, else the edge lengths of the first call's
-    vertices). :meth:`reset` forgets them.
+    ``rest_lengths`` argument wins; otherwise the per-slot lengths stored at the first call are reused:
+    :func:`spring_rest_lengths` of the topology's ``initial_vertices`` (else of the first call's vertices)
+    with the field and time of the first call (detached). :meth:`reset` forgets them.
 
     Args:
         iterations, step, inner_steps, projection_iterations: as :func:`spring_fairing`.
@@ -143,11 +195,11 @@ class SpringFairing(nn.Module):
         topo = topology if isinstance(topology, MeshTopology) else MeshTopology(topology, vertices=vertices)
         if rest_lengths is None:
             if self.rest_lengths is None:
-                init = topo.initial_edge_lengths
-                self.rest_lengths = (init if init is not None else topo.edge_lengths(vertices)).detach().clone()
-            elif self.rest_lengths.shape != (topo.edges.shape[0],):
-                raise ValueError(f"stored rest_lengths have shape {tuple(self.rest_lengths.shape)} but the mesh has "
-                                 f"{topo.edges.shape[0]} edges; call reset() for a new mesh")
+                ref = topo.initial_vertices if topo.initial_vertices is not None else vertices
+                self.rest_lengths = spring_rest_lengths(ref.detach().to(vertices), topo, field, t).detach().clone()
+            elif self.rest_lengths.shape != tuple(topo.neighbors.shape):
+                raise ValueError(f"stored rest_lengths have shape {tuple(self.rest_lengths.shape)} but the mesh's "
+                                 f"one-rings are {tuple(topo.neighbors.shape)}; call reset() for a new mesh")
             rest_lengths = self.rest_lengths
         return spring_fairing(vertices, topo, field, t, iterations=self.iterations, step=self.step,
                               rest_lengths=rest_lengths, anchors=anchors, inner_steps=self.inner_steps,

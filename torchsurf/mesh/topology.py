@@ -82,7 +82,7 @@ def validate_faces(faces: object, num_vertices: int, name: str = "faces") -> np.
 
 def edge_lengths(vertices: Tensor, edges: Tensor) -> Tensor:
     """Lengths ``|x_b − x_a|`` of edges ``(E, 2)``: ``(E,)``, differentiable."""
-    d = vertices[edges[:, 1]] - vertices[edges[:, 0]]
+    d = vertices.index_select(0, edges[:, 1]) - vertices.index_select(0, edges[:, 0])
     return torch.linalg.vector_norm(d, dim=-1)
 
 
@@ -93,15 +93,18 @@ class MeshTopology:
         faces: ``(F, 3)`` triangles or ``(E, 2)`` segments, an integer tensor (validated, see
             :func:`validate_faces`).
         num_vertices: ``V``; defaults to ``vertices.shape[0]`` (then ``vertices`` is required).
-        vertices: optional ``(V, D)`` positions; when given they are validated and their edge lengths are
-            stored as :attr:`initial_edge_lengths` (the rest lengths of spring fairing).
+        vertices: optional ``(V, D)`` positions; when given they are validated and kept (detached) as
+            :attr:`initial_vertices`, the initial configuration whose tangent-plane one-ring lengths are the
+            default rest lengths of spring fairing, and their edge lengths are stored as
+            :attr:`initial_edge_lengths`.
 
     Attributes:
         faces: ``(F, k)`` long. edges: unique undirected edges ``(E, 2)`` long, ``edges[:, 0] < edges[:, 1]``.
         neighbors: one-rings as a padded index tensor ``(V, K)`` long, ``K`` = max valence; padding slots hold
             the vertex's own index. neighbor_mask: ``(V, K)`` bool, True at real neighbours.
         neighbor_edges: ``(V, K)`` long, the index in :attr:`edges` of the edge to each neighbour (0 at padding).
-        valence: ``(V,)`` long. initial_edge_lengths: ``(E,)`` (detached) or ``None``.
+        valence: ``(V,)`` long. initial_vertices: ``(V, D)`` (detached) or ``None``.
+        initial_edge_lengths: ``(E,)`` 3D chord lengths of ``initial_vertices`` (detached) or ``None``.
         boundary_edges: ``(E,)`` bool, True for triangle edges used by one face (always False for segments).
 
     Shape:
@@ -168,6 +171,7 @@ class MeshTopology:
         self.neighbor_mask = torch.as_tensor(mask, device=device)
         self.valence = as_long(valence)
         self.boundary_edges = torch.as_tensor(counts == 1, device=device) if k == 3 else torch.zeros(E, dtype=torch.bool, device=device)
+        self.initial_vertices = vertices.detach() if vertices is not None else None
         self.initial_edge_lengths = edge_lengths(vertices, self.edges.to(vertices.device)).detach() if vertices is not None else None
 
     @property
@@ -184,9 +188,15 @@ class MeshTopology:
         return edge_lengths(vertices, self.edges)
 
     def one_ring_rest_lengths(self, rest_lengths: Tensor) -> Tensor:
-        """Gather per-edge lengths ``(E,)`` into one-ring slots ``(V, K)`` (0 at padding)."""
+        """Per-slot rest lengths ``(V, K)`` (0 at padding) from per-edge lengths ``(E,)`` (gathered: both ends
+        of an edge get the same length) or from per-slot lengths ``(V, K)`` (masked)."""
+        V, K = self.neighbors.shape
+        if rest_lengths.shape == (V, K):
+            return torch.where(self.neighbor_mask, rest_lengths, torch.zeros((), dtype=rest_lengths.dtype,
+                                                                              device=rest_lengths.device))
         if rest_lengths.shape != (self.edges.shape[0],):
-            raise ValueError(f"rest_lengths must have shape (E,) = ({self.edges.shape[0]},), got {tuple(rest_lengths.shape)}")
+            raise ValueError(f"rest_lengths must have shape (E,) = ({self.edges.shape[0]},) (per edge) or (V, K) = "
+                             f"({V}, {K}) (per one-ring slot), got {tuple(rest_lengths.shape)}")
         return torch.where(self.neighbor_mask, rest_lengths[self.neighbor_edges], torch.zeros((), dtype=rest_lengths.dtype,
                                                                                              device=rest_lengths.device))
 
@@ -196,6 +206,8 @@ class MeshTopology:
             setattr(self, name, getattr(self, name).to(device))
         if self.initial_edge_lengths is not None:
             self.initial_edge_lengths = self.initial_edge_lengths.to(device)
+        if self.initial_vertices is not None:
+            self.initial_vertices = self.initial_vertices.to(device)
         return self
 
     def __repr__(self) -> str:
