@@ -1,0 +1,8 @@
+# Tangential Laplacian smoothing instead of springs (torchsurf.LaplacianFairing), for comparison only.
+kind: laplacian
+iterations: 10
+step: 0.5
+# Hold the vertices whose velocity the method's own rows determine (§3.4 "constraint points") while
+# fairing.  Off by default: for Total Velocity every point is "determined" (its rows always have full
+# rank, right or wrong), so anchoring would switch its fairing off.
+anchor_determined: false

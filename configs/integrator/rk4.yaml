@@ -1,0 +1,3 @@
+# Time integrator of the surface velocity (torchsurf.INTEGRATORS).
+name: rk4
+projection_iterations: 3  # eq-11 projections after every step (library default)
