@@ -100,7 +100,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         metrics["scenes"][scene] = {"num_vertices": int(v0.shape[0]), "bbox_diagonal": diag, "t_end": t1, "steps": steps}
         results[scene] = {}
         for name in method_iter(method_names(cfg), cfg):
-            m, v = velocity_error(field, v0, 0.0, name, cfg)
+            m, v = velocity_error(field, v0, 0.0, name, cfg, f)
             traj, wall = track(cfg, field, name, v0, f, t1, steps)
             err = vertex_error(field, v0, traj[-1], t1)
             m.update(error_metrics(err, diag))

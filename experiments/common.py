@@ -39,19 +39,36 @@ def method_names(cfg: DictConfig) -> List[str]:
     return names
 
 
+def method_options(cfg: DictConfig, method: str, faces: Optional[Tensor] = None,
+                   num_vertices: Optional[int] = None) -> Dict:
+    """The options of ``ts.surface_velocity`` for ``method`` from the ``method`` config group (and, for
+    ``"isometric"`` outside the tracker, the mesh's edges from ``faces``)."""
+    opts: Dict = {}
+    if method == "curvature":
+        opts["total_weight"] = float(cfg.method.total_weight)
+    if method == "isometric":
+        opts["isometry_weight"] = float(cfg.method.get("isometry_weight", 10.0))
+        if faces is not None:
+            opts["edges"] = ts.MeshTopology(faces, num_vertices=num_vertices).edges
+    return opts
+
+
+def fairing_iterations(cfg: DictConfig, method: str) -> int:
+    """Fairing passes per step that ``method`` gets (0 for the methods in ``fairing.off_for``)."""
+    return 0 if method in list(cfg.fairing.get("off_for", [])) else int(cfg.fairing.iterations)
+
+
 def make_tracker(cfg: DictConfig, field, method: str, progress: Optional[bool] = None) -> ts.SurfaceTracker:
     fcfg = cfg.fairing
     fairing = None
-    if int(fcfg.iterations) > 0:
+    if fairing_iterations(cfg, method) > 0:
         if fcfg.kind == "spring":
             fairing = ts.SpringFairing(int(fcfg.iterations), step=float(fcfg.step))
         elif fcfg.kind == "laplacian":
             fairing = ts.LaplacianFairing(int(fcfg.iterations), step=float(fcfg.step))
         else:
             raise ValueError(f"fairing.kind must be spring or laplacian, got {fcfg.kind!r}")
-    opts = {}
-    if method == "curvature":
-        opts["total_weight"] = float(cfg.method.total_weight)
+    opts = method_options(cfg, method)  # the tracker adds the mesh edges for "isometric" itself
     return ts.SurfaceTracker(field, method=method, fairing_iterations=0, fairing=fairing,
                              integrator=str(cfg.integrator.name),
                              projection_iterations=int(cfg.integrator.projection_iterations),
@@ -82,9 +99,10 @@ def error_metrics(err: Tensor, diag: float) -> Dict[str, float]:
             "mean_vertex_error_rel": float(err.mean()) / diag, "max_vertex_error_rel": float(err.max()) / diag}
 
 
-def velocity_error(field, x: Tensor, t: float, method: str, cfg: DictConfig) -> Dict[str, float]:
+def velocity_error(field, x: Tensor, t: float, method: str, cfg: DictConfig,
+                   faces: Optional[Tensor] = None) -> Dict[str, float]:
     """Relative velocity error ``|v − v*|/|v*|`` on the start mesh, and the fraction of determined points."""
-    opts = {"total_weight": float(cfg.method.total_weight)} if method == "curvature" else {}
+    opts = method_options(cfg, method, faces, x.shape[0])
     with torch.no_grad():
         v, info = ts.surface_velocity(field, x, float(t), method=method, return_info=True, **opts)
         vs = field.material_velocity(x, float(t))
@@ -218,7 +236,7 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
     total_start = time.perf_counter()
     for name in method_iter(method_names(cfg), cfg):
         m: Dict = {}
-        m.update(velocity_error(field, v0, 0.0, name, cfg)[0])
+        m.update(velocity_error(field, v0, 0.0, name, cfg, f)[0])
         traj, wall = track(cfg, field, name, v0, f, t1, steps)
         err_t = torch.stack([vertex_error(field, v0, traj[k], float(times[k])) for k in range(traj.shape[0])])
         err = err_t[-1]
@@ -230,12 +248,13 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
             m["per_revolution_mean_error"] = [float(err_t[k * per].mean()) for k in range(1, int(revolutions) + 1)]
         m["min_triangle_angle_end_deg"] = min_angle_deg(traj[-1], f)
         m["wall_seconds"] = wall
+        m["fairing_iterations"] = fairing_iterations(cfg, name)
         metrics["methods"][name] = m
         ends[name], errs[name] = traj[-1], err
         if cfg.save_meshes:
             with torch.no_grad():
-                opts = {"total_weight": float(cfg.method.total_weight)} if name == "curvature" else {}
-                vel = ts.surface_velocity(field, traj[-1], float(t1), method=name, **opts)
+                vel = ts.surface_velocity(field, traj[-1], float(t1), method=name,
+                                          **method_options(cfg, name, f, traj.shape[1]))
             save_ply(out_dir / f"end_{name}.ply", traj[-1], f, colors, velocity=vel, error=err)
         if cfg.experiment.get("save_trajectory"):
             torch.save({"trajectory": traj.float(), "faces": f}, out_dir / f"trajectory_{name}.pt")

@@ -159,3 +159,25 @@ def test_cli_multirun_gathers(tmp_path):
     out = json.loads((tmp_path / "fairing_sweep.json").read_text())
     assert out["methods"]["curvature"]["fairing_iterations"] == [0, 1]
     assert (tmp_path / "fig5_fairing_sweep.png").exists()
+
+
+def test_rotation3_isometric_unfaired_beats_faired_curvature(tmp_path):
+    """Issue 6: the global edge-length solve, without fairing, follows the rotation far better than the
+    per-vertex curvature method with 10 fairing iterations, in the same run."""
+    out, m = run(tmp_path, ["experiment=rotation3", "method=all_isometric", "save_meshes=false", "render=false"]
+                 + TINY_ROTATION)
+    x = m["methods"]
+    assert x["isometric"]["fairing_iterations"] == 0 and x["curvature"]["fairing_iterations"] == 10
+    assert x["isometric"]["mean_vertex_error_rel"] < 1e-2
+    assert x["isometric"]["mean_vertex_error"] < 1e-2 * x["curvature"]["mean_vertex_error"]
+    assert x["isometric"]["median_velocity_error_rel"] < 1e-6
+
+
+def test_orbit30_isometric_stays_flat(tmp_path):
+    """Issue 6 on the orbit: the isometric error per revolution stays far below Total Velocity's."""
+    _, m = run(tmp_path, ["experiment=orbit30", "method=total_isometric", "experiment.revolutions=3",
+                          "mesh.resolution=8", "time.steps_per_revolution=24", "save_meshes=false", "render=false"])
+    tv = m["methods"]["total"]["per_revolution_mean_error"]
+    iso = m["methods"]["isometric"]["per_revolution_mean_error"]
+    assert len(iso) == 3 and max(iso) < 1e-2 * m["bbox_diagonal"]
+    assert all(i < 0.1 * t for i, t in zip(iso, tv))

@@ -6,3 +6,6 @@ step: 0.5
 # fairing.  Off by default: for Total Velocity every point is "determined" (its rows always have full
 # rank, right or wrong), so anchoring would switch its fairing off.
 anchor_determined: false
+# Methods tracked without fairing even here: "isometric" keeps the mesh through its edge rows and is
+# compared unfaired against the faired per-vertex methods (issue 6's targets are for it unfaired).
+off_for: [isometric]

@@ -1,3 +1,4 @@
 # Only the "curvature" velocity model.
 names: [curvature]
-total_weight: 1.0e-3  # used by "curvature" only (weight of its Total-Velocity rows, see all.yaml)
+total_weight: 1.0e-4  # used by "curvature" only (weight of its Total-Velocity rows, see all.yaml)
+isometry_weight: 10.0  # used by "isometric" only

@@ -15,7 +15,7 @@ from ..fields.base import Field, field_dim
 from ..geometry.jet import jet as compute_jet
 from ..mesh.projection import field_value_and_grad, project
 from ..mesh.topology import MeshTopology, validate_vertices
-from ..velocity.estimator import METHODS, surface_velocity
+from ..velocity.estimator import METHOD_OPTIONS, METHODS, surface_velocity
 from ..velocity.frame import surface_frame
 from .integrators import INTEGRATORS
 
@@ -55,7 +55,7 @@ class SurfaceTracker(nn.Module):
     Args:
         field: the field ``f(x, t)``; registered as a submodule when it is an ``nn.Module``.
         method: velocity method, a name in :data:`~torchsurf.velocity.METHODS` (``"normal"``, ``"total"``,
-            ``"curvature"``).
+            ``"curvature"``, ``"isometric"`` — which gets the mesh edges and, as warm start, the previous velocity).
         fairing_iterations: spring-fairing passes per step; 0 turns fairing off. Ignored when ``fairing``
             is given.
         integrator: a name in :data:`~torchsurf.tracking.INTEGRATORS` (``"euler"``, ``"rk2"``, ``"rk4"``).
@@ -146,10 +146,26 @@ class SurfaceTracker(nn.Module):
         self.progress = bool(progress)
         self.velocity_options = dict(velocity_options)
         self.info: Dict[str, Tensor] = {}
+        self._edges: Optional[Tensor] = None  # set per call, for methods that solve over the whole mesh
+        self._v_prev: Optional[Tensor] = None
+
+    def _options(self) -> Dict:
+        """Velocity options plus what a global method needs from the mesh: the edges and, as warm start,
+        the previous velocity."""
+        opts = dict(self.velocity_options)
+        if METHODS[self.method](**{k: opts[k] for k in METHOD_OPTIONS if k in opts}).solver == "isometric":
+            if self._edges is None:
+                raise ValueError(f"method {self.method!r} needs the mesh: call the tracker on (vertices, faces)")
+            opts.setdefault("edges", self._edges)
+            if self._v_prev is not None:
+                opts.setdefault("v0", self._v_prev)
+        return opts
 
     def velocity(self, x: Tensor, t: float, return_info: bool = False):
         """The surface velocity ``(N, D)`` of ``method`` (no speed guard), optionally with its info dict."""
-        return surface_velocity(self.field, x, t, method=self.method, return_info=return_info, **self.velocity_options)
+        out = surface_velocity(self.field, x, t, method=self.method, return_info=return_info, **self._options())
+        self._v_prev = (out[0] if return_info else out).detach()
+        return out
 
     def guarded_velocity(self, x: Tensor, t: float, max_speed: Optional[float], return_info: bool = False):
         """The velocity with the speed guard: ``(v, fallback (N,) bool[, info])``.
@@ -163,9 +179,10 @@ class SurfaceTracker(nn.Module):
             bad = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
             return (v, bad, out[1]) if return_info else (v, bad)
         j = compute_jet(self.field, x, t, backend=self.velocity_options.get("backend", "auto"))
-        opts = {k: val for k, val in self.velocity_options.items() if k != "backend"}
+        opts = {k: val for k, val in self._options().items() if k != "backend"}
         out = surface_velocity(self.field, x, t, method=self.method, return_info=return_info, jet=j, **opts)
         v = out[0] if return_info else out
+        self._v_prev = v.detach()
         with torch.no_grad():
             bad = ~torch.isfinite(v).all(-1) | (torch.linalg.vector_norm(v, dim=-1) > max_speed)
         if bool(bad.any()):
@@ -200,6 +217,7 @@ class SurfaceTracker(nn.Module):
             rest = spring_rest_lengths(vertices, topo, self.field, t0)
         else:
             rest = None
+        self._edges, self._v_prev = topo.edges, None
         step_fn = INTEGRATORS[self.integrator]
         dt = (t1 - t0) / steps
         with_info = self.callback is not None and _takes_info(self.callback)

@@ -190,12 +190,14 @@ def _check_edges(edges, V: int, device) -> Tensor:
 @register_solver("isometric")
 def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Tensor] = None,
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
+                    v0: Optional[Tensor] = None,
                     rtol: float = 1e-10, max_iter: int = 2000, tikhonov: float = 1e-10, tol: float = 1e-6,
                     **_) -> Tuple[Tensor, Dict]:
     """Global solve of the per-vertex rows plus the edge rows (see the module docstring).
 
     Options: ``edges`` ``(E, 2)`` (required), ``isometry_weight`` (default 10), ``a0`` ``(V, D−1)`` warm start
     (tangential coordinates in this call's tangent basis; use ``info["tangential"]`` of a previous call),
+    ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used),
     ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal.
     """
     x, fr = ctx.x, ctx.frame
@@ -219,6 +221,10 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     # Invalid vertices: identity blocks and zero right-hand side, so they solve to a = 0.
     blocks = torch.where(fr.valid[:, None, None], Nm + eps * eye, eye.expand_as(Nm))
     rhs = torch.where(fr.valid[:, None], rhs, torch.zeros_like(rhs))
+    if a0 is None and v0 is not None:  # warm start from a full velocity (e.g. the previous step's)
+        if v0.shape != x.shape:
+            raise ValueError(f"v0 must have shape {tuple(x.shape)}, got {tuple(v0.shape)}")
+        a0 = (fr.tangents.transpose(-1, -2) @ v0.detach().to(x).unsqueeze(-1)).squeeze(-1)
     if a0 is not None:
         if a0.shape != rhs.shape:
             raise ValueError(f"a0 must have shape {tuple(rhs.shape)}, got {tuple(a0.shape)}")

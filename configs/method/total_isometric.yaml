@@ -1,0 +1,4 @@
+# Total Velocity against the global edge-length solve (orbit30's check of issue 6).
+names: [total, isometric]
+total_weight: 1.0e-4  # unused here
+isometry_weight: 10.0  # used by "isometric" only
