@@ -16,7 +16,7 @@ from omegaconf import DictConfig
 
 from .common import setup
 
-EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d")  # modules; fairing_sweep runs rotation3
+EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs")  # modules; fairing_sweep runs rotation3
 log = logging.getLogger(__name__)
 
 
@@ -35,7 +35,9 @@ def summary(metrics: Dict) -> str:
     lines = []
     for name, m in metrics.get("methods", {}).items():
         keys = [k for k in ("mean_vertex_error", "max_vertex_error", "mean_vertex_error_rel",
-                            "time_mean_vertex_error", "wall_seconds") if k in m]
+                            "time_mean_vertex_error", "nan_vertices", "min_angle_deg", "max_fraction_under_10deg",
+                            "max_distance", "volume_drift_rel", "volume_error_rel_vs_zero_set", "seconds_per_frame",
+                            "wall_seconds") if k in m]
         lines.append(f"{name:>10}: " + ", ".join(f"{k}={m[k]:.4g}" for k in keys))
     return "\n".join(lines)
 

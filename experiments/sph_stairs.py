@@ -1,25 +1,32 @@
 """Fig 9: the surface of a viscous SPH fluid (SPlisHSPlasH) sliding down a staircase, tracked per method.
 
 The simulation runs once (in a child process, see :func:`torchsurf.sim.simulate`) and its particle
-keyframes are cached in a compressed ``.npz``; later runs reuse the cache. The field is
+keyframes are cached in a compressed ``.npz``: ``experiment.cache`` when set, otherwise
+``<experiment.cache_dir>/<key>/keyframes.npz`` with ``key`` a hash of the scene parameters, frames and fps,
+so a rerun with the same scene (in any run directory) tracks without simulating again. The field is
 ``KeyframedBlobField`` with σ = ``radius_factor`` particle radii (see :mod:`torchsurf.sim.keyframes`).
 The start mesh is the zero set at the first keyframe; every configured method tracks it over
 ``track_frames`` frames (``substeps`` tracker steps per frame) with the configured fairing.
 
 Per method, ``metrics.json`` records per frame: NaN count, minimum triangle angle, fraction of triangles
-under 10°, distance of the vertices from the zero set (first order, ``|f|/|∇f|``), enclosed-volume drift,
-the number of vertices where the speed guard fell back to the normal velocity, and seconds per frame.
-PLY meshes per frame carry velocity and a checker colour of the start positions.
+under 10°, distance of the vertices from the zero set (first order, ``|f|/|∇f|``), enclosed volume and its
+drift (against the start and against the zero set re-meshed at that frame), the number of vertices where
+the speed guard fell back to the normal velocity, and seconds per frame.
+Outputs: ``meshes/<method>_frameNNN.ply`` (per-vertex checker colour of the start positions, velocity
+vx, vy, vz), ``frames/frame_NNN.png`` (the methods side by side, fixed axes), ``fig9_stairs.gif`` (the
+PNG sequence through imageio), ``fig9_stairs.png`` (start and every method's last frame), ``metrics.json``.
 
+Through Hydra: ``python -m experiments.run experiment=sph_stairs``.
 Standalone (tiny): ``python -m experiments.sph_stairs --out outputs/sph_stairs_tiny``.
-Through Hydra: ``python -m experiments.run experiment=sph_stairs`` once ``experiments.run`` lists the module.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import time
 from pathlib import Path
-from typing import Dict
+from typing import Dict, List, Sequence
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -27,24 +34,46 @@ from omegaconf import DictConfig, OmegaConf
 import torchsurf as ts
 from torchsurf.mesh.projection import field_value_and_grad
 from torchsurf.sim import ParticleKeyframes, simulate, write_stairs_scene
+from torchsurf.sim.splishsplash import PIN
 
-from .common import (bbox_diagonal, checker_colors, dtype_of, make_tracker, method_iter, method_names, render_meshes,
-                     save_ply, write_metrics)
+from .common import (_ax3d, bbox_diagonal, checker_colors, dtype_of, fairing_iterations, make_tracker, method_iter,
+                     method_names, render_meshes, save_ply, write_metrics)
 
 SCENE_KEYS = ("viscosity", "particle_radius", "num_steps", "step_width", "step_height", "depth", "fluid_size",
               "initial_velocity", "map_resolution", "floor")
 
 
+def scene_params(cfg: DictConfig) -> Dict:
+    e = cfg.experiment
+    return {k: (list(e.scene[k]) if OmegaConf.is_list(e.scene[k]) else e.scene[k]) for k in SCENE_KEYS
+            if k in e.scene}
+
+
+def cache_path(cfg: DictConfig, out_dir: Path) -> Path:
+    """``experiment.cache`` if set; else ``<cache_dir>/<hash of scene, frames, fps, engine pin>/keyframes.npz``
+    (``cache_dir`` null: ``<out_dir>/keyframes.npz``)."""
+    e = cfg.experiment
+    if e.get("cache"):
+        return Path(str(e.cache)).resolve()
+    if not e.get("cache_dir"):
+        return Path(out_dir).resolve() / "keyframes.npz"
+    key = {"scene": scene_params(cfg), "frames": int(e.frames), "fps": float(e.fps), "engine": PIN}
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return Path(str(e.cache_dir)).resolve() / f"stairs_{digest}" / "keyframes.npz"
+
+
 def keyframes_for(cfg: DictConfig, out_dir: Path) -> ParticleKeyframes:
     """The cached keyframes of ``cfg.experiment`` (simulated once when the cache file is missing)."""
     e = cfg.experiment
-    cache = Path(str(e.cache)) if e.get("cache") else out_dir / "keyframes.npz"
+    cache = cache_path(cfg, out_dir)
     if cache.is_file():
-        return ParticleKeyframes.load(cache)
-    params = {k: (list(e.scene[k]) if OmegaConf.is_list(e.scene[k]) else e.scene[k]) for k in SCENE_KEYS
-              if k in e.scene}
-    scene = write_stairs_scene(cache.parent / "scene", frames=int(e.frames), fps=float(e.fps), **params)
-    return simulate(scene, cache, frames=int(e.frames), fps=float(e.fps), timeout=float(e.get("timeout", 600)))
+        kf = ParticleKeyframes.load(cache)
+        kf.meta = dict(kf.meta, cache_file=str(cache), cache_hit=True)
+        return kf
+    scene = write_stairs_scene(cache.parent / "scene", frames=int(e.frames), fps=float(e.fps), **scene_params(cfg))
+    kf = simulate(scene, cache, frames=int(e.frames), fps=float(e.fps), timeout=float(e.get("timeout", 600)))
+    kf.meta = dict(kf.meta, cache_file=str(cache), cache_hit=False)
+    return kf
 
 
 def signed_volume(v: torch.Tensor, f: torch.Tensor) -> float:
@@ -67,60 +96,126 @@ def frame_metrics(field, v: torch.Tensor, f: torch.Tensor, t: float) -> Dict[str
             "volume": signed_volume(v, f)}
 
 
+def render_frame(path: Path, panels: Sequence[Dict], view, lim, suptitle: str = "", dpi: int = 90) -> None:
+    """One PNG: ``panels`` (dicts ``v``, ``f``, ``colors``, ``title``) side by side with fixed axis limits
+    ``lim`` (so a sequence of frames does not jump); every frame has the same pixel size (for the GIF)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    fig = plt.figure(figsize=(3.0 * len(panels), 3.2))
+    for i, p in enumerate(panels):
+        ax = _ax3d(fig, (1, len(panels), i + 1), p["title"], view, lim)
+        v, f = p["v"].cpu().numpy(), p["f"].cpu().numpy()
+        fc = p["colors"].cpu().numpy()[f].mean(1)
+        ax.add_collection3d(Poly3DCollection(v[f], facecolors=fc, edgecolors=(0, 0, 0, 0.15), linewidths=0.2))
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.85, wspace=0.0)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def axis_limits(vs: Sequence[torch.Tensor]) -> List:
+    allv = torch.cat([v[torch.isfinite(v).all(-1)] for v in vs]).cpu().numpy()
+    c, r = (allv.max(0) + allv.min(0)) / 2, (allv.max(0) - allv.min(0)).max() / 2 * 1.05
+    return [(c[i] - r, c[i] + r) for i in range(3)]
+
+
+def write_gif(path: Path, pngs: Sequence[Path], fps: float) -> None:
+    import imageio.v2 as imageio
+
+    imageio.mimsave(path, [imageio.imread(p) for p in pngs], duration=1000.0 / fps, loop=0)
+
+
 def run(cfg: DictConfig, out_dir: Path) -> Dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     e, dtype = cfg.experiment, dtype_of(cfg)
+    t_sim = time.perf_counter()
     kf = keyframes_for(cfg, out_dir)
+    sim_wall = time.perf_counter() - t_sim
     field = kf.to_field(radius_factor=float(e.radius_factor), dtype=dtype)
     n_track = min(int(e.track_frames), kf.times.shape[0] - 1)
+    if n_track < 1:
+        raise ValueError(f"experiment.track_frames must be >= 1, got {int(e.track_frames)}")
+    sub = int(e.substeps)
     times = [float(t) for t in kf.times[: n_track + 1]]
     t0, t1 = times[0], times[-1]
-    v0, f = ts.from_field(field, t0, resolution=int(cfg.mesh.resolution),
-                          project_iterations=int(cfg.mesh.project_iterations), dtype=dtype)
+    frame_t = [t0 + k * (t1 - t0) / n_track for k in range(n_track + 1)]
+    res, pit = int(cfg.mesh.resolution), int(cfg.mesh.project_iterations)
+    v0, f = ts.from_field(field, t0, resolution=res, project_iterations=pit, dtype=dtype)
     diag = bbox_diagonal(v0)
     colors = checker_colors(v0, diag / 8.0)
-    steps = n_track * int(e.substeps)
+    steps = n_track * sub
+    # The zero set re-meshed at every frame: its volume is the reference of the tracked meshes' volume.
+    ref_volume = [signed_volume(*ts.from_field(field, t, resolution=res, project_iterations=pit, dtype=dtype))
+                  for t in frame_t]
     metrics: Dict = {"experiment": str(e.name), "num_particles": kf.num_particles,
                      "particle_radius": kf.particle_radius, "radius_factor": float(e.radius_factor),
                      "threshold": field.threshold, "num_vertices": int(v0.shape[0]), "num_faces": int(f.shape[0]),
-                     "keyframe_times": times, "tracker_steps": steps, "simulation": kf.meta, "methods": {}}
+                     "keyframe_times": times, "frame_times": frame_t, "tracker_steps": steps,
+                     "zero_set_volume": ref_volume, "simulation": kf.meta, "simulation_or_cache_seconds": sim_wall,
+                     "methods": {}}
     start = frame_metrics(field, v0, f, t0)
     metrics["start"] = start
+    mesh_dir = out_dir / "meshes"
     if cfg.save_meshes:
+        mesh_dir.mkdir(exist_ok=True)
         save_ply(out_dir / "start.ply", v0, f, colors)
-    ends = {}
+    trajs: Dict[str, torch.Tensor] = {}
     for name in method_iter(method_names(cfg), cfg):
         tracker = make_tracker(cfg, field, name)
         t_start = time.perf_counter()
         with torch.no_grad():
             traj = tracker(v0, f, t0, t1, steps).detach()
         wall = time.perf_counter() - t_start
-        per = [frame_metrics(field, traj[k * int(e.substeps)], f, t0 + k * (t1 - t0) / n_track)
-               for k in range(n_track + 1)]
+        frames = traj[::sub]
+        per = [frame_metrics(field, frames[k], f, frame_t[k]) for k in range(n_track + 1)]
+        for k, p in enumerate(per):
+            p["volume_drift_rel"] = (p["volume"] - start["volume"]) / abs(start["volume"])
+            p["volume_error_rel_vs_zero_set"] = (p["volume"] - ref_volume[k]) / abs(ref_volume[k])
         fallback = tracker.info.get("fallback")
+        fallback = [int(x) for x in fallback.tolist()] if isinstance(fallback, torch.Tensor) else fallback
         m = {"frames": per, "seconds_per_frame": wall / n_track, "wall_seconds": wall,
+             "fairing_iterations": fairing_iterations(cfg, name),
              "nan_vertices": max(p["nan_vertices"] for p in per),
              "min_angle_deg": min(p["min_angle_deg"] for p in per),
+             "final_min_angle_deg": per[-1]["min_angle_deg"],
              "max_fraction_under_10deg": max(p["fraction_under_10deg"] for p in per),
+             "final_fraction_under_10deg": per[-1]["fraction_under_10deg"],
              "max_distance": max(p["max_distance"] for p in per),
              "mean_distance": sum(p["mean_distance"] for p in per) / len(per),
-             "volume_drift_rel": (per[-1]["volume"] - start["volume"]) / abs(start["volume"]),
-             "speed_guard_fallbacks": [int(x) for x in fallback.tolist()] if isinstance(fallback, torch.Tensor)
-             else fallback}
+             "volume_drift_rel": per[-1]["volume_drift_rel"],
+             "volume_error_rel_vs_zero_set": per[-1]["volume_error_rel_vs_zero_set"],
+             "speed_guard_fallbacks": fallback,
+             "speed_guard_fallbacks_total": sum(fallback) if isinstance(fallback, list) else None}
         metrics["methods"][name] = m
-        ends[name] = traj[-1]
+        trajs[name] = frames
         if cfg.save_meshes:
             for k in range(n_track + 1):
-                x = traj[k * int(e.substeps)]
-                tk = t0 + k * (t1 - t0) / n_track
                 with torch.no_grad():
-                    vel = tracker.velocity(x, tk)
-                save_ply(out_dir / f"{name}_frame{k:03d}.ply", x, f, colors, velocity=vel)
-    if cfg.render and ends:
+                    vel = tracker.velocity(frames[k], frame_t[k])
+                save_ply(mesh_dir / f"{name}_frame{k:03d}.ply", frames[k], f, colors, velocity=vel)
+    if cfg.render and trajs:
+        view = e.view
+        lim = axis_limits([v0] + [tr.reshape(-1, 3) for tr in trajs.values()])
+        frame_dir = out_dir / "frames"
+        frame_dir.mkdir(exist_ok=True)
+        pngs = []
+        for k in range(n_track + 1):
+            panels = [{"v": trajs[n][k], "f": f, "colors": colors,
+                       "title": f"{n} (min ∠ {metrics['methods'][n]['frames'][k]['min_angle_deg']:.1f}°)"}
+                      for n in trajs]
+            pngs.append(frame_dir / f"frame_{k:03d}.png")
+            render_frame(pngs[-1], panels, view, lim, suptitle=f"SPH staircase, frame {k}, t = {frame_t[k]:.3f} s")
+        metrics["frames_png"] = [str(p.relative_to(out_dir)) for p in pngs]
+        write_gif(out_dir / "fig9_stairs.gif", pngs, fps=float(e.get("gif_fps", 4.0)))
         panels = [{"v": v0, "f": f, "colors": colors, "title": f"start t={t0:.3g}"}]
-        panels += [{"v": ends[n], "f": f, "colors": colors, "title": f"{n}: t={t1:.3g}"} for n in ends]
-        render_meshes(out_dir / "fig9_stairs.png", panels, e.view, ncols=len(panels), suptitle="SPH staircase")
+        panels += [{"v": trajs[n][-1], "f": f, "colors": colors, "title": f"{n}: t={t1:.3g}"} for n in trajs]
+        render_meshes(out_dir / "fig9_stairs.png", panels, view, ncols=len(panels), suptitle="SPH staircase")
     return write_metrics(out_dir, cfg, metrics)
 
 
@@ -137,7 +232,6 @@ def _tiny_cfg(out: Path) -> DictConfig:
 
 if __name__ == "__main__":
     import argparse
-    import json
 
     from .common import setup
 

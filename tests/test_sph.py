@@ -239,3 +239,55 @@ def test_tiny_stairs_simulation_falls_and_stays_finite(tmp_path):
     field = load_keyframes(tmp_path / "kf.npz").to_field()
     inside = torch.as_tensor(kf.positions[0].mean(0, keepdims=True), dtype=torch.float64)
     assert float(field(inside, 0.0)) > 0
+
+
+# --- the Hydra experiment (experiment=sph_stairs) at a tiny size ---------------------------------------
+
+_TINY_STAIRS = ["experiment=sph_stairs", "progress=false", "experiment.frames=2", "experiment.fps=10.0",
+                "experiment.track_frames=1", "experiment.substeps=1", "experiment.scene.particle_radius=0.02",
+                "experiment.scene.num_steps=1", "experiment.scene.map_resolution=10", "mesh.resolution=10",
+                "fairing.iterations=1"]
+
+
+@pytest.fixture(scope="module")
+def tiny_stairs(tmp_path_factory):
+    """The tiny experiment's config (cache_dir in a temporary folder) and its keyframes, simulated once."""
+    engine_or_skip()
+    from hydra import compose, initialize_config_dir
+
+    from experiments.sph_stairs import cache_path, keyframes_for
+
+    cache_dir = tmp_path_factory.mktemp("sph_cache")
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "configs"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=_TINY_STAIRS + [f"experiment.cache_dir={cache_dir}"])
+    kf = keyframes_for(cfg, cache_dir / "unused")
+    assert not kf.meta["cache_hit"] and cache_path(cfg, cache_dir).is_file()
+    return cfg, kf
+
+
+def test_sph_stairs_experiment_through_hydra(tiny_stairs, tmp_path):
+    from experiments.run import run_experiment
+
+    cfg, kf = tiny_stairs
+    metrics = run_experiment(cfg, tmp_path)
+    assert metrics["simulation"]["cache_hit"] is True  # the fixture's simulation, found by its scene key
+    assert metrics["num_particles"] == kf.num_particles
+    assert set(metrics["methods"]) == {"normal", "total", "curvature", "isometric"}
+    for name, m in metrics["methods"].items():
+        assert m["nan_vertices"] == 0, name
+        assert len(m["frames"]) == 2 and all(p["nan_vertices"] == 0 for p in m["frames"])
+        assert m["max_distance"] < 1e-2 * kf.particle_radius, (name, m["max_distance"])  # on the zero set
+        assert math.isfinite(m["volume_drift_rel"]) and abs(m["volume_drift_rel"]) < 0.5, name
+        assert 0 < m["min_angle_deg"] <= 60 and 0 <= m["max_fraction_under_10deg"] <= 1
+        assert m["seconds_per_frame"] > 0
+        for k in range(2):
+            ply = tmp_path / "meshes" / f"{name}_frame{k:03d}.ply"
+            header = ply.read_bytes()[:1000].decode("ascii", errors="replace")
+            assert all(p in header for p in (" vx", " vy", " vz", " red", " green", " blue")), header
+    for k in range(2):
+        assert (tmp_path / "frames" / f"frame_{k:03d}.png").is_file()
+    import imageio.v2 as imageio
+
+    assert len(imageio.mimread(tmp_path / "fig9_stairs.gif")) == 2
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(on_disk["methods"]) == set(metrics["methods"])
