@@ -26,6 +26,10 @@ from torchsurf.testing import blob_cluster, zero_set_points  # noqa: E402
 from tests import oracle  # noqa: E402  (the independent NumPy reference)
 
 
+#: The per-point methods (isometric needs a mesh: benchmarks/isometric.py).
+PER_POINT = ("normal", "total", "curvature")
+
+
 def rate(fn, n: int, repeat: int) -> float:
     fn()  # warm-up (first-call costs of torch.func)
     best = float("inf")
@@ -55,12 +59,12 @@ def main() -> None:
     out["jet_backend"] = backend if backend in JET_BACKENDS else "autodiff"
     with torch.no_grad():
         out["field_eval"] = rate(lambda: field(x, 0.0), n, args.repeat)
-        for m in ts.METHODS:
+        for m in PER_POINT:
             out["methods"][m] = rate(lambda: ts.surface_velocity(field, x, 0.0, method=m), n, args.repeat)
         if out["jet_backend"] != "autodiff":
             out["methods_autodiff"] = {
                 m: rate(lambda: ts.surface_velocity(field, x, 0.0, method=m, backend="autodiff"), n, args.repeat)
-                for m in ts.METHODS}
+                for m in PER_POINT}
     # The oracle: analytic NumPy jet + scipy Powell per point (as in the paper), on a subset of the points.
     xs = x[: args.powell_points].numpy()
     c, v = field.particles(0.0)
