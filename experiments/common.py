@@ -229,7 +229,8 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
     times = torch.linspace(0.0, float(t1), int(steps) + 1, dtype=torch.float64)
     metrics: Dict = {"experiment": str(cfg.experiment.name), "num_vertices": int(v0.shape[0]),
                      "num_faces": int(f.shape[0]), "bbox_diagonal": diag, "t_end": float(t1), "steps": int(steps),
-                     "min_triangle_angle_start_deg": min_angle_deg(v0, f), "methods": {}}
+                     "min_triangle_angle_start_deg": min_angle_deg(v0, f),
+                     "edge_length_spread_start": float(ts.losses.edge_length_spread(v0, f)), "methods": {}}
     if cfg.save_meshes:
         save_ply(out_dir / "start.ply", v0, f, colors, velocity=field.material_velocity(v0, 0.0))
     ends, errs = {}, {}
@@ -247,6 +248,7 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
             per = int(steps) // int(revolutions)
             m["per_revolution_mean_error"] = [float(err_t[k * per].mean()) for k in range(1, int(revolutions) + 1)]
         m["min_triangle_angle_end_deg"] = min_angle_deg(traj[-1], f)
+        m["edge_length_spread_end"] = float(ts.losses.edge_length_spread(traj[-1], f))  # var/mean² of lengths
         m["wall_seconds"] = wall
         m["fairing_iterations"] = fairing_iterations(cfg, name)
         metrics["methods"][name] = m
