@@ -1,0 +1,150 @@
+"""A learned tangential correction on top of ``method="curvature"``.
+
+Per vertex, a small MLP maps rotation-, translation- and scale-invariant features of the curvature system
+to a tangential correction ``s·(c₁ ê₁ + c₂ ê₂)``, where ``ê₁`` is the direction of the estimator's own
+tangential velocity ``T a`` (the tangential ∇H direction where that vanishes), ``ê₂ = n × ê₁`` and
+``s = |v_n| + |T a|`` the estimator's speed: the output rotates and scales with the scene, so the module is
+equivariant by construction. The last layer starts at zero, so an untrained module *is* the
+``"curvature"`` estimator.
+
+Features (all dimensionless via ``ℓ = |∇f|/‖∇²f‖_F``): ``Kℓ²``, ``Hℓ``, tangential ``|∇K|ℓ³``, ``|∇H|ℓ²``,
+the curvature-row residuals ``/ s`` (2), the Total-Velocity-row residual norm ``/ s``, ``|T a|/s``,
+``|v_n|/s``, ``1 + log10(max(rcond, 1e-6))/6`` of the curvature rows' reciprocal condition number ``λ_min/(λ_max + 1e-6)`` (regularised and clipped: rounding noise at
+locally spherical points must not reach the MLP), and ``determined``.
+"""
+from __future__ import annotations
+
+from typing import Dict, Iterable, List, Sequence, Tuple, Union
+
+import torch
+from torch import Tensor, nn
+
+from ..testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
+from ..velocity.estimator import DEFAULT_TOTAL_WEIGHT
+from ..velocity.solvers import sym_eigvalsh
+from .weighted import curvature_system, weighted_curvature_velocity
+
+__all__ = ["NUM_FEATURES", "correction_features", "TangentialCorrection", "train_correction", "evaluate_correction",
+           "velocity_errors"]
+
+NUM_FEATURES = 11
+
+
+def _unit(v: Tensor, eps: float = 1e-300) -> Tuple[Tensor, Tensor]:
+    n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    return v / n.clamp_min(eps), n.squeeze(-1)
+
+
+@torch.no_grad()
+def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight: float = DEFAULT_TOTAL_WEIGHT):
+    """``(features (N, F), v (N, 3) of "curvature", basis (N, 3, 2) = [ê₁, ê₂], scale s (N,), valid (N,))``.
+    3D only. No gradient (the features are inputs of the MLP, not functions of learnable fields)."""
+    if x.shape[-1] != 3:
+        raise ValueError(f"the learned correction is 3D only, got points of dimension {x.shape[-1]}")
+    cs = curvature_system(field, x, t)
+    v, info = weighted_curvature_velocity(None, None, t, torch.tensor(float(total_weight), dtype=x.dtype),
+                                          system=cs, return_info=True)
+    j, fr, s_ = cs.jet, cs.frame, cs.system
+    n = fr.normal
+    ell = fr.length
+    vt = v - (v * n).sum(-1, keepdim=True) * n
+    vn = fr.normal_speed.abs()
+    e1, vt_norm = _unit(vt)
+    scale = vn + vt_norm
+    tiny = torch.finfo(x.dtype).tiny
+    sc = scale.clamp_min(tiny)
+    gK, gH = j.curvature_grad[:, 0], j.curvature_grad[:, 1]
+    gK = gK - (gK * n).sum(-1, keepdim=True) * n
+    gH = gH - (gH * n).sum(-1, keepdim=True) * n
+    eH, gH_norm = _unit(gH)
+    e1 = torch.where((vt_norm > 1e-12 * sc)[:, None], e1, eH)
+    e2 = torch.linalg.cross(n, e1, dim=-1)
+    w = torch.ones_like(s_.w)
+    w[s_.groups["total"]] = float(total_weight)
+    a = info["a"]
+    res = s_.residuals(a)
+    res_c = res[:, s_.groups["curvature"]]
+    res_t = torch.linalg.vector_norm(res[:, s_.groups["total"]], dim=-1)
+    cur = s_.subset(["curvature"])
+    eig = sym_eigvalsh(cur.normal_equations()[0])
+    # eig_min / (eig_max + 1e-6): where both are rounding noise (locally spherical) the ratio means nothing
+    rcond = eig[:, 0].clamp_min(0) / (eig[:, -1].clamp_min(0) + 1e-6)
+    K, H = j.curvature[:, 0], j.curvature[:, 1]
+    feats = torch.stack([K * ell ** 2, H * ell, torch.linalg.vector_norm(gK, dim=-1) * ell ** 3,
+                         gH_norm * ell ** 2, res_c[:, 0] / sc, res_c[:, 1] / sc, res_t / sc, vt_norm / sc, vn / sc,
+                         1.0 + torch.log10(rcond.clamp_min(1e-6)) / 6.0, info["determined"].to(x.dtype)], dim=-1)
+    valid = info["valid"] & torch.isfinite(feats).all(-1) & (scale > 0)
+    feats = torch.where(valid[:, None], feats, torch.zeros_like(feats))
+    return feats, v, torch.stack([e1, e2], dim=-1), scale, valid
+
+
+class TangentialCorrection(nn.Module):
+    """``v = v_curvature + s·(c₁ ê₁ + c₂ ê₂)``, ``(c₁, c₂) = MLP(features)`` (zero at initialisation)."""
+
+    def __init__(self, hidden: int = 32, layers: int = 2, total_weight: float = DEFAULT_TOTAL_WEIGHT,
+                 dtype=torch.float64) -> None:
+        super().__init__()
+        mods: List[nn.Module] = []
+        d = NUM_FEATURES
+        for _ in range(layers):
+            mods += [nn.Linear(d, hidden, dtype=dtype), nn.Tanh()]
+            d = hidden
+        last = nn.Linear(d, 2, dtype=dtype)
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+        self.mlp = nn.Sequential(*mods, last)
+        self.total_weight = float(total_weight)
+
+    def apply_features(self, feats: Tensor, v: Tensor, basis: Tensor, scale: Tensor, valid: Tensor) -> Tensor:
+        c = self.mlp(feats)
+        corr = scale[:, None] * (basis @ c.unsqueeze(-1)).squeeze(-1)
+        return v + torch.where(valid[:, None], corr, torch.zeros_like(corr))
+
+    def forward(self, field, x: Tensor, t: Union[float, Tensor]) -> Tensor:
+        return self.apply_features(*correction_features(field, x, t, self.total_weight))
+
+
+def _rigid_sample(seed: int, n: int):
+    field = random_rigid_motion(blob_cluster(), seed)
+    x = zero_set_points(field, 0.0, n, cluster_inside(field), seed=seed)
+    return field, x
+
+
+def velocity_errors(v: Tensor, vs: Tensor) -> Dict[str, float]:
+    rel = torch.linalg.vector_norm(v - vs, dim=-1) / torch.linalg.vector_norm(vs, dim=-1).clamp_min(1e-12)
+    return {"nmse": float(((v - vs) ** 2).sum() / (vs ** 2).sum()), "median_rel": float(rel.median()),
+            "mean_rel": float(rel.mean())}
+
+
+def train_correction(seeds: Sequence[int], num_points: int = 200, steps: int = 300, lr: float = 3e-3,
+                     hidden: int = 32, torch_seed: int = 0) -> Tuple[TangentialCorrection, List[float]]:
+    """Train on random rigid motions of :func:`~torchsurf.testing.blob_cluster` (known exact velocities) with
+    Adam on the normalised velocity MSE ``Σ|v − v*|²/Σ|v*|²`` (per scene, averaged). Returns the module and
+    the loss per step."""
+    torch.manual_seed(torch_seed)
+    model = TangentialCorrection(hidden=hidden)
+    data = []
+    for s in seeds:
+        field, x = _rigid_sample(int(s), num_points)
+        data.append((correction_features(field, x, 0.0, model.total_weight), field.material_velocity(x, 0.0).detach()))
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    history = []
+    for _ in range(int(steps)):
+        opt.zero_grad()
+        loss = sum(((model.apply_features(*f) - vs) ** 2).sum() / (vs ** 2).sum() for f, vs in data) / len(data)
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+    return model, history
+
+
+def evaluate_correction(model: TangentialCorrection, scenes: Iterable[Tuple[str, object, Tensor]]) -> Dict:
+    """``{name: {"untrained": errors of "curvature", "learned": errors with the correction}}`` for
+    ``(name, field, points)`` scenes at t = 0 (fields with ``material_velocity``)."""
+    out = {}
+    with torch.no_grad():
+        for name, field, x in scenes:
+            f = correction_features(field, x, 0.0, model.total_weight)
+            vs = field.material_velocity(x, 0.0)
+            out[name] = {"untrained": velocity_errors(f[1], vs), "learned": velocity_errors(model.apply_features(*f), vs)}
+    return out
