@@ -24,8 +24,10 @@ experiment:
   revolutions: 30
   view: {elev: 90.0, azim: -90.0}
 time:
-  # 32 steps: the centre moves 2π·1.0/32 ≈ 0.2 per step, under half the body's size.  At 8-16 steps
-  # (0.4-0.8 per step) RK4 stages land outside the body where ∇f = 0 and vertices are lost.
-  steps_per_revolution: 32
+  # 40 steps: the centre moves 2π·1.0/40 ≈ 0.16 per step, under half the body's size (at 8-16 steps,
+  # 0.4-0.8 per step, RK4 stages land outside the body where ∇f = 0 and vertices are lost).  With an
+  # exact velocity (method=isometric) what is left is RK4's phase error, linear in the revolutions:
+  # measured 1.06e-3 of the diagonal after 30 revolutions at 32 steps, 4.3e-4 at 40.
+  steps_per_revolution: 40
 mesh:
   resolution: 12
