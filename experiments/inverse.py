@@ -34,13 +34,14 @@ from pathlib import Path
 from typing import Dict, List
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import torchsurf as ts
 from torchsurf.losses import chamfer_distance, implicit_residual, point_to_mesh_distance
 from torchsurf.testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
 
 from .common import dtype_of, write_metrics
+from .orbit30 import make_field as orbit30_field
 from .rotation3 import make_field as rotation3_field
 
 
@@ -309,7 +310,7 @@ def total_weight(cfg: DictConfig, out_dir: Path) -> Dict:
 # ------------------------------------------------------------------------------------------ correction
 def correction(cfg: DictConfig, out_dir: Path) -> Dict:
     """Train :class:`torchsurf.learning.correction.TangentialCorrection` on random rigid motions of the blob
-    cluster (seeds ``train_seeds``), evaluate on held-out seeds and on the rotation3 start mesh, against the
+    cluster (seeds ``train_seeds``), evaluate on held-out seeds and on the rotation3 and orbit30 start meshes, against the
     untrained estimator (``"curvature"``)."""
     from torchsurf.learning.correction import evaluate_correction, train_correction
 
@@ -327,6 +328,11 @@ def correction(cfg: DictConfig, out_dir: Path) -> Dict:
     rot = rotation3_field(cfg)
     xr, _ = ts.from_field(rot, 0.0, resolution=int(cfg.mesh.resolution), dtype=dtype_of(cfg))
     scenes.append(("rotation3_mesh", rot, xr))
+    # orbit30's lump at its start, from that experiment's own config
+    ocfg = OmegaConf.load(Path(__file__).resolve().parents[1] / "configs" / "experiment" / "orbit30.yaml")
+    orb = orbit30_field(OmegaConf.create({"dtype": cfg.dtype, "experiment": ocfg.experiment}))
+    xo, _ = ts.from_field(orb, 0.0, resolution=int(cfg.mesh.resolution), dtype=dtype_of(cfg))
+    scenes.append(("orbit30_mesh", orb, xo))
     res = evaluate_correction(model, scenes)
 
     def mean_of(prefix, which, key):
@@ -334,7 +340,7 @@ def correction(cfg: DictConfig, out_dir: Path) -> Dict:
         return sum(vals) / len(vals)
 
     summary = {p_: {w_: {k_: mean_of(p_, w_, k_) for k_ in ("nmse", "median_rel")} for w_ in ("untrained", "learned")}
-               for p_ in ("train", "heldout", "rotation3")}
+               for p_ in ("train", "heldout", "rotation3", "orbit30")}
     metrics = {"experiment": str(e.name), "problem": "correction", "loss_curve": history, "scenes": res,
                "summary": summary, "wall_seconds": time.perf_counter() - start}
     if cfg.render:
