@@ -191,7 +191,11 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
              "volume_drift_rel": per[-1]["volume_drift_rel"],
              "volume_error_rel_vs_zero_set": per[-1]["volume_error_rel_vs_zero_set"],
              "speed_guard_fallbacks": fallback,
-             "speed_guard_fallbacks_total": sum(fallback) if isinstance(fallback, list) else None}
+             "speed_guard_fallbacks_total": sum(fallback) if isinstance(fallback, list) else None,
+             # vertices with a doubtful velocity (speed guard, or determined but ill-conditioned): the
+             # paper's "wrong local solutions", excluded from the fairing's anchors (SurfaceTracker.suspect_rcond)
+             "suspect_vertices": [int(x) for x in tracker.info["suspect"].tolist()],
+             "suspect_vertices_total": int(tracker.info["suspect"].sum())}
         metrics["methods"][name] = m
         trajs[name] = frames
         if cfg.save_meshes:

@@ -276,6 +276,7 @@ def test_sph_stairs_experiment_through_hydra(tiny_stairs, tmp_path):
     for name, m in metrics["methods"].items():
         assert m["nan_vertices"] == 0, name
         assert len(m["frames"]) == 2 and all(p["nan_vertices"] == 0 for p in m["frames"])
+        assert m["suspect_vertices_total"] == sum(m["suspect_vertices"]) >= m["speed_guard_fallbacks_total"]
         assert m["max_distance"] < 1e-2 * kf.particle_radius, (name, m["max_distance"])  # on the zero set
         assert math.isfinite(m["volume_drift_rel"]) and abs(m["volume_drift_rel"]) < 0.5, name
         assert 0 < m["min_angle_deg"] <= 60 and 0 <= m["max_fraction_under_10deg"] <= 1

@@ -364,3 +364,33 @@ def test_inverse_problem_recovers_angular_velocity():
     opt.step(closure)
     rel = float((w.detach() - w_true).norm() / w_true.norm())
     assert rel < 0.01, rel  # measured 0.0029 after 11 evaluations
+
+
+def test_suspect_vertices_are_counted_and_never_anchors():
+    """Ill-conditioned determined vertices (rcond < suspect_rcond) and speed-guard fallbacks are suspect:
+    counted per step and left out of the fairing's anchors."""
+    from torchsurf.testing import blob_cluster, random_rigid_motion
+
+    field = random_rigid_motion(blob_cluster(3), 1, 3)
+    v, f = from_field(field, 0.0, resolution=10)
+    seen = {}
+
+    class Recorder(torch.nn.Module):  # a fairing that records the anchors it is given
+        def forward(self, x, topo, field, t, anchors=None, rest_lengths=None):
+            seen.setdefault("anchors", []).append(anchors.clone())
+            return x
+
+    runs = {}
+    for rc in (0.0, 1e-3, 1.0 + 1e-12):
+        tr = SurfaceTracker(field, method="curvature", fairing=Recorder(), anchor_determined=True,
+                            suspect_rcond=rc, progress=False)
+        seen.clear()
+        tr(v, f, 0.0, 0.1, 2)
+        runs[rc] = (tr.info["suspect"].tolist(), tr.info["fallback"].tolist(), [int(a.sum()) for a in seen["anchors"]])
+    assert runs[0.0][0] == runs[0.0][1]  # nothing is ill-conditioned below rcond 0: only fallbacks
+    assert all(a == 0 for a in runs[1.0 + 1e-12][2])  # every determined vertex is suspect: no anchors
+    assert all(s0 <= s1 for s0, s1 in zip(runs[0.0][0], runs[1e-3][0]))
+    assert all(a1 <= a0 for a0, a1 in zip(runs[0.0][2], runs[1e-3][2]))
+    assert sum(runs[0.0][2]) > 0
+    with pytest.raises(ValueError, match="suspect_rcond"):
+        SurfaceTracker(field, suspect_rcond=-1.0)

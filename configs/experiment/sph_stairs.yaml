@@ -46,5 +46,14 @@ experiment:
 mesh:
   resolution: 16      # marching-cubes cells per axis of the support box: ~700 vertices at t = 0
 fairing:
+  # Determined vertices are held during fairing (the paper's constraint points), except the suspect ones
+  # (speed-guard fallbacks and ill-conditioned solves, SurfaceTracker.suspect_rcond), as the paper proposes
+  # for the vertices that went to wrong solutions.
+  anchor_determined: true
   iterations: 3       # spring fairing passes per step (the paper: 10); each pass costs 4 field evaluations,
                       # 10 would make fairing ~75 % of the run time; command line `fairing.iterations=10` wins
+integrator:
+  # eq-11 projections after every step.  The fluid moves fast for its mesh, and anchored vertices get only
+  # these (fairing re-projects the others): with 3 the anchored vertices ended up to 3.6e-3 off the zero
+  # set (total) and 1.5e-3 (curvature); with 10 every method stays within 1e-11.
+  projection_iterations: 10

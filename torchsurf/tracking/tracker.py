@@ -70,6 +70,12 @@ class SurfaceTracker(nn.Module):
             points of §3.4.
         max_displacement: speed guard threshold, in mean edge lengths per step (default 4.0); ``None``
             disables it.
+        suspect_rcond: a vertex is *suspect* when the speed guard caught it, or when its velocity counts as
+            determined but the conditioning of its solve (``info['rcond']``, smallest over largest
+            eigenvalue) is below this (default 1e-3): its tangential velocity then swings with tiny changes
+            of the jet. This is our analogue of the paper's vertices that reached a wrong local solution
+            (Powell stalls on exactly such points; the closed form has no local minima). Suspect vertices
+            are never anchors, and ``info['suspect']`` counts them per step.
         progress: show a tqdm progress bar.
         **velocity_options: passed to :func:`~torchsurf.velocity.surface_velocity` (``solver``,
             ``total_weight``, ``tol``, ``backend``, ...).
@@ -92,10 +98,11 @@ class SurfaceTracker(nn.Module):
 
     Diagnostics:
         after a call, ``tracker.info`` holds ``fallback`` ``(steps,)`` long (vertices the speed guard gave
-        the normal velocity, in any stage of the step), ``zero_gradient`` ``(steps,)`` long (vertices
+        the normal velocity, in any stage of the step), ``suspect`` ``(steps,)`` long (see
+        ``suspect_rcond``), ``zero_gradient`` ``(steps,)`` long (vertices
         where ``∇f = 0`` after the step), ``max_speed`` ``(steps,)`` (largest speed used), and
         ``rest_lengths`` (detached). The per-step dict given to a four-argument callback has ``step``, ``t``,
-        ``fallback`` (count), ``fallback_mask`` ``(V,)`` bool, ``zero_gradient`` (count),
+        ``fallback`` (count), ``fallback_mask`` ``(V,)`` bool, ``suspect``, ``suspect_mask``, ``zero_gradient`` (count),
         ``zero_gradient_mask`` ``(V,)`` bool and ``max_speed``.
 
     Raises:
@@ -115,7 +122,8 @@ class SurfaceTracker(nn.Module):
     def __init__(self, field: Field, method: str = "curvature", fairing_iterations: int = 10, integrator: str = "rk4",
                  fairing: Optional[nn.Module] = None, projection_iterations: int = 3,
                  callback: Optional[Callable[..., None]] = None, anchor_determined: bool = False,
-                 max_displacement: Optional[float] = 4.0, progress: bool = True, **velocity_options) -> None:
+                 max_displacement: Optional[float] = 4.0, suspect_rcond: float = 1e-3, progress: bool = True,
+                 **velocity_options) -> None:
         super().__init__()
         if not callable(field):
             raise TypeError(f"field must be callable f(x, t), got {type(field).__name__}")
@@ -142,6 +150,9 @@ class SurfaceTracker(nn.Module):
         self.projection_iterations = projection_iterations
         self.callback = callback
         self.anchor_determined = bool(anchor_determined)
+        if not float(suspect_rcond) >= 0:
+            raise ValueError(f"suspect_rcond must be >= 0, got {suspect_rcond!r}")
+        self.suspect_rcond = float(suspect_rcond)
         self.max_displacement = max_displacement
         self.progress = bool(progress)
         self.velocity_options = dict(velocity_options)
@@ -223,7 +234,7 @@ class SurfaceTracker(nn.Module):
         with_info = self.callback is not None and _takes_info(self.callback)
         x = vertices
         out = [x]
-        hist: Dict[str, List] = {"fallback": [], "zero_gradient": [], "max_speed": []}
+        hist: Dict[str, List] = {"fallback": [], "suspect": [], "zero_gradient": [], "max_speed": []}
         warned = False
         self.info = {}
         for k in tqdm(range(steps), disable=not self.progress, desc="tracking", leave=False):
@@ -239,9 +250,10 @@ class SurfaceTracker(nn.Module):
 
             def velocity(y: Tensor, s: float) -> Tensor:
                 first = "fallback" not in record  # every integrator's first stage is at (x, t)
-                if self.anchor_determined and first:
+                if first:  # the diagnostics of the step's first stage decide anchors and suspects
                     v, bad, info = self.guarded_velocity(y, s, max_speed, return_info=True)
                     record["determined"] = info["determined"]
+                    record["ill_conditioned"] = info["determined"] & (info["rcond"] < self.suspect_rcond)
                 else:
                     v, bad = self.guarded_velocity(y, s, max_speed)
                 record["fallback"] = bad if first else record["fallback"] | bad
@@ -252,9 +264,10 @@ class SurfaceTracker(nn.Module):
 
             x = step_fn(velocity, x, t, dt)
             fallback = record.get("fallback", torch.zeros(x.shape[0], dtype=torch.bool, device=x.device))
-            anchors = record.get("determined")
+            suspect = fallback | record.get("ill_conditioned", torch.zeros_like(fallback))
+            anchors = record.get("determined") if self.anchor_determined else None
             if anchors is not None:
-                anchors = anchors & ~fallback
+                anchors = anchors & ~suspect
             if self.projection_iterations:
                 x = project(self.field, x, tn, iterations=self.projection_iterations, check=False)
             if self.fairing is not None:
@@ -274,15 +287,18 @@ class SurfaceTracker(nn.Module):
             ms = record.get("max_speed")
             ms = float(ms) if ms is not None else 0.0
             hist["fallback"].append(n_fb)
+            hist["suspect"].append(int(suspect.sum()))
             hist["zero_gradient"].append(n_zero)
             hist["max_speed"].append(ms)
             if self.callback is not None:
                 if with_info:
                     self.callback(k + 1, tn, x, {"step": k + 1, "t": tn, "fallback": n_fb, "fallback_mask": fallback,
+                                                 "suspect": int(suspect.sum()), "suspect_mask": suspect,
                                                  "zero_gradient": n_zero, "zero_gradient_mask": zero, "max_speed": ms})
                 else:
                     self.callback(k + 1, tn, x)
         self.info = {"fallback": torch.tensor(hist["fallback"], dtype=torch.long),
+                     "suspect": torch.tensor(hist["suspect"], dtype=torch.long),
                      "zero_gradient": torch.tensor(hist["zero_gradient"], dtype=torch.long),
                      "max_speed": torch.tensor(hist["max_speed"], dtype=torch.float64),
                      "rest_lengths": rest.detach() if rest is not None else None}
