@@ -130,7 +130,7 @@ def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: 
     Adam runs in the coordinates of the normal matrix's eigenvectors (a rotation, computed in closed form):
     its per-coordinate step normalisation is then a diagonal preconditioner in the right axes, which is
     what lets it reach the closed form at points with condition numbers of 1e4 and more in a few hundred
-    steps. In the raw tangent coordinates it stalled there (relative error up to 0.5 after 500 steps).
+    steps. In the raw tangent coordinates it stalled there (relative error up to 0.7 after 500 steps).
     """
     Nm, r = system.normal_equations()
     U = _eigenbasis(Nm)  # a = U b
