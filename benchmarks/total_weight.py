@@ -13,8 +13,6 @@ import json
 import os
 import sys
 
-import torch
-
 sys.path.insert(0, os.path.dirname(__file__))
 import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402

@@ -5,7 +5,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -51,6 +51,13 @@ def method_options(cfg: DictConfig, method: str, faces: Optional[Tensor] = None,
         if faces is not None:
             opts["edges"] = ts.MeshTopology(faces, num_vertices=num_vertices).edges
     return opts
+
+
+def revolution_schedule(cfg: DictConfig) -> Tuple[int, float, int]:
+    """``(revolutions, end time, steps)`` of a rotating scene from ``experiment.revolutions``,
+    ``experiment.angular_velocity`` and ``time.steps_per_revolution``."""
+    revs = int(cfg.experiment.revolutions)
+    return revs, revs * 2.0 * math.pi / float(cfg.experiment.angular_velocity), revs * int(cfg.time.steps_per_revolution)
 
 
 def fairing_iterations(cfg: DictConfig, method: str) -> int:

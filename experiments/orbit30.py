@@ -1,7 +1,6 @@
 """Figs 6-8: one particle (a rigid lump) revolved 30 times about a centre outside it, no fairing."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Dict
 
@@ -10,7 +9,7 @@ from omegaconf import DictConfig
 
 import torchsurf as ts
 
-from .common import dtype_of, rigid_experiment
+from .common import dtype_of, revolution_schedule, rigid_experiment
 
 
 def make_field(cfg: DictConfig) -> ts.RigidMotion:
@@ -42,11 +41,8 @@ def plot_per_revolution(path: Path, metrics: Dict) -> None:
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:
-    e = cfg.experiment
     field = make_field(cfg)
-    revs = int(e.revolutions)
-    t1 = revs * 2.0 * math.pi / float(e.angular_velocity)
-    steps = revs * int(cfg.time.steps_per_revolution)
+    revs, t1, steps = revolution_schedule(cfg)
     metrics = rigid_experiment(cfg, out_dir, field, t1, steps, "fig7_orbit30", revolutions=revs,
                                title=f"orbit30: {revs} revolutions about a centre outside the particle")
     if cfg.render:

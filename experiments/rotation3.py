@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 
 import torchsurf as ts
 
-from .common import dtype_of, rigid_experiment
+from .common import dtype_of, revolution_schedule, rigid_experiment
 
 
 def make_field(cfg: DictConfig) -> ts.RigidMotion:
@@ -24,10 +24,7 @@ def make_field(cfg: DictConfig) -> ts.RigidMotion:
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:
-    e = cfg.experiment
     field = make_field(cfg)
-    revs = int(e.revolutions)
-    t1 = revs * 2.0 * math.pi / float(e.angular_velocity)
-    steps = revs * int(cfg.time.steps_per_revolution)
+    revs, t1, steps = revolution_schedule(cfg)
     title = f"rotation3: {revs} revolutions, {int(cfg.fairing.iterations)} fairing iterations"
     return rigid_experiment(cfg, out_dir, field, t1, steps, "fig4_rotation3", revolutions=revs, title=title)

@@ -8,7 +8,7 @@ backend share one code path.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields as dc_fields
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict
 
 import torch
 from torch import Tensor
@@ -16,7 +16,7 @@ from torch.func import grad_and_value, jacfwd, vmap
 
 from .._checks import as_time, check_finite, check_points
 from ..fields.base import Field, check_field_time, field_dim
-from .curvature import CURVATURE_NAMES, curvature_partials, curvatures
+from .curvature import CURVATURE_NAMES, curvature_partials
 
 __all__ = ["SurfaceJet", "jet", "JET_BACKENDS", "register_jet_backend", "surface_jet_from_derivatives",
            "autodiff_derivatives"]
@@ -127,7 +127,6 @@ def autodiff_derivatives(field: Field, x: Tensor, t: Tensor) -> Dict[str, Tensor
 def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
     """Derive normals, curvatures and the curvature rows from raw derivatives (shared by all backends)."""
     q, hess = d["grad"], d["hess"]
-    D = q.shape[-1]
     tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)  # keeps |q|⁵ (in ∇K) representable
     grad_norm = torch.linalg.vector_norm(q, dim=-1)
     ok = (grad_norm > tiny) & torch.isfinite(q).all(-1) & torch.isfinite(hess).flatten(1).all(-1)

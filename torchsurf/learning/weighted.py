@@ -9,7 +9,7 @@ total_weight=w)`` (tested in ``tests/test_inverse.py``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple, Union
+from typing import Optional, Union
 
 import torch
 from torch import Tensor

@@ -105,3 +105,25 @@ def is_list(x: object) -> bool:
 
 
 ListOrTensor = Union[Tensor, Sequence[Tensor]]
+
+
+def chunked_argmin(distance, n: int, m: int, chunk_size: int, like: Tensor) -> Tensor:
+    """Index ``(B, n)`` of the smallest ``distance(i0, i1, j0, j1) -> (B, i1 − i0, j1 − j0)`` over ``j`` for
+    every ``i``, in blocks of ``chunk_size × chunk_size`` pairs (memory bounded by a block). No gradient;
+    ties go to the lowest index. Shared by the nearest-point and the nearest-face searches.
+    """
+    with torch.no_grad():
+        B = like.shape[0]
+        best = torch.full((B, n), float("inf"), dtype=like.dtype, device=like.device)
+        idx = torch.zeros((B, n), dtype=torch.long, device=like.device)
+        for i in range(0, n, chunk_size):
+            i1 = min(i + chunk_size, n)
+            bi, ii = best[:, i:i1], idx[:, i:i1]
+            for j in range(0, m, chunk_size):
+                d = distance(i, i1, j, min(j + chunk_size, m))
+                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) is ~1000x slower on CPU here
+                v = d.gather(-1, k.unsqueeze(-1)).squeeze(-1)
+                better = v < bi
+                bi.copy_(torch.where(better, v, bi))
+                ii.copy_(torch.where(better, k + j, ii))
+        return idx

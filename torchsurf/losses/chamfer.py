@@ -15,8 +15,8 @@ from typing import List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-from ._common import (check_chunk_size, check_point_batch, check_reduction, check_weights, is_list,
-                      safe_sqrt)
+from ._common import (check_chunk_size, check_point_batch, check_reduction, check_weights, chunked_argmin,
+                      is_list, safe_sqrt)
 from .sampling import _check_mesh, sample_points_on_mesh
 
 __all__ = ["nearest_neighbors", "chamfer_distance", "mesh_chamfer_distance", "ChamferDistance",
@@ -32,23 +32,10 @@ def _nearest_index(x: Tensor, y: Tensor, chunk_size: int) -> Tensor:
     directly (not through ``|x|² + |y|² − 2 x·y``), so the choice is as exact as the dtype allows. Ties
     go to the lowest index.
     """
-    with torch.no_grad():
-        x, y = x.detach(), y.detach()
-        B, N, _ = x.shape
-        M = y.shape[1]
-        best = torch.full((B, N), float("inf"), dtype=x.dtype, device=x.device)
-        idx = torch.zeros((B, N), dtype=torch.long, device=x.device)
-        for i in range(0, N, chunk_size):
-            xi = x[:, i:i + chunk_size]
-            bi, ii = best[:, i:i + chunk_size], idx[:, i:i + chunk_size]
-            for j in range(0, M, chunk_size):
-                d = torch.cdist(xi, y[:, j:j + chunk_size], compute_mode="donot_use_mm_for_euclid_dist")
-                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) is ~1000x slower on CPU here
-                v = d.gather(-1, k.unsqueeze(-1)).squeeze(-1)
-                better = v < bi
-                bi.copy_(torch.where(better, v, bi))
-                ii.copy_(torch.where(better, k + j, ii))
-    return idx
+    x, y = x.detach(), y.detach()
+    return chunked_argmin(lambda i0, i1, j0, j1: torch.cdist(x[:, i0:i1], y[:, j0:j1],
+                                                              compute_mode="donot_use_mm_for_euclid_dist"),
+                          x.shape[1], y.shape[1], chunk_size, x)
 
 
 def _gather(y: Tensor, idx: Tensor) -> Tensor:

@@ -16,7 +16,7 @@ from torch import Tensor, nn
 from .._checks import as_time, check_finite, check_tensor
 from ..fields.base import Field, check_field_time, field_dim
 from ..mesh.projection import field_value_and_grad
-from ._common import check_chunk_size, check_point_batch, check_reduction, is_list, reduce, safe_sqrt
+from ._common import check_chunk_size, check_point_batch, chunked_argmin, check_reduction, is_list, reduce, safe_sqrt
 from .sampling import _check_mesh
 
 __all__ = ["closest_point_on_triangles", "closest_point_on_segments", "closest_point_on_mesh",
@@ -120,24 +120,13 @@ def _residual(p: Tensor, corners: Tensor) -> Tensor:
 
 def _nearest_face(p: Tensor, tri: Tensor, chunk_size: int) -> Tensor:
     """Index ``(B, N)`` of the nearest face for points ``(B, N, D)`` and face corners ``(B, F, k, D)``."""
-    with torch.no_grad():
-        p, tri = p.detach(), tri.detach()
-        B, N, _ = p.shape
-        F = tri.shape[1]
-        best = torch.full((B, N), float("inf"), dtype=p.dtype, device=p.device)
-        idx = torch.zeros((B, N), dtype=torch.long, device=p.device)
-        for i in range(0, N, chunk_size):
-            pi = p[:, i:i + chunk_size, None, :]  # (B, c, 1, D)
-            bi, ii = best[:, i:i + chunk_size], idx[:, i:i + chunk_size]
-            for j in range(0, F, chunk_size):
-                r = _residual(pi, tri[:, None, j:j + chunk_size])  # (B, c, cf, D)
-                d = (r * r).sum(-1)
-                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) is ~1000x slower on CPU here
-                v = d.gather(-1, k.unsqueeze(-1)).squeeze(-1)
-                better = v < bi
-                bi.copy_(torch.where(better, v, bi))
-                ii.copy_(torch.where(better, k + j, ii))
-    return idx
+    p, tri = p.detach(), tri.detach()
+
+    def sq_distance(i0, i1, j0, j1):  # (B, c, cf)
+        r = _residual(p[:, i0:i1, None, :], tri[:, None, j0:j1])
+        return (r * r).sum(-1)
+
+    return chunked_argmin(sq_distance, p.shape[1], tri.shape[1], chunk_size, p)
 
 
 def _prepare(points, vertices, faces) -> Tuple[Tensor, Tensor, Tensor, bool]:
