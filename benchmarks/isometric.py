@@ -1,11 +1,13 @@
 """Cost and accuracy of the global isometric solve against the per-vertex curvature solve, same mesh.
 
 The rotation3 scene (three blobs on a circle about the origin, rotating about z), meshed by marching cubes
-with ``--resolution`` cells per axis; velocities at t = 0 against the exact rotation. Prints one JSON object:
-seconds per solve (best of ``--repeat``) for ``curvature`` and ``isometric`` (cold, and warm-started from
-the previous solution), their ratio, CG iterations and the median relative velocity errors.
+with ``--resolution`` cells per axis (70: 10 498 vertices); velocities at t = 0 against the exact rotation.
+Prints one JSON object: seconds per solve (best of ``--repeat``) for ``curvature`` and ``isometric`` (cold;
+cold with block Jacobi alone, ``coarse_cell=0``; and warm-started from the previous solution), the ratios to
+``curvature``, CG iterations and the median relative velocity errors. ``--sweep`` adds the cold solve for
+several aggregation cells ``coarse_cell`` (in mean edge lengths).
 
-    python benchmarks/isometric.py [--resolution 64] [--repeat 3]
+    python benchmarks/isometric.py [--resolution 70] [--repeat 3] [--sweep]
 """
 from __future__ import annotations
 
@@ -45,8 +47,9 @@ def best(fn, repeat):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--resolution", type=int, default=64)
+    ap.add_argument("--resolution", type=int, default=70)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sweep", action="store_true", help="also time coarse_cell in 4, 6, 8, 10, 12, 16")
     args = ap.parse_args()
     field, x, edges = scene(args.resolution)
     exact = field.material_velocity(x, 0.0)
@@ -57,11 +60,25 @@ def main() -> None:
                                                             return_info=True), args.repeat)
         t_w, (v_w, info_w) = best(lambda: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
                                                               return_info=True, a0=info["tangential"]), args.repeat)
+        t_b, (v_b, info_b) = best(lambda: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
+                                                              return_info=True, coarse_cell=0), args.repeat)
+        sweep = {}
+        if args.sweep:
+            for cell in (4, 6, 8, 10, 12, 16):
+                t_s, (_, info_s) = best(lambda: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
+                                                                    return_info=True, coarse_cell=cell), args.repeat)
+                sweep[str(cell)] = {"seconds": t_s, "ratio_over_curvature": t_s / t_c,
+                                    "cg_iterations": int(info_s["cg_iterations"])}
     out = {"machine": machine(), "vertices": int(x.shape[0]), "edges": int(edges.shape[0]),
-           "seconds": {"curvature": t_c, "isometric": t_i, "isometric_warm": t_w},
-           "ratio_isometric_over_curvature": t_i / t_c, "ratio_warm_over_curvature": t_w / t_c,
-           "cg_iterations": {"cold": int(info["cg_iterations"]), "warm": int(info_w["cg_iterations"])},
-           "median_rel_velocity_error": {"curvature": err(v_c), "isometric": err(v_i)}}
+           "coarse_cell": ts.velocity.isometric.DEFAULT_COARSE_CELL,
+           "seconds": {"curvature": t_c, "isometric": t_i, "isometric_block_jacobi": t_b, "isometric_warm": t_w},
+           "ratio_isometric_over_curvature": t_i / t_c, "ratio_block_jacobi_over_curvature": t_b / t_c,
+           "ratio_warm_over_curvature": t_w / t_c,
+           "cg_iterations": {"cold": int(info["cg_iterations"]), "block_jacobi": int(info_b["cg_iterations"]),
+                             "warm": int(info_w["cg_iterations"])},
+           "median_rel_velocity_error": {"curvature": err(v_c), "isometric": err(v_i), "isometric_block_jacobi": err(v_b)}}
+    if sweep:
+        out["sweep_coarse_cell"] = sweep
     print(json.dumps(out))
 
 

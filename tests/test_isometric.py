@@ -6,7 +6,7 @@ import torch
 
 import torchsurf as ts
 from torchsurf.testing import blob_cluster
-from torchsurf.velocity.isometric import _assemble_sparse
+from torchsurf.velocity.isometric import _assemble_sparse, _block_csr
 
 F64 = torch.float64
 
@@ -75,8 +75,68 @@ def test_sparse_operator_is_the_normal_matrix():
     gi, gj = torch.randn(edges.shape[0], k, generator=g, dtype=F64), torch.randn(edges.shape[0], k, generator=g, dtype=F64)
     K = _assemble_sparse(B, gi, gj, edges, 3.0).to_dense()
     a = torch.randn(V, k, generator=g, dtype=F64)
-    assert torch.allclose((K @ a.reshape(-1)).reshape(V, k), _matvec(B, gi, gj, edges, 3.0, a), atol=1e-12)
+    # Component-major order: vertex v, component r is row r·V + v.
+    assert torch.allclose((K @ a.T.reshape(-1)).reshape(k, V).T, _matvec(B, gi, gj, edges, 3.0, a), atol=1e-12)
     assert torch.allclose(K, K.T)
+
+
+def test_block_csr_matches_dense_with_repeated_blocks():
+    """Blocks in any order, repeated positions summed, rectangular blocks (the prolongations)."""
+    g = torch.Generator().manual_seed(1)
+    R, C, p, q, B = 5, 4, 2, 3, 17
+    brow, bcol = torch.randint(0, R, (B,), generator=g), torch.randint(0, C, (B,), generator=g)
+    bval = torch.randn(B, p, q, generator=g, dtype=F64)
+    dense = torch.zeros(R, p, C, q, dtype=F64)
+    for b in range(B):  # the slow obvious reference
+        dense[brow[b], :, bcol[b], :] += bval[b]
+    ref = dense.permute(1, 0, 3, 2).reshape(p * R, q * C)  # component-major rows and columns
+    assert torch.allclose(_block_csr(brow, bcol, bval, R, C).to_dense(), ref, atol=1e-14)
+    x = torch.randn(q * C, generator=g, dtype=F64)
+    assert torch.allclose(torch.mv(_block_csr(brow, bcol, bval, R, C), x), ref @ x, atol=1e-13)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
+    """The two-level preconditioner's coarse matrix is PᵀKP, and it solves the same system in fewer CG
+    iterations than block Jacobi alone."""
+    field, x, f = rotation3(dim, resolution=24 if dim == 3 else 200)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    v0, i0 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0, return_info=True)
+    v1, i1 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    assert float(i1["cg_relative_residual"]) <= 1e-10
+    assert int(i1["cg_iterations"]) < int(i0["cg_iterations"])
+    assert (v1 - v0).norm(dim=-1).max() < 1e-6 * v0.norm(dim=-1).max()
+    # The Galerkin property on a random SPD system of this mesh's size and structure.
+    from torchsurf.velocity.isometric import _TwoLevel, _diagonal_blocks
+    g = torch.Generator().manual_seed(2)
+    V, k = x.shape[0], dim - 1
+    nrm = torch.randn(V, dim, generator=g, dtype=F64)
+    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+    B = torch.randn(V, k, k, generator=g, dtype=F64)
+    B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
+    gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
+    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
+    K = _assemble_sparse(B, gi, gj, edges, 2.0, diag)
+    h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
+    pre = _TwoLevel(diag, K, x, nrm, 5 * h)
+    assert pre.coarse is not None
+    _, PT, Ainv = pre.coarse
+    Pd, Kd = pre.prolongation.to_dense(), K.to_dense()
+    assert torch.allclose(PT.to_dense(), Pd.T)
+    Ac = Pd.T @ Kd @ Pd
+    kept = Pd.abs().sum(0) > 0  # dropped (dependent) modes are zero columns
+    assert torch.allclose(torch.linalg.inv(Ainv)[kept][:, kept], Ac[kept][:, kept], rtol=1e-9, atol=1e-9)
+    # M⁻¹ is symmetric positive definite (CG needs it).
+    n = k * V
+    M = torch.stack([pre(e.reshape(k, V)).reshape(-1) for e in torch.eye(n, dtype=F64)[:: max(1, n // 60)]])
+    cols = torch.arange(n)[:: max(1, n // 60)]
+    assert torch.allclose(M[:, cols], M[:, cols].T, atol=1e-10)
+    ref = torch.linalg.inv(diag)  # M⁻¹ = D⁻¹ + P (PᵀKP)⁻¹ Pᵀ, D the diagonal blocks, component-major
+    Dinv = torch.zeros(k, V, k, V, dtype=F64)
+    Dinv[:, torch.arange(V), :, torch.arange(V)] = ref
+    Mref = Dinv.reshape(n, n) + Pd @ Ainv @ Pd.T
+    assert torch.allclose(M, Mref[:: max(1, n // 60)], atol=1e-10)
+    assert torch.linalg.eigvalsh(0.5 * (M[:, cols] + M[:, cols].T)).min() > 0
 
 
 def _tiny():

@@ -14,9 +14,11 @@ tangential unknowns ``a`` ``(V, D−1)``. The solver minimises
 
 (``e_i`` the per-vertex objective of the chosen row groups, eq 10; ``ε`` a tiny Tikhonov term that keeps
 the system positive definite for open meshes) by preconditioned conjugate gradients on the normal
-equations, with the per-vertex ``(D−1)×(D−1)`` diagonal blocks as block-Jacobi preconditioner, warm
-started from ``a0`` when given. For deforming surfaces the edge rows are a preference, not a truth: they
-pick the least-distorting tangential motion that satisfies eq 2.
+equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix; the preconditioner
+(:class:`_TwoLevel`) is block Jacobi (the per-vertex ``(D−1)×(D−1)`` diagonal blocks) plus a coarse
+correction on aggregates of vertices, which keeps the iteration count from growing with the resolution
+(8.7k vertices: 534 iterations with block Jacobi alone, ~100 with it). For deforming surfaces the edge
+rows are a preference, not a truth: they pick the least-distorting tangential motion that satisfies eq 2.
 
 Differentiable by implicit differentiation: the backward pass solves the same system once more for the
 adjoint (the operator is symmetric) instead of unrolling the iterations.
@@ -29,13 +31,20 @@ from typing import Callable, Dict, Optional, Tuple
 import torch
 from torch import Tensor
 
+from .frame import tangent_basis
 from .solvers import SolveContext, register_solver, sym_eigvalsh
 from .system import LinearSystem
 
-__all__ = ["isometric_solve", "pcg", "edge_rows", "DEFAULT_ISOMETRY_WEIGHT"]
+__all__ = ["isometric_solve", "pcg", "edge_rows", "DEFAULT_ISOMETRY_WEIGHT", "DEFAULT_COARSE_CELL",
+           "DEFAULT_MAX_COARSE"]
 
 #: Weight of the edge rows (speeds, like every other row). The issue's prototype used 10.
 DEFAULT_ISOMETRY_WEIGHT = 10.0
+#: Aggregation cell of the coarse correction, in mean edge lengths (``benchmarks/isometric.py --sweep``).
+DEFAULT_COARSE_CELL = 8.0
+#: Most coarse unknowns: cells grow until the dense coarse matrix is at most this size (its Cholesky
+#: factorisation costs n³/3).
+DEFAULT_MAX_COARSE = 600
 
 
 def _block_inverse(B: Tensor) -> Tensor:
@@ -48,13 +57,19 @@ def _block_inverse(B: Tensor) -> Tensor:
     return inv / det[:, None, None]
 
 
+def _outer(u: Tensor, v: Tensor) -> Tensor:
+    return u.unsqueeze(-1) * v.unsqueeze(-2)
+
+
 def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tensor], Tensor], x0: Optional[Tensor] = None,
         rtol: float = 1e-10, max_iter: int = 2000) -> Tuple[Tensor, int, float]:
     """Preconditioned conjugate gradients for an SPD operator on ``(V, k)`` tensors.
 
-    Returns ``(x, iterations, relative residual)``. Runs without autograd (see :class:`_ImplicitSolve`).
+    Stops when ``‖rhs − K x‖ ≤ rtol ‖rhs‖``. Returns ``(x, iterations, relative residual)``. Runs without
+    autograd (see :class:`_ImplicitSolve`).
     """
     with torch.no_grad():
+        dot = lambda u, v: float(torch.dot(u.reshape(-1), v.reshape(-1)))  # noqa: E731
         x = torch.zeros_like(rhs) if x0 is None else x0.clone()
         r = rhs - matvec(x)
         bnorm = float(torch.linalg.vector_norm(rhs))
@@ -62,21 +77,21 @@ def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tens
             return torch.zeros_like(rhs), 0, 0.0
         z = precond(r)
         p = z
-        rz = (r * z).sum()
+        rz = dot(r, z)
         it = 0
         res = float(torch.linalg.vector_norm(r)) / bnorm
         while it < max_iter and res > rtol:
             Ap = matvec(p)
-            alpha = rz / (p * Ap).sum()
-            x = x + alpha * p
-            r = r - alpha * Ap
+            alpha = rz / dot(p, Ap)
+            x.add_(p, alpha=alpha)  # x and r are this function's own tensors: update in place
+            r.sub_(Ap, alpha=alpha)
             it += 1
             res = float(torch.linalg.vector_norm(r)) / bnorm
             if res <= rtol:
                 break
             z = precond(r)
-            rz_new = (r * z).sum()
-            p = z + (rz_new / rz) * p
+            rz_new = dot(r, z)
+            p = torch.add(z, p, alpha=rz_new / rz)  # not in place: precond may return its argument
             rz = rz_new
         return x, it, res
 
@@ -90,51 +105,174 @@ def _matvec(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float
     return out.index_add(0, j, -w_edge * r.unsqueeze(-1) * gj)
 
 
-def _assemble_sparse(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float) -> Tensor:
-    """The same operator as :func:`_matvec` as one sparse CSR matrix ``(V k, V k)`` (one kernel per product
-    instead of a dozen small ones; ~10× faster CG iterations on a 1.6k-vertex mesh)."""
-    V, k, _ = blocks.shape
+def _diagonal_blocks(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float) -> Tensor:
+    """The ``(V, k, k)`` diagonal blocks of K: the per-vertex rows plus ``w Σ g gᵀ`` of each vertex's edges."""
     i, j = edges[:, 0], edges[:, 1]
-    rr, cc = torch.meshgrid(torch.arange(k, device=blocks.device), torch.arange(k, device=blocks.device), indexing="ij")
-    rr, cc = rr.reshape(-1), cc.reshape(-1)
+    return blocks.index_add(0, i, w_edge * _outer(gi, gi)).index_add(0, j, w_edge * _outer(gj, gj))
 
-    def entries(a_idx, b_idx, vals):  # vals (M, k, k) placed at block (a, b)
-        return (a_idx[:, None] * k + rr).reshape(-1), (b_idx[:, None] * k + cc).reshape(-1), vals.reshape(-1)
 
-    outer = lambda u, v: u.unsqueeze(-1) * v.unsqueeze(-2)  # noqa: E731
-    ar = torch.arange(V, device=blocks.device)
-    parts = [entries(ar, ar, blocks), entries(i, i, w_edge * outer(gi, gi)), entries(j, j, w_edge * outer(gj, gj)),
-             entries(i, j, -w_edge * outer(gi, gj)), entries(j, i, -w_edge * outer(gj, gi))]
-    rows = torch.cat([p[0] for p in parts])
-    cols = torch.cat([p[1] for p in parts])
-    vals = torch.cat([p[2] for p in parts])
-    K = torch.sparse_coo_tensor(torch.stack([rows, cols]), vals, (V * k, V * k), check_invariants=False).coalesce()
+def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int) -> Tensor:
+    """Scalar CSR matrix ``(p·nrows, q·ncols)`` from ``B`` blocks ``bval`` ``(B, p, q)`` at block positions
+    ``(brow, bcol)`` ``(B,)``, in component-major order: block row ``v``, component ``r`` is scalar row
+    ``r·nrows + v`` (columns alike), so that ``(V, k)`` vectors enter as ``a.T.reshape(-1)``.
+
+    That order makes the CSR arrays plain reshapes of the blocks once they are grouped by block row (one
+    stable sort of ``B`` integers): row ``(r, v)`` is the ``r``-th rows of block row ``v``'s blocks. Columns
+    within a row stay unsorted and repeated positions stay repeated entries; ``torch.mv`` sums both. (A COO
+    ``coalesce`` of the scalar entries took ~50 ms for a 26k-edge mesh.) int32 indices: ~1.7× faster products
+    than int64 on CPU.
+    """
+    dev = bval.device
+    _, p, q = bval.shape
+    order = torch.argsort(brow, stable=True)
+    bval = bval[order]
+    nnz = bval.numel()
+    itype = torch.int32 if max(nnz, nrows * p, ncols * q) < 2 ** 31 - 1 else torch.int64
+    cols = bcol[order].to(itype)[:, None] + torch.arange(q, device=dev, dtype=itype) * ncols  # (B, q)
+    counts = (torch.bincount(brow, minlength=nrows) * q).to(itype).repeat(p)  # entries per scalar row
+    crow = torch.zeros(p * nrows + 1, dtype=itype, device=dev)
+    crow[1:] = torch.cumsum(counts, 0)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
-        return K.to_sparse_csr()
+        warnings.filterwarnings("ignore", message=".*Sparse invariant checks are implicitly disabled.*")
+        return torch.sparse_csr_tensor(crow, cols.expand(p, -1, -1).reshape(-1), bval.transpose(0, 1).reshape(-1),
+                                       (p * nrows, q * ncols), check_invariants=False)
+
+
+def _assemble_sparse(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float,
+                     diag: Optional[Tensor] = None) -> Tensor:
+    """The same operator as :func:`_matvec` as one scalar CSR matrix ``(k V, k V)``, component-major (see
+    :func:`_block_csr`: ``K @ a.T.reshape(-1)``): V diagonal and 2E off-diagonal ``k×k`` blocks, one sparse
+    kernel per product instead of a dozen small ones. ``diag``: the diagonal blocks if already computed
+    (:func:`_diagonal_blocks`)."""
+    V = blocks.shape[0]
+    i, j = edges[:, 0], edges[:, 1]
+    ar = torch.arange(V, device=blocks.device)
+    if diag is None:
+        diag = _diagonal_blocks(blocks, gi, gj, edges, w_edge)
+    off = -w_edge * _outer(gi, gj)
+    return _block_csr(torch.cat([ar, i, j]), torch.cat([ar, j, i]), torch.cat([diag, off, off.transpose(-1, -2)]), V, V)
+
+
+class _TwoLevel:
+    """Preconditioner: block Jacobi plus an additive coarse correction on vertex aggregates.
+
+    Block Jacobi alone needs a number of CG iterations that grows with the mesh resolution: the edge
+    rows are differences, so smooth near-isometric tangential fields are barely penalised (534
+    iterations on 8.7k vertices). The coarse space holds, per aggregate (the vertices in one cell of a
+    voxel grid), the rigid motions of its mean tangent plane: the D−1 tangential translations and, in 3D,
+    the rotation about its mean normal, projected into each vertex's tangent coordinates and
+    orthonormalised per aggregate (dependent modes of tiny or straight aggregates are dropped). With
+    ``P`` that basis, ``M⁻¹ r = D⁻¹ r + P (PᵀKP)⁻¹ Pᵀ r`` (``PᵀKP`` dense and inverted once; ``P``, ``Pᵀ``
+    sparse).
+    """
+
+    def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
+                 cell: float = 0.0, max_coarse: int = DEFAULT_MAX_COARSE):
+        """``diag`` ``(V, k, k)``: K's diagonal blocks; ``K``: the operator (:func:`_assemble_sparse`); ``x``,
+        ``normal`` ``(V, D)``: vertices and unit normals; ``cell``: aggregation cell (0: block Jacobi only),
+        enlarged until there are at most ``max_coarse`` coarse unknowns."""
+        V, k, _ = diag.shape
+        ar = torch.arange(V, device=diag.device)
+        inv = _block_inverse(diag)
+        self.inv = _block_csr(ar, ar, inv, V, V)  # a CSR product beats a bmm of V tiny blocks
+        self.coarse = None
+        if x is None or not cell > 0 or V < 2:
+            return
+        D = x.shape[-1]
+        m = 3 if D == 3 else 1  # modes per aggregate: the rigid motions of a tangent plane (line), below
+        agg = _aggregates(x, cell)
+        A = int(agg.max()) + 1
+        while A * m > max_coarse:  # a surface's cell count goes as 1/cell²: a few rounds at most
+            cell *= max(1.1, (A * m / max_coarse) ** 0.5)
+            agg = _aggregates(x, cell)
+            A = int(agg.max()) + 1
+        if A < 2:  # one aggregate: its modes are as global as they get; not worth a dense solve either way
+            return
+        like = dict(dtype=x.dtype, device=x.device)
+        cnt = torch.bincount(agg, minlength=A).to(x.dtype)
+        centre = torch.zeros(A, D, **like).index_add_(0, agg, x) / cnt[:, None]
+        nbar = torch.zeros(A, D, **like).index_add_(0, agg, normal)
+        nbar = nbar / torch.linalg.vector_norm(nbar, dim=-1, keepdim=True).clamp_min(torch.finfo(x.dtype).tiny)
+        tb = tangent_basis(nbar)  # (A, D, D−1)
+        modes = [tb[agg, :, q] for q in range(D - 1)]  # tangential translations
+        if D == 3:  # rotation about the mean normal, lever arm in units of the cell
+            modes.append(torch.linalg.cross(nbar[agg], (x - centre[agg]) / cell, dim=-1))
+        U = torch.stack(modes, -1)  # (V, D, m)
+        Pm = tangent_basis(normal).transpose(-1, -2) @ U  # (V, k, m): the modes in each vertex's tangent coordinates
+        # Orthonormalise per aggregate: Gram G = Σ Pmᵀ Pm = Q Λ Qᵀ, basis Pm Q Λ^-1/2, modes with
+        # λ ≤ 1e-8 λ_max dropped (zero columns; their coarse unknowns get an identity row).
+        G = torch.zeros(A, m, m, **like).index_add_(0, agg, Pm.transpose(-1, -2) @ Pm)
+        lam, Q = torch.linalg.eigh(G)
+        keep = lam > 1e-8 * lam[:, -1:].clamp_min(torch.finfo(x.dtype).tiny)
+        scale = torch.where(keep, lam.clamp_min(torch.finfo(x.dtype).tiny).rsqrt(), torch.zeros_like(lam))
+        Pm = Pm @ (Q * scale[:, None, :])[agg]
+        P = _block_csr(ar, agg, Pm, V, A)  # (k V, m A)
+        PT = _block_csr(agg, ar, Pm.transpose(-1, -2), A, V)  # (m A, k V)
+        # Coarse matrix PᵀKP by two sparse products (n = A m is a few hundred: dense from here on).
+        Ac = (PT @ (K @ P)).to_dense()
+        Ac.diagonal().add_((~keep).t().reshape(-1).to(x.dtype))  # coarse unknown (q, a) is q·A + a
+        L, info = torch.linalg.cholesky_ex(Ac)
+        if int(info) != 0:  # numerically singular coarse matrix: fall back to block Jacobi alone
+            return
+        # [D⁻¹ | P] as one CSR matrix applied to [r; y]: one sparse product instead of two (each costs
+        # per row). Row (r, v) holds D⁻¹'s k entries (columns c·V + v) and P's m (k V + q·A + agg(v)).
+        itype = self.inv.col_indices().dtype
+        cols = torch.cat([ar[:, None] + torch.arange(k, device=x.device) * V,
+                          k * V + agg[:, None] + torch.arange(m, device=x.device) * A], -1).to(itype)  # (V, k + m)
+        vals = torch.cat([inv, Pm], -1).transpose(0, 1)  # (k, V, k + m)
+        crow = torch.arange(k * V + 1, device=x.device, dtype=itype) * (k + m)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
+            DP = torch.sparse_csr_tensor(crow, cols.expand(k, -1, -1).reshape(-1), vals.reshape(-1),
+                                         (k * V, k * V + A * m), check_invariants=False)
+        self.coarse = (DP, PT, torch.cholesky_inverse(L))
+        self.prolongation = P  # (k V, m A), for inspection
+
+    def __call__(self, r: Tensor) -> Tensor:
+        """``M⁻¹ r`` for ``r`` ``(k, V)`` (component-major, contiguous)."""
+        rf = r.reshape(-1)
+        if self.coarse is None:
+            return torch.mv(self.inv, rf).reshape(r.shape)
+        DP, PT, Ainv = self.coarse
+        return torch.mv(DP, torch.cat([rf, torch.mv(Ainv, torch.mv(PT, rf))])).reshape(r.shape)
+
+
+def _aggregates(x: Tensor, cell: float) -> Tensor:
+    """Index ``(V,)`` of the voxel (edge ``cell``) holding each vertex, numbered 0..A−1."""
+    key = torch.floor((x - x.min(0).values) / cell).long()
+    size = key.max(0).values + 1
+    lin = key[:, 0]
+    for d in range(1, x.shape[-1]):  # over the D ≤ 3 axes, not over vertices
+        lin = lin * size[d] + key[:, d]
+    return torch.unique(lin, return_inverse=True)[1]
 
 
 class _ImplicitSolve(torch.autograd.Function):
-    """``a = K(blocks, gi, gj)⁻¹ rhs`` by PCG; backward: one adjoint PCG solve (K is symmetric)."""
+    """``a = K(blocks, gi, gj)⁻¹ rhs`` by PCG; backward: one adjoint PCG solve (K is symmetric).
+
+    ``K`` (sparse, see :func:`_assemble_sparse`) and the preconditioner are built from detached inputs by
+    the caller and reused by the adjoint solve.
+    """
 
     @staticmethod
-    def forward(ctx, rhs, blocks, gi, gj, edges, w_edge, a0, rtol, max_iter, stats):
-        K = _assemble_sparse(blocks.detach(), gi.detach(), gj.detach(), edges, w_edge)
-        ctx.K = K
-        mv = lambda a: (K @ a.reshape(-1, 1)).reshape(a.shape)  # noqa: E731
-        pre = _preconditioner(blocks, gi, gj, edges, w_edge)
-        a, it, res = pcg(mv, rhs, pre, a0, rtol, max_iter)
+    def forward(ctx, rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, rtol, max_iter, stats):
+        mv = lambda a: torch.mv(K, a.reshape(-1)).reshape(a.shape)  # noqa: E731
+        # CG on (k, V) tensors: the component-major order of K (see _block_csr).
+        a, it, res = pcg(mv, rhs.t().contiguous(), pre, None if a0 is None else a0.t().contiguous(), rtol, max_iter)
+        a = a.t().contiguous()
         stats.update(iterations=it, relative_residual=res)
         ctx.save_for_backward(a, blocks, gi, gj, edges)
-        ctx.w_edge, ctx.rtol, ctx.max_iter, ctx.stats = w_edge, rtol, max_iter, stats
+        ctx.w_edge, ctx.rtol, ctx.max_iter, ctx.stats, ctx.K, ctx.pre = w_edge, rtol, max_iter, stats, K, pre
         return a
 
     @staticmethod
     def backward(ctx, grad_a):
         a, blocks, gi, gj, edges = ctx.saved_tensors
         w, K = ctx.w_edge, ctx.K
-        mv = lambda z: (K @ z.reshape(-1, 1)).reshape(z.shape)  # noqa: E731
-        lam, it, res = pcg(mv, grad_a, _preconditioner(blocks, gi, gj, edges, w), None, ctx.rtol, ctx.max_iter)
+        mv = lambda z: torch.mv(K, z.reshape(-1)).reshape(z.shape)  # noqa: E731
+        lam, it, res = pcg(mv, grad_a.t().contiguous(), ctx.pre, None, ctx.rtol, ctx.max_iter)
+        lam = lam.t()
         ctx.stats.update(adjoint_iterations=it, adjoint_relative_residual=res)
         # dL/dθ = −λᵀ (∂K/∂θ) a: differentiate the bilinear form at fixed λ and a.
         with torch.enable_grad():
@@ -146,17 +284,7 @@ class _ImplicitSolve(torch.autograd.Function):
                 form = -(lam.detach() * _matvec(B, Gi, Gj, edges, w, a.detach())).sum()
                 gs = torch.autograd.grad(form, needed, allow_unused=True)
                 grads = {id(t): g for t, g in zip(needed, gs)}
-        return (lam, grads.get(id(B)), grads.get(id(Gi)), grads.get(id(Gj)), None, None, None, None, None, None)
-
-
-def _preconditioner(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float):
-    """Block Jacobi: the exact per-vertex diagonal blocks of K (per-vertex rows + w Σ g gᵀ of its edges)."""
-    D = blocks.detach().clone()
-    i, j = edges[:, 0], edges[:, 1]
-    D = D.index_add(0, i, w_edge * gi.detach().unsqueeze(-1) * gi.detach().unsqueeze(-2))
-    D = D.index_add(0, j, w_edge * gj.detach().unsqueeze(-1) * gj.detach().unsqueeze(-2))
-    inv = _block_inverse(D)
-    return lambda r: (inv @ r.unsqueeze(-1)).squeeze(-1)
+        return (lam, grads.get(id(B)), grads.get(id(Gi)), grads.get(id(Gj))) + (None,) * 8
 
 
 def edge_rows(x: Tensor, edges: Tensor, normal: Tensor, tangents: Tensor, normal_velocity: Tensor):
@@ -164,11 +292,12 @@ def edge_rows(x: Tensor, edges: Tensor, normal: Tensor, tangents: Tensor, normal
     and the known part ``c = ê·(v_n,i n_i − v_n,j n_j)`` ``(E,)``, so the row is ``gi·a_i − gj·a_j + c``."""
     i, j = edges[:, 0], edges[:, 1]
     e = x[i] - x[j]
-    ehat = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True)
-    gi = (tangents[i] * ehat.unsqueeze(-1)).sum(-2)
-    gj = (tangents[j] * ehat.unsqueeze(-1)).sum(-2)
-    c = (ehat * (normal_velocity[i] - normal_velocity[j])).sum(-1)
-    return gi, gj, c
+    ehat = (e / torch.linalg.vector_norm(e, dim=-1, keepdim=True)).unsqueeze(1)  # (E, 1, D)
+    # Project ê on [T | v_n n] of both ends: one gather and one bmm per end (~2× faster than sums over D).
+    W = torch.cat([tangents, normal_velocity.unsqueeze(-1)], -1)  # (V, D, k + 1)
+    ri = torch.bmm(ehat, W[i]).squeeze(1)
+    rj = torch.bmm(ehat, W[j]).squeeze(1)
+    return ri[:, :-1], rj[:, :-1], ri[:, -1] - rj[:, -1]
 
 
 def _check_edges(edges, V: int, device) -> Tensor:
@@ -192,13 +321,16 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
                     v0: Optional[Tensor] = None,
                     rtol: float = 1e-10, max_iter: int = 2000, tikhonov: float = 1e-10, tol: float = 1e-6,
-                    **_) -> Tuple[Tensor, Dict]:
+                    coarse_cell: float = DEFAULT_COARSE_CELL, max_coarse: int = DEFAULT_MAX_COARSE, **_) -> Tuple[Tensor, Dict]:
     """Global solve of the per-vertex rows plus the edge rows (see the module docstring).
 
     Options: ``edges`` ``(E, 2)`` (required), ``isometry_weight`` (default 10), ``a0`` ``(V, D−1)`` warm start
     (tangential coordinates in this call's tangent basis; use ``info["tangential"]`` of a previous call),
     ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used),
-    ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal.
+    ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal,
+    ``coarse_cell``: edge of the aggregation cells of the coarse correction (:class:`_TwoLevel`) in mean edge
+    lengths (default :data:`DEFAULT_COARSE_CELL`; 0: block Jacobi alone), enlarged until there are at most
+    ``max_coarse`` coarse unknowns (default :data:`DEFAULT_MAX_COARSE`).
     """
     x, fr = ctx.x, ctx.frame
     V = x.shape[0]
@@ -230,7 +362,15 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
             raise ValueError(f"a0 must have shape {tuple(rhs.shape)}, got {tuple(a0.shape)}")
         a0 = a0.detach().to(rhs)
     stats: Dict[str, float] = {}
-    a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, a0, float(rtol), int(max_iter), stats)
+    with torch.no_grad():
+        Bd, gid, gjd = blocks.detach(), gi.detach(), gj.detach()
+        diag = _diagonal_blocks(Bd, gid, gjd, edges, w_edge)
+        K = _assemble_sparse(Bd, gid, gjd, edges, w_edge, diag)
+        cell = 0.0
+        if coarse_cell and edges.shape[0]:
+            cell = float(coarse_cell) * float(torch.linalg.vector_norm(x[edges[:, 0]] - x[edges[:, 1]], dim=-1).mean())
+        pre = _TwoLevel(diag, K, x.detach(), fr.normal.detach(), cell, int(max_coarse))
+    a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats)
     with torch.no_grad():
         eig = sym_eigvalsh(Nm)
     info = {"determined": fr.valid.clone(), "eigenvalues": eig, "tangential": a.detach(),
