@@ -32,6 +32,10 @@ def check_points(x: object, name: str = "x", dims: Sequence[int] = (2, 3), batch
 
 
 def check_finite(x: Tensor, name: str) -> Tensor:
+    # A finite sum has only finite terms: one reduction, several times cheaper than an elementwise test on
+    # CPU; the elementwise test runs only when the sum is not finite (a NaN/inf entry, or an overflow).
+    if bool(torch.isfinite(x.detach().sum())):
+        return x
     if not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} must be finite, got {int((~torch.isfinite(x)).sum())} non-finite entries")
     return x

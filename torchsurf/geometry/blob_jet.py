@@ -15,8 +15,9 @@ and, because the kernel depends on ``x − c(t)``, ``∂t`` of the m-th spatial 
 
 Those are exact first time derivatives for any particle path (the Hermite-keyframed particles of
 :class:`~torchsurf.fields.KeyframedBlobField` included): only the current position and velocity enter.
-The per-particle third-order tensors are never formed: the sums over particles are contracted directly
-(``(N, D, D, D)`` per point, not per pair).
+The per-particle tensors are never formed whole: each unique entry (``i ≤ j ≤ l``) is one ``(K, N)`` product
+summed over the candidates, with the point index last (:func:`_kernel_sums`), and the symmetric
+``(N, D, D)`` / ``(N, D, D, D)`` results are filled from the unique entries.
 
 Each point only meets the particles whose support contains it: a uniform-grid neighbour search
 (:class:`~torchsurf.geometry.neighbors.UniformGrid`) gives a padded ``(N, K)`` candidate list, points are
@@ -55,6 +56,75 @@ OPTIONS = {
 }
 
 
+def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None) -> Dict[str, Tensor]:
+    """Component-first core of :func:`blob_kernel_jet`: the point index is the last (contiguous) dimension.
+
+    On CPU, tiny per-point tensor products (bmm/einsum over ``N`` batches of 3×3) and reductions over a
+    trailing dimension of size ≤ 3 are 5–10× slower per element than plain broadcasting over a long
+    contiguous last dimension, so every component here is a row of ``N`` points and every sum (over
+    components or candidates) runs over a leading dimension.
+
+    Args:
+        u: ``(D, K, N)`` offsets ``x − c``.
+        vel: ``(D, K, N)`` or broadcastable (``(D, K, 1)``): the candidates' velocities.
+        a: ``(K, N)`` or broadcastable: ``1/σ²``.
+        w: ``(K, N)`` or broadcastable: weights.
+        valid: ``(K, N)`` bool or ``None``: candidates to use (padding is False).
+
+    Returns:
+        dict with f ``(N,)`` (the kernel sum, no threshold), grad ``(D, N)``, hess ``(D, D, N)``, third
+        ``(D, D, D, N)``, f_t ``(N,)``, grad_t ``(D, N)``, hess_t ``(D, D, N)``, all contiguous.
+    """
+    D = u.shape[0]
+    s = 1.0 - a * (u * u).sum(0)  # (K, N)
+    inside = s > 0
+    if valid is not None:
+        inside = inside & valid
+    # Weight 0 outside the support (and on padding) zeroes every term below and its gradient, as masking s
+    # and w with torch.where would; a multiply is several times cheaper than torch.where on CPU.
+    w = w * inside
+    ws = w * s
+    ws2 = ws * s
+    c1 = (-6.0 * a) * ws2  # k_i = c1 u_i
+    c2 = (24.0 * a * a) * ws  # k_ij = c2 u_i u_j + c1 δ_ij
+    c3 = (-48.0 * a * a * a) * w  # k_ijl = c3 u_i u_j u_l + c2 (δ u)_sym
+    uv = (u * vel).sum(0)  # u·ċ, (K, N)
+    c2u, c2uv = c2 * u, c2 * uv
+    # ∂t k_ij = −(c3 (u·ċ) u_i u_j + c2 (u_i ċ_j + ċ_i u_j)) = −(y_i u_j + c2 u_i ċ_j), y = c3 (u·ċ) u + c2 ċ
+    y = torch.addcmul(c2 * vel, c3 * uv, u)  # (D, K, N)
+
+    f = (ws2 * s).sum(0)
+    grad = (c1 * u).sum(1)
+    f_t = -(c1 * uv).sum(0)
+    grad_t = -torch.addcmul(c1 * vel, c2uv, u).sum(1)
+    g2, c1s, c2uvs = c2u.sum(1), c1.sum(0), c2uv.sum(0)  # Σ c2 u, Σ c1, Σ c2 u·ċ
+    # The symmetric tensors entry by entry, only i ≤ j (≤ l): (K, N) products summed over the candidates,
+    # about a third of the work of full broadcast products (and no (D, D, D, K, N) temporary).
+    U, C2U, C3U, Y, V, G2 = u.unbind(0), c2u.unbind(0), (c3 * u).unbind(0), y.unbind(0), vel.unbind(0), g2.unbind(0)
+    hess_u, hess_t_u, third_u = {}, {}, {}
+    for i in range(D):
+        for j in range(i, D):
+            c3uu = C3U[i] * U[j]
+            h = (C2U[i] * U[j]).sum(0)
+            ht = (Y[i] * U[j]).addcmul_(C2U[i], V[j]).sum(0)
+            if i == j:  # δ_ij Σ c1 and δ_ij Σ c2 u·ċ
+                h.add_(c1s)
+                ht.add_(c2uvs)
+            hess_u[i, j], hess_t_u[i, j] = h, ht.neg_()
+            for l in range(j, D):
+                t3 = (c3uu * U[l]).sum(0)
+                # (δ_ij g_l + δ_il g_j + δ_jl g_i) with g = Σ c2 u
+                for cond, m in ((i == j, l), (i == l, j), (j == l, i)):
+                    if cond:
+                        t3.add_(G2[m])
+                third_u[i, j, l] = t3
+    idx = lambda *ix: tuple(sorted(ix))  # noqa: E731
+    hess = torch.stack([hess_u[idx(i, j)] for i in range(D) for j in range(D)]).view(D, D, -1)
+    hess_t = torch.stack([hess_t_u[idx(i, j)] for i in range(D) for j in range(D)]).view(D, D, -1)
+    third = torch.stack([third_u[idx(i, j, l)] for i in range(D) for j in range(D) for l in range(D)]).view(D, D, D, -1)
+    return dict(f=f, grad=grad, hess=hess, third=third, f_t=f_t, grad_t=grad_t, hess_t=hess_t)
+
+
 def blob_kernel_jet(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None) -> Dict[str, Tensor]:
     """Sums over candidate particles of the kernel derivatives (the raw jet, without the threshold).
 
@@ -66,41 +136,13 @@ def blob_kernel_jet(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optiona
         valid: ``(N, K)`` bool or ``None``: candidates to use (padding is False).
 
     Returns:
-        dict with f (the kernel sum, no threshold), grad, hess, third, f_t, grad_t, hess_t.
+        dict with f (the kernel sum, no threshold), grad, hess, third, f_t, grad_t, hess_t, shaped
+        ``(N, ...)`` (views of component-first storage, see :func:`_kernel_sums`).
     """
-    D = u.shape[-1]
-    s = 1.0 - a * (u * u).sum(-1)  # (N, K)
-    inside = s > 0
-    if valid is not None:
-        inside = inside & valid
-    s = torch.where(inside, s, torch.zeros_like(s))
-    w = torch.where(inside, w, torch.zeros_like(s))
-    ws = w * s
-    ws2 = ws * s
-    c1 = -6.0 * a * ws2  # k_i = c1 u_i
-    c2 = 24.0 * a * a * ws  # k_ij = c2 u_i u_j + c1 δ_ij
-    c3 = -48.0 * a * a * a * w  # k_ijl = c3 u_i u_j u_l + c2 (δ u)_sym
-    uv = (u * vel).sum(-1)  # (N, K)
-    vel = vel.expand_as(u)
-    eye = torch.eye(D, dtype=u.dtype, device=u.device)
-
-    f = (ws2 * s).sum(-1)
-    grad = torch.einsum("nk,nki->ni", c1, u)
-    c2u = c2.unsqueeze(-1) * u  # (N, K, D)
-    g2 = c2u.sum(1)  # Σ c2 u, (N, D)
-    hess = torch.einsum("nki,nkj->nij", c2u, u) + c1.sum(-1)[:, None, None] * eye
-    uu = (u.unsqueeze(-1) * u.unsqueeze(-2)).flatten(-2)  # (N, K, D²)
-    c3uu = c3.unsqueeze(-1) * uu
-    third = torch.bmm(c3uu.transpose(1, 2), u).reshape(-1, D, D, D)
-    sym = eye[:, :, None] * g2[:, None, None, :]  # δ_ij g_l
-    third = third + sym + sym.permute(0, 1, 3, 2) + sym.permute(0, 3, 1, 2)  # + δ_il g_j + δ_jl g_i
-
-    f_t = -(c1 * uv).sum(-1)
-    grad_t = -(torch.einsum("nk,nki->ni", c2 * uv, u) + torch.einsum("nk,nki->ni", c1, vel))
-    c2uv = torch.einsum("nki,nkj->nij", c2u, vel)
-    hess_t = -(torch.einsum("nk,nkd->nd", c3 * uv, uu).reshape(-1, D, D)
-               + (c2 * uv).sum(-1)[:, None, None] * eye + c2uv + c2uv.transpose(1, 2))
-    return dict(f=f, grad=grad, hess=hess, third=third, f_t=f_t, grad_t=grad_t, hess_t=hess_t)
+    N, K, D = u.shape
+    out = _kernel_sums(u.permute(2, 1, 0).contiguous(), vel.expand(N, K, D).permute(2, 1, 0), a.expand(N, K).t(),
+                       w.expand(N, K).t(), None if valid is None else valid.t())
+    return {k: v.movedim(-1, 0) for k, v in out.items()}
 
 
 @register_jet_backend("blob")
@@ -129,19 +171,23 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     N, D = x.shape
     P = centers.shape[0]
     chunk_pairs = int(OPTIONS["chunk_pairs"])
+    # Component-first (points last, contiguous) for _kernel_sums; the outputs are (N, ...) views of it.
+    x_cf = torch.stack(x.unbind(1))  # (D, N) (several times faster than x.t().contiguous() on CPU)
     parts = []
     if P <= int(OPTIONS["dense_max_particles"]) or N * P <= int(OPTIONS["dense_max_pairs"]):
+        c_cf, v_cf = centers.t()[:, :, None], vel.t()[:, :, None]  # (D, P, 1)
         step = max(1, chunk_pairs // max(P, 1))
-        for i in range(0, N, step):
-            xs = x[i:i + step]
-            parts.append(blob_kernel_jet(xs[:, None, :] - centers, vel[None], a[None], weights[None], None))
+        for i in range(0, max(N, 1), step):
+            u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
+            parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
     else:
         grid = UniformGrid(centers, radii)
-        table = torch.cat([centers, vel, a[:, None], weights[:, None]], dim=1)  # (P, 2D + 2), differentiable
+        # (2D + 2, P), differentiable: [centre, velocity, a, w] per particle, gathered once per candidate.
+        table = torch.cat([centers, vel, a[:, None], weights[:, None]], dim=1).t().contiguous()
         outer = max(1, chunk_pairs // 8)  # points per neighbour query (the query's own memory is O(points · 27 K))
         for i in range(0, N, outer):
-            xs = x[i:i + outer]
-            idx, mask = grid.query(xs)
+            xs = x_cf[:, i:i + outer]
+            idx, mask = grid.query(x[i:i + outer])
             # Points sorted by neighbour count and cut into buckets of counts within a factor ~√2, so
             # each sub-chunk pads only to its own largest count (≤ 41 % padding, ~2·log2(K) buckets).
             count_sorted, perm = torch.sort(mask.sum(1))
@@ -154,15 +200,16 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
                 step = max(1, chunk_pairs // max(K, 1))
                 for j in range(start, end, step):
                     sel = perm[j:min(j + step, end)]
-                    ii, mm = idx[sel, :K], mask[sel, :K]
-                    g = table[ii]  # one gather of [centre, velocity, a, w] per candidate
-                    sub_parts.append(blob_kernel_jet(xs[sel][:, None, :] - g[..., :D], g[..., D:2 * D], g[..., 2 * D],
-                                                 g[..., 2 * D + 1], mm))
+                    ii, mm = idx[sel, :K].t(), mask[sel, :K].t()  # (K, n)
+                    g = table.index_select(1, ii.reshape(-1)).view(table.shape[0], *ii.shape)  # (2D + 2, K, n)
+                    sub_parts.append(_kernel_sums(xs[:, None, sel] - g[:D], g[D:2 * D], g[2 * D], g[2 * D + 1], mm))
                 start = end
             inv = torch.argsort(perm)
-            parts.append({k: torch.cat([p[k] for p in sub_parts])[inv] for k in sub_parts[0]})
-    if not parts:  # N == 0
-        parts.append(blob_kernel_jet(x[:, None, :] - centers[:0], vel[:0][None], a[:0][None], weights[:0][None]))
-    out = {k: torch.cat([p[k] for p in parts]) if len(parts) > 1 else parts[0][k] for k in parts[0]}
+            parts.append({k: torch.cat([p[k] for p in sub_parts], dim=-1).index_select(-1, inv) for k in sub_parts[0]})
+    if not parts:  # N == 0 on the grid path
+        parts.append(_kernel_sums(x_cf[:, None, :] - centers.t()[:, :0, None], vel.t()[:, :0, None], a[:0, None],
+                                  weights[:0, None]))
+    out = {k: (torch.cat([p[k] for p in parts], dim=-1) if len(parts) > 1 else parts[0][k]).movedim(-1, 0)
+           for k in parts[0]}
     out["f"] = out["f"] - field.threshold
     return out

@@ -16,7 +16,7 @@ from torch.func import grad_and_value, jacfwd, vmap
 
 from .._checks import as_time, check_finite, check_points
 from ..fields.base import Field, check_field_time, field_dim
-from .curvature import CURVATURE_NAMES, curvature_partials
+from .curvature import CURVATURE_NAMES, curvature_rates_cf
 
 __all__ = ["SurfaceJet", "jet", "JET_BACKENDS", "register_jet_backend", "surface_jet_from_derivatives",
            "autodiff_derivatives"]
@@ -36,6 +36,9 @@ class SurfaceJet:
         valid: ``(N,)`` bool, False where ``|∇f|`` vanishes (outside every particle's support, critical
             points) or a derived quantity is not finite; derived quantities are zero there.
         curvature: ``(N, C)``; curvature_grad: ``∇C``, ``(N, C, D)``; curvature_t: ``∂C/∂t``, ``(N, C)``.
+
+    The jets of :func:`jet` are computed with the point index last (fast on CPU), so some fields are
+    non-contiguous ``(N, ...)`` views of that storage: use ``reshape`` rather than ``view`` on them.
     """
 
     f: Tensor
@@ -124,38 +127,64 @@ def autodiff_derivatives(field: Field, x: Tensor, t: Tensor) -> Dict[str, Tensor
     return vmap(order3, in_dims=(0, None))(x, t)
 
 
+def all_finite(*tensors: Tensor) -> bool:
+    """Whether every entry of every tensor is finite, by one sum each: a sum is finite only if all its terms
+    are (a NaN or inf term makes it NaN or inf). A finite-but-huge sum that overflows reads as False, which
+    only sends a caller to its exact per-entry path. Much cheaper than ``torch.isfinite(t).all()`` on CPU."""
+    with torch.no_grad():
+        return bool(torch.isfinite(sum(t.detach().sum() for t in tensors)))
+
+
+def _cf(t: Tensor) -> Tensor:
+    """``(N, ...)`` -> contiguous ``(..., N)`` (free for the component-first views the blob backend returns)."""
+    return t.movedim(0, -1).contiguous()
+
+
 def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
-    """Derive normals, curvatures and the curvature rows from raw derivatives (shared by all backends)."""
-    q, hess = d["grad"], d["hess"]
+    """Derive normals, curvatures and the curvature rows from raw derivatives (shared by all backends).
+
+    Computed with the point index last (component-first, see :func:`~torchsurf.geometry.curvature.curvature_rates_cf`);
+    the derived fields of the jet are ``(N, ...)`` views of that storage. Where every point is valid (the
+    usual case, checked by a few reductions) the masking below is skipped: it would select every entry.
+    """
+    q, hess = _cf(d["grad"]), _cf(d["hess"])  # (D, N), (D, D, N)
+    third, grad_t, hess_t = _cf(d["third"]), _cf(d["grad_t"]), _cf(d["hess_t"])
+    D, N = q.shape
     tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)  # keeps |q|⁵ (in ∇K) representable
-    grad_norm = torch.linalg.vector_norm(q, dim=-1)
-    ok = (grad_norm > tiny) & torch.isfinite(q).all(-1) & torch.isfinite(hess).flatten(1).all(-1)
-    # Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
-    e0 = torch.zeros_like(q)
-    e0[:, 0] = 1.0
-    okv = ok.unsqueeze(-1)
-    q_s = torch.where(okv, q, e0)
-    h_s = torch.where(okv.unsqueeze(-1), hess, torch.zeros_like(hess))
-    third = torch.where(okv[..., None, None], d["third"], torch.zeros_like(d["third"]))
-    grad_t = torch.where(okv, d["grad_t"], torch.zeros_like(q))
-    hess_t = torch.where(okv.unsqueeze(-1), d["hess_t"], torch.zeros_like(hess))
+    # vector_norm (its backward is finite at q = 0) over the last dimension of a contiguous (N, D) gradient:
+    # over other layouts it is ~10x slower on CPU (and rounds differently).
+    grad = d["grad"] if d["grad"].is_contiguous() else torch.stack(q.unbind(0), dim=1)  # (a fast transpose)
+    grad_norm = torch.linalg.vector_norm(grad, dim=-1)
+    fast = N > 0 and all_finite(q, hess) and bool(grad_norm.detach().min() > tiny)
+    if fast:
+        ok = torch.ones(N, dtype=torch.bool, device=q.device)
+        q_s, h_s = q, hess
+    else:
+        ok = (grad_norm > tiny) & torch.isfinite(q).all(0) & torch.isfinite(hess).flatten(0, 1).all(0)
+        # Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
+        e0 = torch.zeros_like(q)
+        e0[0] = 1.0
+        q_s = torch.where(ok, q, e0)
+        h_s = torch.where(ok, hess, torch.zeros_like(hess))
+        third = torch.where(ok, third, torch.zeros_like(third))
+        grad_t = torch.where(ok, grad_t, torch.zeros_like(q))
+        hess_t = torch.where(ok, hess_t, torch.zeros_like(hess))
 
     # ∇C and ∂C/∂t by the chain rule through (q, ∇²f) (appendix A): ∂C/∂q · ∂q + ∂C/∂M : ∂M, with the D
     # spatial directions (∂q = ∇²f, ∂M = ∇³f) and the time direction (∂q = ∇f_t, ∂M = ∇²f_t).
-    curv, dC_dq, dC_dM = curvature_partials(q_s, h_s)
-    curv_grad = torch.einsum("ncd,nde->nce", dC_dq, h_s) + torch.einsum("ncij,nijk->nck", dC_dM, third)  # (N, C, D)
-    curv_t = torch.einsum("ncd,nd->nc", dC_dq, grad_t) + torch.einsum("ncij,nij->nc", dC_dM, hess_t)  # (N, C)
-    ok = ok & torch.isfinite(curv).all(-1) & torch.isfinite(curv_grad).flatten(1).all(-1) & torch.isfinite(curv_t).all(-1)
-    okv = ok.unsqueeze(-1)
-    zero = lambda a: torch.zeros_like(a)  # noqa: E731
+    curv, curv_grad, curv_t = curvature_rates_cf(q_s, h_s, third, grad_t, hess_t)  # (C, N), (C, D, N), (C, N)
+    normal = q_s / (grad_norm if fast else torch.where(ok, grad_norm, torch.ones_like(grad_norm)))
+    if not (fast and all_finite(curv, curv_grad, curv_t)):
+        ok = ok & torch.isfinite(curv).all(0) & torch.isfinite(curv_grad).flatten(0, 1).all(0) & torch.isfinite(curv_t).all(0)
+        zero = lambda a: torch.zeros_like(a)  # noqa: E731
+        normal = torch.where(ok, normal, zero(normal))
+        curv = torch.where(ok, curv, zero(curv))
+        curv_grad = torch.where(ok, curv_grad, zero(curv_grad))
+        curv_t = torch.where(ok, curv_t, zero(curv_t))
     return SurfaceJet(
-        f=d["f"], grad=q, hess=hess, third=d["third"], f_t=d["f_t"], grad_t=d["grad_t"], hess_t=d["hess_t"],
-        grad_norm=grad_norm,
-        normal=torch.where(okv, q_s / torch.where(ok, grad_norm, torch.ones_like(grad_norm)).unsqueeze(-1), zero(q)),
-        valid=ok,
-        curvature=torch.where(okv, curv, zero(curv)),
-        curvature_grad=torch.where(okv.unsqueeze(-1), curv_grad, zero(curv_grad)),
-        curvature_t=torch.where(okv, curv_t, zero(curv_t)),
+        f=d["f"], grad=grad, hess=d["hess"], third=d["third"], f_t=d["f_t"], grad_t=d["grad_t"],
+        hess_t=d["hess_t"], grad_norm=grad_norm, normal=normal.t(), valid=ok, curvature=curv.t(),
+        curvature_grad=curv_grad.movedim(-1, 0), curvature_t=curv_t.t(),
     )
 
 

@@ -24,12 +24,21 @@ def curvature_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Tensor]:
     """Rows ``A a = b`` of eq 8 (3D) / eq 7 (2D) in the tangential unknowns.
 
     Returns:
-        ``A`` ``(N, C, D-1)`` and ``b`` ``(N, C)`` with C = 2 (K, H) in 3D and 1 (κ) in 2D.
+        ``A`` ``(N, C, D-1)`` and ``b`` ``(N, C)`` with C = 2 (K, H) in 3D and 1 (κ) in 2D (views of
+        point-last storage, see :mod:`torchsurf.geometry.jet`).
     """
-    p = torch.tensor(CURVATURE_ORDER[j.dim], dtype=frame.length.dtype, device=frame.length.device)
-    s = frame.length.unsqueeze(-1) ** (p + 1)  # (N, C)
-    G = j.curvature_grad  # (N, C, D)
-    A = s.unsqueeze(-1) * (G @ frame.tangents)
-    Gn = (G * frame.normal.unsqueeze(-2)).sum(-1)
-    b = -s * (j.curvature_t + frame.normal_speed.unsqueeze(-1) * Gn)
-    return A, b
+    ell = frame.length
+    ell2 = ell * ell
+    # ℓ^(p+1) per curvature, by products (pow is several times slower on CPU), (C, N).
+    s = torch.stack([ell2 * ell if p == 2 else ell2 for p in CURVATURE_ORDER[j.dim]])
+    G = j.curvature_grad.movedim(0, -1)  # (C, D, N)
+    T, n = frame.tangents.movedim(0, -1), frame.normal.t()  # (D, D-1, N), (D, N)
+    # ∇C·T and ∇C·n as multiply-add chains over the D axes (no broadcast temporaries; a fixed order).
+    GT = G[:, 0, None] * T[0]  # (C, D-1, N)
+    Gn = G[:, 0] * n[0]  # (C, N)
+    for i in range(1, G.shape[1]):
+        GT.addcmul_(G[:, i, None], T[i])
+        Gn.addcmul_(G[:, i], n[i])
+    A = GT * s[:, None]
+    b = torch.addcmul(j.curvature_t.t(), Gn, frame.normal_speed).mul_(-s)
+    return A.movedim(-1, 0), b.t()

@@ -12,7 +12,7 @@ from ..fields.base import Field
 from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
 from .normal import level_set_residual
-from .solvers import SOLVERS, SolveContext, sym_eigvalsh
+from .solvers import SOLVERS, SolveContext, sym_eigvalsh_cf
 from .system import LinearSystem, assemble
 
 __all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
@@ -99,9 +99,16 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options)
     a, sinfo = SOLVERS[solver](system, ctx, **solver_opts)
     v = sinfo.pop("velocity", None)
+    all_valid = bool(frame.valid.all())
     if v is None:
-        v = frame.normal_velocity + (frame.tangents @ a.unsqueeze(-1)).squeeze(-1)
-    v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
+        # v = v_n n + T a with the point index last (products over leading dimensions, fast on CPU).
+        T, a_cf = frame.tangents.movedim(0, -1), a.t()  # (D, D-1, N), (D-1, N)
+        v = frame.normal.t() * frame.normal_speed
+        for m in range(T.shape[1]):
+            v.addcmul_(T[:, m], a_cf[m])
+        v = torch.stack(v.unbind(0), dim=1)  # (N, D) contiguous (several times faster than .t().contiguous())
+    if not all_valid:
+        v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
     # Determined: the primary rows alone have full rank (eigenvalues of their normal matrix above tol).
     tol = float(solver_opts.get("tol", 1e-6))
     with torch.no_grad():
@@ -109,8 +116,8 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
         if not rows.primary and "determined" in sinfo:  # a global solve decides for itself
             pass
         elif primary.A.shape[1]:
-            eig = sym_eigvalsh(primary.normal_equations()[0])
-            sinfo["determined"] = eig[:, 0] > tol
+            eig = sym_eigvalsh_cf(primary.normal_equations_cf()[0])
+            sinfo["determined"] = eig[0] > tol
         else:
             sinfo["determined"] = torch.zeros_like(frame.valid)
     return v, sinfo, system, frame

@@ -6,9 +6,22 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..geometry.jet import SurfaceJet
+from ..geometry.jet import SurfaceJet, all_finite
 
-__all__ = ["SurfaceFrame", "surface_frame", "tangent_basis"]
+__all__ = ["SurfaceFrame", "surface_frame", "tangent_basis", "tangent_basis_cf"]
+
+
+def _tangent_components(n):
+    """Components ``T[i][m]`` (axis i of tangent m) of the basis of :func:`tangent_basis`, from the list
+    of the components of ``n`` (tensors of any one shape)."""
+    if len(n) == 2:
+        return [[-n[1]], [n[0]]]
+    nx, ny, nz = n
+    # sign(nz) with sign(±0) = +1; arithmetic on the comparison, cheaper than torch.where on CPU.
+    sign = (nz >= 0).to(nz.dtype) * 2.0 - 1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return [[1.0 + sign * nx * nx * a, b], [sign * b, sign + ny * ny * a], [-sign * nx, -ny]]
 
 
 def tangent_basis(n: Tensor) -> Tensor:
@@ -18,15 +31,14 @@ def tangent_basis(n: Tensor) -> Tensor:
     every input (a zero ``n`` gives the x and y axes). The least-squares minimisers below do not depend
     on the choice of basis.
     """
-    if n.shape[-1] == 2:
-        return torch.stack([-n[:, 1], n[:, 0]], dim=-1).unsqueeze(-1)
-    nx, ny, nz = n.unbind(-1)
-    sign = torch.where(nz >= 0, torch.ones_like(nz), -torch.ones_like(nz))
-    a = -1.0 / (sign + nz)
-    b = nx * ny * a
-    b1 = torch.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], dim=-1)
-    b2 = torch.stack([b, sign + ny * ny * a, -ny], dim=-1)
-    return torch.stack([b1, b2], dim=-1)
+    T = _tangent_components(n.unbind(-1))
+    return torch.stack([torch.stack(row, dim=-1) for row in T], dim=-2)
+
+
+def tangent_basis_cf(n: Tensor) -> Tensor:
+    """:func:`tangent_basis` with the point index last: ``(D, N) -> (D, D-1, N)``."""
+    T = _tangent_components(n.unbind(0))
+    return torch.stack([c for row in T for c in row]).view(len(T), len(T[0]), -1)
 
 
 @dataclass
@@ -48,12 +60,22 @@ class SurfaceFrame:
 
 def surface_frame(j: SurfaceJet) -> SurfaceFrame:
     """Build the frame from a jet. The length ``ℓ`` makes every row dimensionless (same units as a velocity)
-    and invariant to scaling space or multiplying ``f`` by a constant."""
-    ok = j.valid & torch.isfinite(j.f_t)
-    one = torch.ones_like(j.grad_norm)
-    qn = torch.where(ok, j.grad_norm, one)
-    v_n = torch.where(ok, -j.f_t / qn, torch.zeros_like(qn))
-    hn = torch.linalg.matrix_norm(j.hess)
-    ok_l = ok & (hn > 0) & torch.isfinite(hn)
-    length = torch.where(ok_l, qn / torch.where(ok_l, hn, one), torch.zeros_like(qn))
-    return SurfaceFrame(normal=j.normal, tangents=tangent_basis(j.normal), normal_speed=v_n, length=length, valid=ok)
+    and invariant to scaling space or multiplying ``f`` by a constant.
+
+    Computed with the point index last (see :mod:`torchsurf.geometry.jet`); ``tangents`` is an
+    ``(N, D, D-1)`` view of ``(D, D-1, N)`` storage. The masking is skipped where every point is valid."""
+    hess = j.hess.movedim(0, -1)  # (D, D, N); contiguous for the jets of jet()
+    hn2 = (hess * hess).sum(1).sum(0)  # ‖∇²f‖_F², one axis at a time (a fixed order, whatever N)
+    if all_finite(j.f_t, hn2) and bool(j.valid.all()) and bool((hn2 > 0).all()):
+        ok = j.valid
+        v_n = -j.f_t / j.grad_norm
+        length = j.grad_norm / hn2.sqrt()
+    else:
+        ok = j.valid & torch.isfinite(j.f_t)
+        one = torch.ones_like(j.grad_norm)
+        qn = torch.where(ok, j.grad_norm, one)
+        v_n = torch.where(ok, -j.f_t / qn, torch.zeros_like(qn))
+        ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
+        length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), torch.zeros_like(qn))  # no 0/0 in backward
+    T = tangent_basis_cf(j.normal.t().contiguous())
+    return SurfaceFrame(normal=j.normal, tangents=T.movedim(-1, 0), normal_speed=v_n, length=length, valid=ok)

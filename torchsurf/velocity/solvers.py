@@ -19,7 +19,7 @@ from torch import Tensor
 
 from .system import LinearSystem
 
-__all__ = ["SOLVERS", "register_solver", "SolveContext", "sym_eigvalsh", "lstsq_solve", "adam_solve",
+__all__ = ["SOLVERS", "register_solver", "SolveContext", "sym_eigvalsh", "sym_eigvalsh_cf", "lstsq_solve", "adam_solve",
            "lbfgs_solve", "batched_lbfgs"]
 
 
@@ -51,50 +51,60 @@ def register_solver(name: str):
 
 def sym_eigvalsh(M: Tensor) -> Tensor:
     """Ascending eigenvalues of symmetric ``(N, k, k)`` matrices, k ∈ {0, 1, 2}, in closed form: ``(N, k)``."""
-    k = M.shape[-1]
+    return sym_eigvalsh_cf(M.movedim(0, -1)).t()
+
+
+def sym_eigvalsh_cf(M: Tensor) -> Tensor:
+    """:func:`sym_eigvalsh` with the point index last: ``(k, k, N) -> (k, N)``."""
+    k = M.shape[0]
     if k <= 1:
-        return M.diagonal(dim1=-2, dim2=-1)
-    a, b, d = M[:, 0, 0], 0.5 * (M[:, 0, 1] + M[:, 1, 0]), M[:, 1, 1]
+        return M.diagonal(dim1=0, dim2=1).t()
+    a, b, d = M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]
     mean = 0.5 * (a + d)
-    rad = torch.sqrt((0.5 * (a - d)) ** 2 + b * b)
-    return torch.stack([mean - rad, mean + rad], dim=-1)
+    h = 0.5 * (a - d)
+    rad = torch.sqrt(h * h + b * b)
+    return torch.stack([mean - rad, mean + rad])
 
 
 def _rank_aware_solve(Nm: Tensor, r: Tensor, tol: float) -> Tuple[Tensor, Tensor, Tensor]:
-    """Minimal-norm solution of ``Nm a = r`` with eigenvalues ≤ ``tol`` treated as zero.
+    """Minimal-norm solution of ``Nm a = r`` with eigenvalues ≤ ``tol`` treated as zero, with the point
+    index last: ``Nm (k, k, N)``, ``r (k, N)``.
 
-    Returns ``a (N, k)``, ``determined (N,)`` (full rank) and the eigenvalues ``(N, k)``.
+    Returns ``a (k, N)``, ``determined (N,)`` (full rank) and the eigenvalues ``(k, N)``.
     """
-    k = Nm.shape[-1]
+    k = Nm.shape[0]
     with torch.no_grad():
-        eig = sym_eigvalsh(Nm)
+        eig = sym_eigvalsh_cf(Nm)
+    full = eig[0] > tol
     if k == 1:
-        lam = Nm[:, 0, 0]
-        full = eig[:, 0] > tol
-        a = torch.where(full, r[:, 0] / torch.where(full, lam, torch.ones_like(lam)), torch.zeros_like(lam))
-        return a.unsqueeze(-1), full, eig
-    full = eig[:, 0] > tol
-    rank1 = ~full & (eig[:, 1] > tol)
-    eye = torch.eye(2, dtype=Nm.dtype, device=Nm.device).expand_as(Nm)
-    Ns = torch.where(full[:, None, None], Nm, eye)
-    det = Ns[:, 0, 0] * Ns[:, 1, 1] - Ns[:, 0, 1] * Ns[:, 1, 0]
-    adj = torch.stack([torch.stack([Ns[:, 1, 1], -Ns[:, 0, 1]], -1), torch.stack([-Ns[:, 1, 0], Ns[:, 0, 0]], -1)], -2)
-    a_full = (adj @ r.unsqueeze(-1)).squeeze(-1) / det.unsqueeze(-1)
+        lam = Nm[0, 0]
+        a = torch.where(full, r[0] / torch.where(full, lam, torch.ones_like(lam)), torch.zeros_like(lam))
+        return a.unsqueeze(0), full, eig
+    if bool(full.all()):  # the usual case: Cramer's rule everywhere, no masking (torch.where is slow on CPU)
+        det = Nm[0, 0] * Nm[1, 1] - Nm[0, 1] * Nm[1, 0]
+        a = torch.stack([Nm[1, 1] * r[0] - Nm[0, 1] * r[1], Nm[0, 0] * r[1] - Nm[1, 0] * r[0]]) / det
+        return a, full, eig
+    rank1 = ~full & (eig[1] > tol)
+    eye = torch.eye(2, dtype=Nm.dtype, device=Nm.device)[:, :, None]
+    Ns = torch.where(full, Nm, eye)
+    det = Ns[0, 0] * Ns[1, 1] - Ns[0, 1] * Ns[1, 0]
+    a_full = torch.stack([Ns[1, 1] * r[0] - Ns[0, 1] * r[1], Ns[0, 0] * r[1] - Ns[1, 0] * r[0]]) / det
     # Rank one: Nm ≈ λ u uᵀ, whose pseudo-inverse is Nm / tr(Nm)² (smooth, no eigenvectors needed).
-    tr = torch.where(rank1, Nm[:, 0, 0] + Nm[:, 1, 1], torch.ones_like(det))
-    a_r1 = (Nm @ r.unsqueeze(-1)).squeeze(-1) / (tr * tr).unsqueeze(-1)
+    tr = torch.where(rank1, Nm[0, 0] + Nm[1, 1], torch.ones_like(det))
+    a_r1 = (Nm * r[None]).sum(1) / (tr * tr)
     zero = torch.zeros_like(a_full)
-    a = torch.where(full[:, None], a_full, torch.where(rank1[:, None], a_r1, zero))
+    a = torch.where(full, a_full, torch.where(rank1, a_r1, zero))
     return a, full, eig
 
 
 @register_solver("lstsq")
 def lstsq_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
     """Closed-form minimiser. ``tol``: eigenvalues of the (dimensionless) normal matrix at or below it count
-    as zero; such points are not determined."""
-    Nm, r = system.normal_equations()
+    as zero; such points are not determined. Returns ``a`` ``(N, k)`` and ``eigenvalues`` ``(N, k)`` as
+    views of point-last storage (see :meth:`~torchsurf.velocity.system.LinearSystem.normal_equations_cf`)."""
+    Nm, r = system.normal_equations_cf()
     a, full, eig = _rank_aware_solve(Nm, r, tol)
-    return a, {"determined": full, "eigenvalues": eig}
+    return a.t(), {"determined": full, "eigenvalues": eig.t()}
 
 
 def _scale(Nm: Tensor, r: Tensor, tol: float) -> Tensor:

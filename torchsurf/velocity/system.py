@@ -16,7 +16,7 @@ from typing import Callable, Dict, Mapping, Tuple
 import torch
 from torch import Tensor
 
-from ..geometry.jet import SurfaceJet
+from ..geometry.jet import SurfaceJet, all_finite
 from .curvature_invariance import curvature_rows
 from .frame import SurfaceFrame
 from .total_velocity import total_velocity_rows
@@ -40,7 +40,8 @@ def register_row_group(name: str):
 @dataclass
 class LinearSystem:
     """Stacked rows: ``A`` ``(N, m, k)``, ``b`` ``(N, m)``, per-row weights ``w`` ``(m,)``; ``groups`` maps a
-    group name to its row slice. ``k = D − 1``."""
+    group name to its row slice. ``k = D − 1``. (:func:`assemble` gives ``A`` and ``b`` as views of storage
+    with the point index last, which :meth:`normal_equations_cf` reads without a copy.)"""
 
     A: Tensor
     b: Tensor
@@ -52,9 +53,23 @@ class LinearSystem:
         return int(self.A.shape[-1])
 
     def normal_equations(self) -> Tuple[Tensor, Tensor]:
-        """``(AᵀWA (N, k, k), AᵀWb (N, k))``."""
-        Aw = self.A * self.w[:, None]
-        return Aw.transpose(-1, -2) @ self.A, (Aw.transpose(-1, -2) @ self.b.unsqueeze(-1)).squeeze(-1)
+        """``(AᵀWA (N, k, k), AᵀWb (N, k))`` (views of :meth:`normal_equations_cf`)."""
+        Nm, r = self.normal_equations_cf()
+        return Nm.movedim(-1, 0), r.t()
+
+    def normal_equations_cf(self) -> Tuple[Tensor, Tensor]:
+        """:meth:`normal_equations` with the point index last: ``(k, k, N)``, ``(k, N)``. Broadcast products
+        summed over the (leading) row index: per-point bmm over ``(N, m, k)`` is several times slower on CPU."""
+        A, b = self.A.movedim(0, -1), self.b.t()  # (m, k, N), (m, N); free for systems from assemble()
+        m, k, N = A.shape
+        if m == 0:
+            return A.new_zeros(k, k, N), A.new_zeros(k, N)
+        Aw = A * self.w[:, None, None]
+        Nm, r = Aw[0, :, None] * A[0], Aw[0] * b[0]  # multiply-add chains over the rows, a fixed order
+        for i in range(1, m):
+            Nm.addcmul_(Aw[i, :, None], A[i])
+            r.addcmul_(Aw[i], b[i])
+        return Nm, r
 
     def subset(self, names) -> "LinearSystem":
         """The system restricted to the row groups ``names`` (those present)."""
@@ -62,6 +77,9 @@ class LinearSystem:
         if not keep:
             N, k = self.A.shape[0], self.A.shape[-1]
             return LinearSystem(self.A.new_zeros(N, 0, k), self.b.new_zeros(N, 0), self.w.new_zeros(0), {})
+        if len(keep) == 1:  # one group: a slice, a view
+            sl = self.groups[keep[0]]
+            return LinearSystem(self.A[:, sl], self.b[:, sl], self.w[sl], {keep[0]: slice(0, sl.stop - sl.start)})
         idx = torch.cat([torch.arange(self.groups[g].start, self.groups[g].stop, device=self.A.device) for g in keep])
         groups, start = {}, 0
         for g in keep:
@@ -101,8 +119,12 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame, weights: Mapping[str, float]) -
     like = frame.normal
     if not As:
         return LinearSystem(like.new_zeros(N, 0, k), like.new_zeros(N, 0), like.new_zeros(0), {})
-    A, b, w = torch.cat(As, dim=1), torch.cat(bs, dim=1), torch.cat(ws)
-    ok = frame.valid & torch.isfinite(A).flatten(1).all(-1) & torch.isfinite(b).all(-1)
-    A = torch.where(ok[:, None, None], A, torch.zeros_like(A))
-    b = torch.where(ok[:, None], b, torch.zeros_like(b))
-    return LinearSystem(A, b, w, groups)
+    # Stacked with the point index last (the row builders return views of such storage).
+    A = torch.cat([a.movedim(0, -1) for a in As])  # (m, k, N)
+    b = torch.cat([r.t() for r in bs])  # (m, N)
+    w = torch.cat(ws)
+    if not (bool(frame.valid.all()) and all_finite(A, b)):  # else every row is kept as it is
+        ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
+        A = torch.where(ok, A, torch.zeros_like(A))
+        b = torch.where(ok, b, torch.zeros_like(b))
+    return LinearSystem(A.movedim(-1, 0), b.t(), w, groups)

@@ -20,13 +20,27 @@ def total_velocity_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Ten
     """Rows ``A a = b`` in the tangential unknowns ``a`` (``v = v_n n + T a``), scaled by ``ℓ`` to speeds.
 
     Returns:
-        ``A`` ``(N, D-1, D-1)`` and ``b`` ``(N, D-1)``.
+        ``A`` ``(N, D-1, D-1)`` and ``b`` ``(N, D-1)`` (views of point-last storage: the products below
+        run over leading dimensions, see :mod:`torchsurf.geometry.jet`).
     """
-    T, n = frame.tangents, frame.normal
-    qn = torch.where(frame.valid, j.grad_norm, torch.ones_like(j.grad_norm))
-    s = torch.where(frame.valid, frame.length / qn, torch.zeros_like(qn))[:, None, None]
-    HT = j.hess @ T  # (N, D, D-1)
-    A = s * (T.transpose(-1, -2) @ HT)
-    rhs = j.grad_t + frame.normal_speed.unsqueeze(-1) * (j.hess @ n.unsqueeze(-1)).squeeze(-1)
-    b = -s[..., 0] * (T.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1)
-    return A, b
+    T, n = frame.tangents.movedim(0, -1), frame.normal.t()  # (D, D-1, N), (D, N)
+    H = j.hess.movedim(0, -1)  # (D, D, N)
+    D = H.shape[0]
+    if bool(frame.valid.all()):
+        s = frame.length / j.grad_norm
+    else:
+        qn = torch.where(frame.valid, j.grad_norm, torch.ones_like(j.grad_norm))
+        s = torch.where(frame.valid, frame.length / qn, torch.zeros_like(qn))
+    # Contractions as multiply-add chains over the D axes (no broadcast temporaries; a fixed order).
+    HT = H[:, 0, None] * T[0]  # ∇²f T, (D, D-1, N)
+    Hn = H[:, 0] * n[0]  # ∇²f n, (D, N)
+    for i in range(1, D):
+        HT.addcmul_(H[:, i, None], T[i])
+        Hn.addcmul_(H[:, i], n[i])
+    rhs = torch.addcmul(j.grad_t.t(), Hn, frame.normal_speed)  # ∇f_t + v_n ∇²f n, (D, N)
+    A = T[0, :, None] * HT[0]  # Tᵀ ∇²f T, (D-1, D-1, N)
+    b = T[0] * rhs[0]  # Tᵀ rhs, (D-1, N)
+    for i in range(1, D):
+        A.addcmul_(T[i, :, None], HT[i])
+        b.addcmul_(T[i], rhs[i])
+    return (A * s).movedim(-1, 0), (b * -s).t()
