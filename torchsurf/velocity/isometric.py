@@ -107,8 +107,11 @@ def _matvec(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float
 
 def _diagonal_blocks(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float) -> Tensor:
     """The ``(V, k, k)`` diagonal blocks of K: the per-vertex rows plus ``w Σ g gᵀ`` of each vertex's edges."""
-    i, j = edges[:, 0], edges[:, 1]
-    return blocks.index_add(0, i, w_edge * _outer(gi, gi)).index_add(0, j, w_edge * _outer(gj, gj))
+    V, k, _ = blocks.shape
+    ends = torch.cat([edges[:, 0], edges[:, 1]])
+    g = torch.cat([gi, gj])  # (2E, k): both ends in one scatter
+    return blocks + torch.zeros(V, k * k, dtype=g.dtype, device=g.device).index_add_(
+        0, ends, (w_edge * _outer(g, g)).reshape(-1, k * k)).view(V, k, k)
 
 
 def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int) -> Tensor:
@@ -124,7 +127,8 @@ def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int)
     """
     dev = bval.device
     _, p, q = bval.shape
-    order = torch.argsort(brow, stable=True)
+    # int32 keys sort ~2.5x faster than int64 on CPU; stable, so equal rows keep their (deterministic) order.
+    order = torch.sort(brow.to(torch.int32) if nrows < 2 ** 31 - 1 else brow, stable=True).indices
     bval = bval[order]
     nnz = bval.numel()
     itype = torch.int32 if max(nnz, nrows * p, ncols * q) < 2 ** 31 - 1 else torch.int64
