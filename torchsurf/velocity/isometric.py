@@ -345,11 +345,11 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     Nm, r = system.normal_equations()  # (V, k, k), (V, k) of the per-vertex rows
     k = Nm.shape[-1]
     # Edges touching an invalid vertex carry no information.
-    ok_e = fr.valid[edges[:, 0]] & fr.valid[edges[:, 1]]
-    edges = edges[ok_e]
+    if not bool(fr.valid.all()):
+        edges = edges[fr.valid[edges[:, 0]] & fr.valid[edges[:, 1]]]
     gi, gj, c = edge_rows(x, edges, fr.normal, fr.tangents, fr.normal_velocity)
     i, j = edges[:, 0], edges[:, 1]
-    rhs = r.index_add(0, i, -w_edge * c.unsqueeze(-1) * gi).index_add(0, j, w_edge * c.unsqueeze(-1) * gj)
+    rhs = r.index_add(0, torch.cat([i, j]), (-w_edge * c).repeat(2).unsqueeze(-1) * torch.cat([gi, -gj]))  # one scatter
     with torch.no_grad():
         diag = Nm.diagonal(dim1=-2, dim2=-1).sum(-1).mean() / max(k, 1) + w_edge * (gi * gi).sum(-1).mean()
         eps = float(tikhonov) * float(diag) if float(diag) > 0 else float(tikhonov)
