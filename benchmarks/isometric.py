@@ -2,10 +2,11 @@
 
 The rotation3 scene (three blobs on a circle about the origin, rotating about z), meshed by marching cubes
 with ``--resolution`` cells per axis (70: 10 498 vertices); velocities at t = 0 against the exact rotation.
-Prints one JSON object: seconds per solve (best of ``--repeat``) for ``curvature`` and ``isometric`` (cold;
-cold with block Jacobi alone, ``coarse_cell=0``; and warm-started from the previous solution), the ratios to
-``curvature``, CG iterations and the median relative velocity errors. ``--sweep`` adds the cold solve for
-several aggregation cells ``coarse_cell`` (in mean edge lengths).
+Prints one JSON object: seconds per solve (best of ``--repeat``) for ``curvature`` and ``isometric`` (cold,
+with the default block-Jacobi preconditioner; cold with the opt-in two-level preconditioner,
+``coarse_cell=8``; and warm-started from the previous solution), the ratios to ``curvature``, CG iterations
+and the median relative velocity errors. ``--sweep`` adds the cold solve for several aggregation cells
+``coarse_cell`` (in mean edge lengths).
 
     python benchmarks/isometric.py [--resolution 70] [--repeat 3] [--sweep]
 """
@@ -61,7 +62,7 @@ def main() -> None:
         t_w, (v_w, info_w) = best(lambda: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
                                                               return_info=True, a0=info["tangential"]), args.repeat)
         t_b, (v_b, info_b) = best(lambda: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
-                                                              return_info=True, coarse_cell=0), args.repeat)
+                                                              return_info=True, coarse_cell=8), args.repeat)
         sweep = {}
         if args.sweep:
             for cell in (4, 6, 8, 10, 12, 16):
@@ -70,13 +71,13 @@ def main() -> None:
                 sweep[str(cell)] = {"seconds": t_s, "ratio_over_curvature": t_s / t_c,
                                     "cg_iterations": int(info_s["cg_iterations"])}
     out = {"machine": machine(), "vertices": int(x.shape[0]), "edges": int(edges.shape[0]),
-           "coarse_cell": ts.velocity.isometric.DEFAULT_COARSE_CELL,
-           "seconds": {"curvature": t_c, "isometric": t_i, "isometric_block_jacobi": t_b, "isometric_warm": t_w},
-           "ratio_isometric_over_curvature": t_i / t_c, "ratio_block_jacobi_over_curvature": t_b / t_c,
+           "default_coarse_cell": ts.velocity.isometric.DEFAULT_COARSE_CELL,
+           "seconds": {"curvature": t_c, "isometric": t_i, "isometric_two_level": t_b, "isometric_warm": t_w},
+           "ratio_isometric_over_curvature": t_i / t_c, "ratio_two_level_over_curvature": t_b / t_c,
            "ratio_warm_over_curvature": t_w / t_c,
-           "cg_iterations": {"cold": int(info["cg_iterations"]), "block_jacobi": int(info_b["cg_iterations"]),
+           "cg_iterations": {"cold": int(info["cg_iterations"]), "two_level": int(info_b["cg_iterations"]),
                              "warm": int(info_w["cg_iterations"])},
-           "median_rel_velocity_error": {"curvature": err(v_c), "isometric": err(v_i), "isometric_block_jacobi": err(v_b)}}
+           "median_rel_velocity_error": {"curvature": err(v_c), "isometric": err(v_i), "isometric_two_level": err(v_b)}}
     if sweep:
         out["sweep_coarse_cell"] = sweep
     print(json.dumps(out))

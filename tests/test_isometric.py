@@ -80,6 +80,19 @@ def test_sparse_operator_is_the_normal_matrix():
     assert torch.allclose(K, K.T)
 
 
+def test_translating_sphere_has_no_spurious_spin():
+    """A lone blob is a sphere: tangential rotations about its centre keep every edge length, so the system
+    is nearly singular along them. The default solver (block Jacobi CG from zero, whose Krylov space keeps
+    the sphere's symmetry) must return the translation, not a translation plus some spin."""
+    u = torch.tensor([2.0, 0.0, 0.0], dtype=F64)
+    field = ts.RigidMotion(ts.BlobField(torch.tensor([[-1.0, 0.0, 0.0]], dtype=F64), radii=1.0),
+                           torch.zeros(3, dtype=F64), u)
+    x, f = ts.from_field(field, 0.0, resolution=24)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges)
+    assert rel(v, u.expand_as(v)).max() < 1e-7
+
+
 def test_block_csr_matches_dense_with_repeated_blocks():
     """Blocks in any order, repeated positions summed, rectangular blocks (the prolongations)."""
     g = torch.Generator().manual_seed(1)
@@ -102,7 +115,7 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     field, x, f = rotation3(dim, resolution=24 if dim == 3 else 200)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     v0, i0 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0, return_info=True)
-    v1, i1 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    v1, i1 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=8, return_info=True)
     assert float(i1["cg_relative_residual"]) <= 1e-10
     assert int(i1["cg_iterations"]) < int(i0["cg_iterations"])
     assert (v1 - v0).norm(dim=-1).max() < 1e-6 * v0.norm(dim=-1).max()

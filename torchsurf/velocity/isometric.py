@@ -15,9 +15,10 @@ tangential unknowns ``a`` ``(V, D−1)``. The solver minimises
 (``e_i`` the per-vertex objective of the chosen row groups, eq 10; ``ε`` a tiny Tikhonov term that keeps
 the system positive definite for open meshes) by preconditioned conjugate gradients on the normal
 equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix; the preconditioner
-(:class:`_TwoLevel`) is block Jacobi (the per-vertex ``(D−1)×(D−1)`` diagonal blocks) plus a coarse
-correction on aggregates of vertices, which keeps the iteration count from growing with the resolution
-(8.7k vertices: 534 iterations with block Jacobi alone, ~100 with it). For deforming surfaces the edge
+(:class:`_TwoLevel`) is block Jacobi (the per-vertex ``(D−1)×(D−1)`` diagonal blocks), optionally
+(``coarse_cell > 0``) plus a coarse correction on aggregates of vertices, which keeps the iteration count
+from growing with the resolution (10.5k vertices: 576 iterations with block Jacobi alone, 138 with it) but
+is not safe on nearly symmetric surfaces (see :data:`DEFAULT_COARSE_CELL`). For deforming surfaces the edge
 rows are a preference, not a truth: they pick the least-distorting tangential motion that satisfies eq 2.
 
 Differentiable by implicit differentiation: the backward pass solves the same system once more for the
@@ -40,8 +41,13 @@ __all__ = ["isometric_solve", "pcg", "edge_rows", "DEFAULT_ISOMETRY_WEIGHT", "DE
 
 #: Weight of the edge rows (speeds, like every other row). The issue's prototype used 10.
 DEFAULT_ISOMETRY_WEIGHT = 10.0
-#: Aggregation cell of the coarse correction, in mean edge lengths (``benchmarks/isometric.py --sweep``).
-DEFAULT_COARSE_CELL = 8.0
+#: Aggregation cell of the coarse correction, in mean edge lengths; 0 (the default): block Jacobi alone.
+#: ``coarse_cell=8`` (the best of ``benchmarks/isometric.py --sweep``) halves a cold solve on a 10k-vertex
+#: mesh (138 instead of 576 iterations), but it is opt-in: on (near-)spheres and surfaces of revolution
+#: the system is nearly singular along tangential rotations, and the coarse space, which does not share the
+#: surface's symmetry, puts components there that the residual cannot see (a translating sphere: 1.5 %
+#: spurious spin at ``rtol=1e-10``, against 5e-9 with block Jacobi, whose Krylov space keeps the symmetry).
+DEFAULT_COARSE_CELL = 0.0
 #: Most coarse unknowns: cells grow until the dense coarse matrix is at most this size (its Cholesky
 #: factorisation costs n³/3).
 DEFAULT_MAX_COARSE = 600
@@ -162,13 +168,14 @@ class _TwoLevel:
     """Preconditioner: block Jacobi plus an additive coarse correction on vertex aggregates.
 
     Block Jacobi alone needs a number of CG iterations that grows with the mesh resolution: the edge
-    rows are differences, so smooth near-isometric tangential fields are barely penalised (534
-    iterations on 8.7k vertices). The coarse space holds, per aggregate (the vertices in one cell of a
+    rows are differences, so smooth near-isometric tangential fields are barely penalised (576
+    iterations on 10.5k vertices, 138 with this). The coarse space holds, per aggregate (the vertices in one cell of a
     voxel grid), the rigid motions of its mean tangent plane: the D−1 tangential translations and, in 3D,
     the rotation about its mean normal, projected into each vertex's tangent coordinates and
     orthonormalised per aggregate (dependent modes of tiny or straight aggregates are dropped). With
     ``P`` that basis, ``M⁻¹ r = D⁻¹ r + P (PᵀKP)⁻¹ Pᵀ r`` (``PᵀKP`` dense and inverted once; ``P``, ``Pᵀ``
-    sparse).
+    sparse). Opt-in (``coarse_cell > 0``): on nearly symmetric surfaces it can leave spurious tangential
+    spin (see :data:`DEFAULT_COARSE_CELL`).
     """
 
     def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
@@ -333,8 +340,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used),
     ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal,
     ``coarse_cell``: edge of the aggregation cells of the coarse correction (:class:`_TwoLevel`) in mean edge
-    lengths (default :data:`DEFAULT_COARSE_CELL`; 0: block Jacobi alone), enlarged until there are at most
-    ``max_coarse`` coarse unknowns (default :data:`DEFAULT_MAX_COARSE`).
+    lengths (default :data:`DEFAULT_COARSE_CELL` = 0: block Jacobi alone; 8 is the measured best, opt-in),
+    enlarged until there are at most ``max_coarse`` coarse unknowns (default :data:`DEFAULT_MAX_COARSE`).
     """
     x, fr = ctx.x, ctx.frame
     V = x.shape[0]
