@@ -29,7 +29,8 @@ weights and velocities (or keyframes) of the field.
 
 Options (module dict :data:`OPTIONS`):
     dense_max_particles, dense_max_pairs: use the dense all-particles path (no neighbour search) when
-        ``P`` or ``N · P`` is at most these (32 and 2**16: measured crossover on CPU).
+        ``P`` or ``N · P`` is at most these (32 and 2**16: the crossover measured on CPU with the earlier,
+        batch-first kernel; not re-measured for the point-last one).
     chunk_pairs: points per chunk are chosen so a chunk holds about this many (point, particle) pairs
         (2**16: keeps the per-pair temporaries in cache; memory is O(chunk_pairs), not O(N · P)).
 
