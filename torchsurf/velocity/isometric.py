@@ -17,8 +17,8 @@ the system positive definite for open meshes) by preconditioned conjugate gradie
 equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix; the preconditioner
 (:class:`_TwoLevel`) is block Jacobi (the per-vertex ``(D−1)×(D−1)`` diagonal blocks), optionally
 (``coarse_cell > 0``) plus a coarse correction on aggregates of vertices, which keeps the iteration count
-from growing with the resolution (10.5k vertices: 576 iterations with block Jacobi alone, 138 with it) but
-is not safe on nearly symmetric surfaces (see :data:`DEFAULT_COARSE_CELL`). For deforming surfaces the edge
+from growing with the resolution (10.5k vertices: 576 iterations with block Jacobi alone, 130 with it);
+see :data:`DEFAULT_COARSE_CELL` for why it is not the default. For deforming surfaces the edge
 rows are a preference, not a truth: they pick the least-distorting tangential motion that satisfies eq 2.
 
 Differentiable by implicit differentiation: the backward pass solves the same system once more for the
@@ -43,10 +43,10 @@ __all__ = ["isometric_solve", "pcg", "edge_rows", "DEFAULT_ISOMETRY_WEIGHT", "DE
 DEFAULT_ISOMETRY_WEIGHT = 10.0
 #: Aggregation cell of the coarse correction, in mean edge lengths; 0 (the default): block Jacobi alone.
 #: ``coarse_cell=8`` (the best of ``benchmarks/isometric.py --sweep``) halves a cold solve on a 10k-vertex
-#: mesh (138 instead of 576 iterations), but it is opt-in: on (near-)spheres and surfaces of revolution
-#: the system is nearly singular along tangential rotations, and the coarse space, which does not share the
-#: surface's symmetry, puts components there that the residual cannot see (a translating sphere: 1.5 %
-#: spurious spin at ``rtol=1e-10``, against 5e-9 with block Jacobi, whose Krylov space keeps the symmetry).
+#: mesh (130 instead of 576 iterations). It is opt-in because it changes the answer where the system is
+#: nearly singular (tangential rotations of spheres and surfaces of revolution, which keep every edge
+#: length): block Jacobi CG from zero keeps the surface's symmetry and returns no spin there (a translating
+#: sphere: 5e-9 relative error), the two-level solve returns the least-squares solution's own (1.4e-7).
 DEFAULT_COARSE_CELL = 0.0
 #: Most coarse unknowns: cells grow until the dense coarse matrix is at most this size (its Cholesky
 #: factorisation costs n³/3).
@@ -169,13 +169,13 @@ class _TwoLevel:
 
     Block Jacobi alone needs a number of CG iterations that grows with the mesh resolution: the edge
     rows are differences, so smooth near-isometric tangential fields are barely penalised (576
-    iterations on 10.5k vertices, 138 with this). The coarse space holds, per aggregate (the vertices in one cell of a
+    iterations on 10.5k vertices, 130 with this). The coarse space holds, per aggregate (the vertices in one cell of a
     voxel grid), the rigid motions of its mean tangent plane: the D−1 tangential translations and, in 3D,
     the rotation about its mean normal, projected into each vertex's tangent coordinates and
     orthonormalised per aggregate (dependent modes of tiny or straight aggregates are dropped). With
     ``P`` that basis, ``M⁻¹ r = D⁻¹ r + P (PᵀKP)⁻¹ Pᵀ r`` (``PᵀKP`` dense and inverted once; ``P``, ``Pᵀ``
-    sparse). Opt-in (``coarse_cell > 0``): on nearly symmetric surfaces it can leave spurious tangential
-    spin (see :data:`DEFAULT_COARSE_CELL`).
+    sparse). A last coarse block holds the global rotations (see below). Opt-in (``coarse_cell > 0``), see
+    :data:`DEFAULT_COARSE_CELL`.
     """
 
     def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
@@ -194,8 +194,9 @@ class _TwoLevel:
         m = 3 if D == 3 else 1  # modes per aggregate: the rigid motions of a tangent plane (line), below
         agg = _aggregates(x, cell)
         A = int(agg.max()) + 1
-        while A * m > max_coarse:  # a surface's cell count goes as 1/cell²: a few rounds at most
-            cell *= max(1.1, (A * m / max_coarse) ** 0.5)
+        # (+1: the global block below.) A surface's cell count goes as 1/cell²: a few rounds at most.
+        while (A + 1) * m > max_coarse:
+            cell *= max(1.1, ((A + 1) * m / max_coarse) ** 0.5)
             agg = _aggregates(x, cell)
             A = int(agg.max()) + 1
         if A < 2:  # one aggregate: its modes are as global as they get; not worth a dense solve either way
@@ -218,27 +219,47 @@ class _TwoLevel:
         keep = lam > 1e-8 * lam[:, -1:].clamp_min(torch.finfo(x.dtype).tiny)
         scale = torch.where(keep, lam.clamp_min(torch.finfo(x.dtype).tiny).rsqrt(), torch.zeros_like(lam))
         Pm = Pm @ (Q * scale[:, None, :])[agg]
-        P = _block_csr(ar, agg, Pm, V, A)  # (k V, m A)
-        PT = _block_csr(agg, ar, Pm.transpose(-1, -2), A, V)  # (m A, k V)
-        # Coarse matrix PᵀKP by two sparse products (n = A m is a few hundred: dense from here on).
+        # One more block of m modes shared by all vertices: the global rotations (3 in 3D, 1 in 2D) about
+        # the centroid. On spheres and surfaces of revolution they are (near-)null modes of K: without them
+        # the aggregate modes, which do not share the surface's symmetry, put components there that the
+        # residual cannot see (a translating sphere: 1.5 % spurious spin at rtol 1e-10; 1.4e-7 with them,
+        # the exact solution's own, whatever the rtol). They also save a few iterations elsewhere.
+        c0 = x.mean(0)
+        rel = (x - c0) / torch.linalg.vector_norm(x - c0, dim=-1).max().clamp_min(torch.finfo(x.dtype).tiny)
+        if D == 3:
+            Ug = torch.stack([torch.linalg.cross(e.expand_as(rel), rel, dim=-1) for e in torch.eye(3, **like)], -1)
+        else:
+            Ug = torch.stack([-rel[:, 1], rel[:, 0]], -1).unsqueeze(-1)
+        Gm = tangent_basis(normal).transpose(-1, -2) @ Ug  # (V, k, m)
+        lg, Qg = torch.linalg.eigh((Gm.transpose(-1, -2) @ Gm).sum(0))  # orthonormalised like an aggregate
+        kg = lg > 1e-8 * lg[-1].clamp_min(torch.finfo(x.dtype).tiny)
+        Gm = Gm @ (Qg * torch.where(kg, lg.clamp_min(torch.finfo(x.dtype).tiny).rsqrt(), torch.zeros_like(lg)))
+        keep = torch.cat([keep, kg[None]])
+        A1 = A + 1  # coarse blocks: the aggregates, then the global one (block A)
+        brow, bcol, bval = torch.cat([ar, ar]), torch.cat([agg, torch.full_like(agg, A)]), torch.cat([Pm, Gm])
+        P = _block_csr(brow, bcol, bval, V, A1)  # (k V, m A1)
+        PT = _block_csr(bcol, brow, bval.transpose(-1, -2), A1, V)  # (m A1, k V)
+        # Coarse matrix PᵀKP by two sparse products (n = m A1 is a few hundred: dense from here on).
         Ac = (PT @ (K @ P)).to_dense()
-        Ac.diagonal().add_((~keep).t().reshape(-1).to(x.dtype))  # coarse unknown (q, a) is q·A + a
+        Ac.diagonal().add_((~keep).t().reshape(-1).to(x.dtype))  # coarse unknown (q, a) is q·A1 + a
         L, info = torch.linalg.cholesky_ex(Ac)
         if int(info) != 0:  # numerically singular coarse matrix: fall back to block Jacobi alone
             return
         # [D⁻¹ | P] as one CSR matrix applied to [r; y]: one sparse product instead of two (each costs
-        # per row). Row (r, v) holds D⁻¹'s k entries (columns c·V + v) and P's m (k V + q·A + agg(v)).
+        # per row). Row (r, v) holds D⁻¹'s k entries (columns c·V + v) and P's 2m (k V + q·A1 + agg(v) and
+        # k V + q·A1 + A).
         itype = self.inv.col_indices().dtype
-        cols = torch.cat([ar[:, None] + torch.arange(k, device=x.device) * V,
-                          k * V + agg[:, None] + torch.arange(m, device=x.device) * A], -1).to(itype)  # (V, k + m)
-        vals = torch.cat([inv, Pm], -1).transpose(0, 1)  # (k, V, k + m)
-        crow = torch.arange(k * V + 1, device=x.device, dtype=itype) * (k + m)
+        q_ = torch.arange(m, device=x.device) * A1
+        cols = torch.cat([ar[:, None] + torch.arange(k, device=x.device) * V, k * V + agg[:, None] + q_,
+                          (k * V + A + q_).expand(V, m)], -1).to(itype)  # (V, k + 2m)
+        vals = torch.cat([inv, Pm, Gm], -1).transpose(0, 1)  # (k, V, k + 2m)
+        crow = torch.arange(k * V + 1, device=x.device, dtype=itype) * cols.shape[-1]
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
             DP = torch.sparse_csr_tensor(crow, cols.expand(k, -1, -1).reshape(-1), vals.reshape(-1),
-                                         (k * V, k * V + A * m), check_invariants=False)
+                                         (k * V, k * V + A1 * m), check_invariants=False)
         self.coarse = (DP, PT, torch.cholesky_inverse(L))
-        self.prolongation = P  # (k V, m A), for inspection
+        self.prolongation = P  # (k V, m A1), for inspection
 
     def __call__(self, r: Tensor) -> Tensor:
         """``M⁻¹ r`` for ``r`` ``(k, V)`` (component-major, contiguous)."""
