@@ -48,6 +48,8 @@ def method_options(cfg: DictConfig, method: str, faces: Optional[Tensor] = None,
         opts["total_weight"] = float(cfg.method.total_weight)
     if method == "isometric":
         opts["isometry_weight"] = float(cfg.method.get("isometry_weight", 10.0))
+        if cfg.method.get("preconditioner") is not None:
+            opts["preconditioner"] = str(cfg.method.preconditioner)
         if faces is not None:
             opts["edges"] = ts.MeshTopology(faces, num_vertices=num_vertices).edges
     return opts

@@ -81,20 +81,20 @@ def test_sparse_operator_is_the_normal_matrix():
 
 
 def test_translating_sphere_has_no_spurious_spin():
-    """A lone blob is a sphere: tangential rotations about its centre keep every edge length, so the system
-    is nearly singular along them. The default solver (block Jacobi CG from zero, whose Krylov space keeps
-    the sphere's symmetry) must return the translation, not a translation plus some spin."""
+    """A lone blob is a sphere: the tangential rotations about its centre keep every edge length, so they
+    are exact null modes of the data, held only by the Tikhonov term ε, and round-off decides the solution
+    along them. Measured here: multigrid 1.8e-7 and two-level 2.9e-7 relative (whatever the rtol; a dense
+    direct solve of the same system gives 1.8e-7); block-Jacobi CG from zero keeps the sphere's symmetry in
+    its Krylov space and returns the bare translation (1e-8). Without the global rotations in the coarse
+    space the aggregate modes left a 1.5 % spin (measured), which is what the bounds guard against."""
     u = torch.tensor([2.0, 0.0, 0.0], dtype=F64)
     field = ts.RigidMotion(ts.BlobField(torch.tensor([[-1.0, 0.0, 0.0]], dtype=F64), radii=1.0),
                            torch.zeros(3, dtype=F64), u)
     x, f = ts.from_field(field, 0.0, resolution=24)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
-    v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges)
-    assert rel(v, u.expand_as(v)).max() < 1e-7
-    # The two-level preconditioner carries the global rotations in its coarse space; without them its
-    # aggregate modes left a 1.5 % spin here (measured), with them the least-squares solution's own 1.4e-7.
-    v2 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=8)
-    assert rel(v2, u.expand_as(v2)).max() < 1e-6
+    for pre, bound in (("multigrid", 1e-6), ("two_level", 1e-6), ("block_jacobi", 1e-7)):
+        v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner=pre)
+        assert rel(v, u.expand_as(v)).max() < bound, pre
 
 
 def test_block_csr_matches_dense_with_repeated_blocks():
@@ -118,8 +118,10 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     iterations than block Jacobi alone."""
     field, x, f = rotation3(dim, resolution=24 if dim == 3 else 200)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
-    v0, i0 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0, return_info=True)
-    v1, i1 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=8, return_info=True)
+    v0, i0 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="block_jacobi",
+                                 return_info=True)
+    v1, i1 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="two_level",
+                                 return_info=True)
     assert float(i1["cg_relative_residual"]) <= 1e-10
     assert int(i1["cg_iterations"]) < int(i0["cg_iterations"])
     assert (v1 - v0).norm(dim=-1).max() < 1e-6 * v0.norm(dim=-1).max()
@@ -154,6 +156,74 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     Mref = Dinv.reshape(n, n) + Pd @ Ainv @ Pd.T
     assert torch.allclose(M, Mref[:: max(1, n // 60)], atol=1e-10)
     assert torch.linalg.eigvalsh(0.5 * (M[:, cols] + M[:, cols].T)).min() > 0
+
+
+def _random_operator(x, edges, dim, seed=2):
+    """A random SPD operator with this mesh's structure, its diagonal blocks and random unit normals."""
+    from torchsurf.velocity.isometric import _diagonal_blocks
+    g = torch.Generator().manual_seed(seed)
+    V, k = x.shape[0], dim - 1
+    nrm = torch.randn(V, dim, generator=g, dtype=F64)
+    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+    B = torch.randn(V, k, k, generator=g, dtype=F64)
+    B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
+    gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
+    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
+    return diag, _assemble_sparse(B, gi, gj, edges, 2.0, diag), nrm
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_multigrid_is_spd_galerkin_and_cuts_iterations(dim):
+    """The V-cycle is a symmetric positive definite operator (CG needs it), its levels are Galerkin
+    (K_{l+1} = Pᵀ K_l P), there is more than one coarse level on a larger mesh, and it solves the same
+    system in fewer iterations than the two-level and block-Jacobi preconditioners."""
+    from torchsurf.velocity.isometric import _Multigrid
+    field, x, f = rotation3(dim, resolution=40 if dim == 3 else 1200)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    out = {pre: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner=pre,
+                                    return_info=True) for pre in ("multigrid", "two_level", "block_jacobi")}
+    its = {pre: int(info["cg_iterations"]) for pre, (_, info) in out.items()}
+    assert its["multigrid"] < its["two_level"] < its["block_jacobi"], its
+    # (Block Jacobi does not converge in max_iter on the 2D polyline of 3.5k vertices: compare with two-level.)
+    (v_mg, i_mg), (v_tl, i_tl) = out["multigrid"], out["two_level"]
+    assert float(i_mg["cg_relative_residual"]) <= 1e-10 and float(i_tl["cg_relative_residual"]) <= 1e-10
+    assert (v_mg - v_tl).norm(dim=-1).max() < 1e-7 * v_tl.norm(dim=-1).max()
+
+    diag, K, nrm = _random_operator(x, edges, dim)
+    V, k = x.shape[0], dim - 1
+    h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
+    pre = _Multigrid(diag, K, x, nrm, 3 * h, max_coarse=60 if dim == 2 else 600)
+    assert len(pre.levels) >= 2
+    Kl = K.to_dense()
+    for lvl, (Kcsr, S, PT, PKP, n) in enumerate(pre.levels):
+        assert torch.allclose(Kcsr.to_dense(), Kl, rtol=1e-10, atol=1e-10 * Kl.abs().max())
+        Pd = PKP.to_dense()[:n]
+        assert torch.allclose(PKP.to_dense()[n:], Kl @ Pd, atol=1e-10 * Kl.abs().max())
+        assert torch.allclose(PT.to_dense(), Pd.T)
+        Kl = Pd.T @ Kl @ Pd
+    kept = Kl.diagonal() > 0  # dropped modes are zero columns; the solver gives them an identity row
+    Lc = pre.coarse_factor
+    assert torch.allclose((Lc @ Lc.T)[kept][:, kept], Kl[kept][:, kept], rtol=1e-8, atol=1e-8)
+    n = k * V
+    cols = torch.arange(n)[:: max(1, n // 80)]
+    E = torch.eye(n, dtype=F64)[cols]
+    M = torch.stack([pre(e.reshape(k, V)).reshape(-1) for e in E])  # rows: M⁻¹ e_c
+    assert torch.allclose(M[:, cols], M[:, cols].T, atol=1e-10 * M.abs().max())
+    assert torch.linalg.eigvalsh(M[:, cols]).min() > 0
+
+
+def test_multigrid_on_a_tiny_mesh_is_exact_coarse():
+    """Fewer coarse unknowns than max_coarse at the first level: one dense coarse level; a mesh of one
+    aggregate still solves."""
+    from torchsurf.velocity.isometric import _Multigrid
+    _, field, x, edges = _tiny()
+    diag, K, nrm = _random_operator(x, edges, 3)
+    h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
+    assert len(_Multigrid(diag, K, x, nrm, 3 * h).levels) == 1
+    assert len(_Multigrid(diag, K, x, nrm, 1e3 * h).levels) == 1  # one aggregate
+    v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=1e3)
+    ref = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="block_jacobi")
+    assert (v - ref).norm(dim=-1).max() < 1e-7 * ref.norm(dim=-1).max()
 
 
 def _tiny():
@@ -199,6 +269,10 @@ def test_bad_input():
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, solver="lstsq")
     with pytest.raises(ValueError, match="isometry_weight"):
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, isometry_weight=-1.0)
+    with pytest.raises(ValueError, match="preconditioner"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="amg")
+    with pytest.raises(ValueError, match="coarse_cell"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0.0)
 
 
 def test_invalid_vertices_get_zero_and_stay_finite():

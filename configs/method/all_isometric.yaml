@@ -2,3 +2,4 @@
 names: [normal, total, curvature, isometric]
 total_weight: 1.0e-4  # used by "curvature" only (see all.yaml)
 isometry_weight: 10.0  # used by "isometric" only: weight of the edge rows e·(v_i − v_j) = 0
+preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

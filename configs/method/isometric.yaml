@@ -2,3 +2,4 @@
 names: [isometric]
 total_weight: 1.0e-4  # unused by "isometric" (its Total-Velocity weight is 0)
 isometry_weight: 10.0  # weight of the edge rows e·(v_i − v_j) = 0 (the issue's prototype used 10)
+preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

@@ -2,3 +2,4 @@
 names: [total, isometric]
 total_weight: 1.0e-4  # unused here
 isometry_weight: 10.0  # used by "isometric" only
+preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

@@ -14,11 +14,15 @@ tangential unknowns ``a`` ``(V, D−1)``. The solver minimises
 
 (``e_i`` the per-vertex objective of the chosen row groups, eq 10; ``ε`` a tiny Tikhonov term that keeps
 the system positive definite for open meshes) by preconditioned conjugate gradients on the normal
-equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix; the preconditioner
-(:class:`_TwoLevel`) is block Jacobi (the per-vertex ``(D−1)×(D−1)`` diagonal blocks), optionally
-(``coarse_cell > 0``) plus a coarse correction on aggregates of vertices, which keeps the iteration count
-from growing with the resolution (10.5k vertices: 576 iterations with block Jacobi alone, 130 with it);
-see :data:`DEFAULT_COARSE_CELL` for why it is not the default. For deforming surfaces the edge
+equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix. The preconditioner
+(:data:`PRECONDITIONERS`) is by default one V-cycle of aggregation multigrid (:class:`_Multigrid`), which
+keeps the iteration count from growing with the resolution (10.5k vertices: 45 iterations; 130 with the
+additive two-level ``"two_level"``, :class:`_TwoLevel`; 576 with ``"block_jacobi"``). Where the data leave
+a mode undetermined (the tangential rotations of a sphere about its centre keep every edge length), ε alone
+holds it and round-off decides the solution along it: on a translating sphere the multigrid and two-level
+solves return a spin of 1.8e-7 and 2.9e-7 relative at the default ε (a dense direct solve of the same
+system: 1.8e-7; the multigrid at ε = 1e-12: 6.8e-4), block-Jacobi CG from zero keeps the sphere's symmetry in its Krylov
+space and returns the bare translation (1e-8). For deforming surfaces the edge
 rows are a preference, not a truth: they pick the least-distorting tangential motion that satisfies eq 2.
 
 Differentiable by implicit differentiation: the backward pass solves the same system once more for the
@@ -36,18 +40,17 @@ from .frame import tangent_basis
 from .solvers import SolveContext, register_solver, sym_eigvalsh
 from .system import LinearSystem
 
-__all__ = ["isometric_solve", "pcg", "edge_rows", "DEFAULT_ISOMETRY_WEIGHT", "DEFAULT_COARSE_CELL",
-           "DEFAULT_MAX_COARSE"]
+__all__ = ["isometric_solve", "pcg", "edge_rows", "register_preconditioner", "PRECONDITIONERS",
+           "DEFAULT_ISOMETRY_WEIGHT", "DEFAULT_PRECONDITIONER", "DEFAULT_MAX_COARSE", "DEFAULT_MULTIGRID_RATIO"]
 
 #: Weight of the edge rows (speeds, like every other row). The issue's prototype used 10.
 DEFAULT_ISOMETRY_WEIGHT = 10.0
-#: Aggregation cell of the coarse correction, in mean edge lengths; 0 (the default): block Jacobi alone.
-#: ``coarse_cell=8`` (the best of ``benchmarks/isometric.py --sweep``) halves a cold solve on a 10k-vertex
-#: mesh (130 instead of 576 iterations). It is opt-in because it changes the answer where the system is
-#: nearly singular (tangential rotations of spheres and surfaces of revolution, which keep every edge
-#: length): block Jacobi CG from zero keeps the surface's symmetry and returns no spin there (a translating
-#: sphere: 5e-9 relative error), the two-level solve returns the least-squares solution's own (1.4e-7).
-DEFAULT_COARSE_CELL = 0.0
+#: Preconditioner of the conjugate gradients (a name in :data:`PRECONDITIONERS`). ``"multigrid"``: 45 CG
+#: iterations on a 10k-vertex mesh, against 130 with ``"two_level"`` and 576 with ``"block_jacobi"``
+#: (``benchmarks/isometric.py``).
+DEFAULT_PRECONDITIONER = "multigrid"
+#: Growth of the aggregation cell from one multigrid level to the next.
+DEFAULT_MULTIGRID_RATIO = 8.0 / 3.0
 #: Most coarse unknowns: cells grow until the dense coarse matrix is at most this size (its Cholesky
 #: factorisation costs n³/3).
 DEFAULT_MAX_COARSE = 600
@@ -81,11 +84,13 @@ def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tens
         bnorm = float(torch.linalg.vector_norm(rhs))
         if bnorm == 0.0:
             return torch.zeros_like(rhs), 0, 0.0
+        it = 0
+        res = float(torch.linalg.vector_norm(r)) / bnorm
+        if res <= rtol or max_iter <= 0:  # before the preconditioner: a good warm start needs none built
+            return x, it, res
         z = precond(r)
         p = z
         rz = dot(r, z)
-        it = 0
-        res = float(torch.linalg.vector_norm(r)) / bnorm
         while it < max_iter and res > rtol:
             Ap = matvec(p)
             alpha = rz / dot(p, Ap)
@@ -120,7 +125,7 @@ def _diagonal_blocks(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_ed
         0, ends, (w_edge * _outer(g, g)).reshape(-1, k * k)).view(V, k, k)
 
 
-def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int) -> Tensor:
+def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int, rows_sorted: bool = False) -> Tensor:
     """Scalar CSR matrix ``(p·nrows, q·ncols)`` from ``B`` blocks ``bval`` ``(B, p, q)`` at block positions
     ``(brow, bcol)`` ``(B,)``, in component-major order: block row ``v``, component ``r`` is scalar row
     ``r·nrows + v`` (columns alike), so that ``(V, k)`` vectors enter as ``a.T.reshape(-1)``.
@@ -129,16 +134,17 @@ def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int)
     stable sort of ``B`` integers): row ``(r, v)`` is the ``r``-th rows of block row ``v``'s blocks. Columns
     within a row stay unsorted and repeated positions stay repeated entries; ``torch.mv`` sums both. (A COO
     ``coalesce`` of the scalar entries took ~50 ms for a 26k-edge mesh.) int32 indices: ~1.7× faster products
-    than int64 on CPU.
+    than int64 on CPU. ``rows_sorted``: ``brow`` is already non-decreasing (no sort).
     """
     dev = bval.device
     _, p, q = bval.shape
-    # int32 keys sort ~2.5x faster than int64 on CPU; stable, so equal rows keep their (deterministic) order.
-    order = torch.sort(brow.to(torch.int32) if nrows < 2 ** 31 - 1 else brow, stable=True).indices
-    bval = bval[order]
+    if not rows_sorted:
+        # int32 keys sort ~2.5x faster than int64 on CPU; stable, so equal rows keep their (deterministic) order.
+        order = torch.sort(brow.to(torch.int32) if nrows < 2 ** 31 - 1 else brow, stable=True).indices
+        bval, bcol = bval[order], bcol[order]
     nnz = bval.numel()
     itype = torch.int32 if max(nnz, nrows * p, ncols * q) < 2 ** 31 - 1 else torch.int64
-    cols = bcol[order].to(itype)[:, None] + torch.arange(q, device=dev, dtype=itype) * ncols  # (B, q)
+    cols = bcol.to(itype)[:, None] + torch.arange(q, device=dev, dtype=itype) * ncols  # (B, q)
     counts = (torch.bincount(brow, minlength=nrows) * q).to(itype).repeat(p)  # entries per scalar row
     crow = torch.zeros(p * nrows + 1, dtype=itype, device=dev)
     crow[1:] = torch.cumsum(counts, 0)
@@ -174,8 +180,8 @@ class _TwoLevel:
     the rotation about its mean normal, projected into each vertex's tangent coordinates and
     orthonormalised per aggregate (dependent modes of tiny or straight aggregates are dropped). With
     ``P`` that basis, ``M⁻¹ r = D⁻¹ r + P (PᵀKP)⁻¹ Pᵀ r`` (``PᵀKP`` dense and inverted once; ``P``, ``Pᵀ``
-    sparse). A last coarse block holds the global rotations (see below). Opt-in (``coarse_cell > 0``), see
-    :data:`DEFAULT_COARSE_CELL`.
+    sparse). A last coarse block holds the global rotations (see below). ``preconditioner="two_level"``;
+    without ``x`` (or with ``cell=0``) it is block Jacobi alone (``"block_jacobi"``).
     """
 
     def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
@@ -186,7 +192,7 @@ class _TwoLevel:
         V, k, _ = diag.shape
         ar = torch.arange(V, device=diag.device)
         inv = _block_inverse(diag)
-        self.inv = _block_csr(ar, ar, inv, V, V)  # a CSR product beats a bmm of V tiny blocks
+        self.inv = _block_csr(ar, ar, inv, V, V, rows_sorted=True)  # a CSR product beats a bmm of V tiny blocks
         self.coarse = None
         if x is None or not cell > 0 or V < 2:
             return
@@ -201,43 +207,21 @@ class _TwoLevel:
             A = int(agg.max()) + 1
         if A < 2:  # one aggregate: its modes are as global as they get; not worth a dense solve either way
             return
-        like = dict(dtype=x.dtype, device=x.device)
-        cnt = torch.bincount(agg, minlength=A).to(x.dtype)
-        centre = torch.zeros(A, D, **like).index_add_(0, agg, x) / cnt[:, None]
-        nbar = torch.zeros(A, D, **like).index_add_(0, agg, normal)
-        nbar = nbar / torch.linalg.vector_norm(nbar, dim=-1, keepdim=True).clamp_min(torch.finfo(x.dtype).tiny)
-        tb = tangent_basis(nbar)  # (A, D, D−1)
-        modes = [tb[agg, :, q] for q in range(D - 1)]  # tangential translations
-        if D == 3:  # rotation about the mean normal, lever arm in units of the cell
-            modes.append(torch.linalg.cross(nbar[agg], (x - centre[agg]) / cell, dim=-1))
-        U = torch.stack(modes, -1)  # (V, D, m)
-        Pm = tangent_basis(normal).transpose(-1, -2) @ U  # (V, k, m): the modes in each vertex's tangent coordinates
-        # Orthonormalise per aggregate: Gram G = Σ Pmᵀ Pm = Q Λ Qᵀ, basis Pm Q Λ^-1/2, modes with
-        # λ ≤ 1e-8 λ_max dropped (zero columns; their coarse unknowns get an identity row).
-        G = torch.zeros(A, m, m, **like).index_add_(0, agg, Pm.transpose(-1, -2) @ Pm)
-        lam, Q = torch.linalg.eigh(G)
-        keep = lam > 1e-8 * lam[:, -1:].clamp_min(torch.finfo(x.dtype).tiny)
-        scale = torch.where(keep, lam.clamp_min(torch.finfo(x.dtype).tiny).rsqrt(), torch.zeros_like(lam))
-        Pm = Pm @ (Q * scale[:, None, :])[agg]
+        T = tangent_basis(normal)
+        Pm, keep = _orthonormalise(_aggregate_modes(x, normal, T, agg, A, cell), agg, A)
         # One more block of m modes shared by all vertices: the global rotations (3 in 3D, 1 in 2D) about
         # the centroid. On spheres and surfaces of revolution they are (near-)null modes of K: without them
         # the aggregate modes, which do not share the surface's symmetry, put components there that the
         # residual cannot see (a translating sphere: 1.5 % spurious spin at rtol 1e-10; 1.4e-7 with them,
         # the exact solution's own, whatever the rtol). They also save a few iterations elsewhere.
-        c0 = x.mean(0)
-        rel = (x - c0) / torch.linalg.vector_norm(x - c0, dim=-1).max().clamp_min(torch.finfo(x.dtype).tiny)
-        if D == 3:
-            Ug = torch.stack([torch.linalg.cross(e.expand_as(rel), rel, dim=-1) for e in torch.eye(3, **like)], -1)
-        else:
-            Ug = torch.stack([-rel[:, 1], rel[:, 0]], -1).unsqueeze(-1)
-        Gm = tangent_basis(normal).transpose(-1, -2) @ Ug  # (V, k, m)
-        lg, Qg = torch.linalg.eigh((Gm.transpose(-1, -2) @ Gm).sum(0))  # orthonormalised like an aggregate
-        kg = lg > 1e-8 * lg[-1].clamp_min(torch.finfo(x.dtype).tiny)
-        Gm = Gm @ (Qg * torch.where(kg, lg.clamp_min(torch.finfo(x.dtype).tiny).rsqrt(), torch.zeros_like(lg)))
-        keep = torch.cat([keep, kg[None]])
+        Gm, kg = _global_block(_global_rotations(x, T), Pm, agg, A)
+        keep = torch.cat([keep, kg])
         A1 = A + 1  # coarse blocks: the aggregates, then the global one (block A)
-        brow, bcol, bval = torch.cat([ar, ar]), torch.cat([agg, torch.full_like(agg, A)]), torch.cat([Pm, Gm])
-        P = _block_csr(brow, bcol, bval, V, A1)  # (k V, m A1)
+        # Each vertex's two blocks side by side, so the block rows are already sorted.
+        brow = torch.stack([ar, ar], 1).reshape(-1)
+        bcol = torch.stack([agg, torch.full_like(agg, A)], 1).reshape(-1)
+        bval = torch.stack([Pm, Gm], 1).reshape(-1, *Pm.shape[1:])
+        P = _block_csr(brow, bcol, bval, V, A1, rows_sorted=True)  # (k V, m A1)
         PT = _block_csr(bcol, brow, bval.transpose(-1, -2), A1, V)  # (m A1, k V)
         # Coarse matrix PᵀKP by two sparse products (n = m A1 is a few hundred: dense from here on).
         Ac = (PT @ (K @ P)).to_dense()
@@ -270,6 +254,239 @@ class _TwoLevel:
         return torch.mv(DP, torch.cat([rf, torch.mv(Ainv, torch.mv(PT, rf))])).reshape(r.shape)
 
 
+def _csr32(M: Tensor) -> Tensor:
+    """A CSR tensor (e.g. a sparse product's, int64) with int32 indices where they fit: ~1.7× faster
+    products on CPU."""
+    crow, col = M.crow_indices(), M.col_indices()
+    if M._nnz() < 2 ** 31 - 1 and max(M.shape) < 2 ** 31 - 1:
+        crow, col = crow.to(torch.int32), col.to(torch.int32)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
+        return torch.sparse_csr_tensor(crow, col, M.values(), M.shape, check_invariants=False)
+
+
+def _vstack_csr(A: Tensor, B: Tensor) -> Tensor:
+    """``[A; B]`` of two CSR matrices with as many columns: one sparse product gives both ``A y`` and ``B y``."""
+    ca, cb = A.crow_indices(), B.crow_indices().to(A.crow_indices().dtype)
+    crow = torch.cat([ca, cb[1:] + ca[-1]])
+    col = torch.cat([A.col_indices(), B.col_indices().to(A.col_indices().dtype)])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
+        return _csr32(torch.sparse_csr_tensor(crow, col, torch.cat([A.values(), B.values()]),
+                                              (A.shape[0] + B.shape[0], A.shape[1]), check_invariants=False))
+
+
+def _csr_diagonal_blocks(M: Tensor, n: int, m: int) -> Tensor:
+    """The ``(n, m, m)`` diagonal blocks of a component-major CSR matrix ``(m n, m n)`` (entry ``(q·n + a,
+    q'·n + a)`` is block a's ``(q, q')``)."""
+    crow, col, val = M.crow_indices(), M.col_indices().long(), M.values()
+    row = torch.repeat_interleave(torch.arange(M.shape[0], device=val.device), crow[1:] - crow[:-1])
+    on = (row % n) == (col % n)
+    out = torch.zeros(n, m, m, dtype=val.dtype, device=val.device)
+    return out.index_put_((row[on] % n, row[on] // n, col[on] // n), val[on], accumulate=True)
+
+
+class _Multigrid:
+    """Preconditioner: one symmetric V-cycle of aggregation multigrid (smoothed by damped block Jacobi).
+
+    Levels are nested aggregates of vertices (voxel cells of ``cell`` mean edge lengths at the first
+    coarse level, ``ratio`` times larger at each next one, aggregating the previous level's aggregates by
+    their centres) until a level has at most ``max_coarse`` unknowns; that one is solved exactly (dense,
+    inverted once). A level's basis is that of :class:`_TwoLevel`: the rigid motions of each aggregate's
+    mean tangent plane, expressed in the previous level's basis and orthonormalised per aggregate; the
+    coarsest level also holds the global rotations. Operators are Galerkin, ``K_{l+1} = Pᵀ K_l P``.
+
+    On level l, for a residual r: ``z = S r``, ``z += P M_{l+1}⁻¹ Pᵀ (r − K z)``, ``z += S (r − K z)``
+    with ``S = ω D⁻¹`` (D: K_l's diagonal blocks), which is symmetric, and positive definite when
+    ``ω ρ(D⁻¹K) < 2``. On the finest level ``K ≤ 2D`` (each edge term ``w (gᵢaᵢ − gⱼaⱼ)²`` is at most twice
+    its two diagonal parts), so ``ω = 2/3`` there; coarser levels take ``ω = 4/(3ρ)`` with ρ from power
+    iterations. ``K P`` is kept, so the second residual costs ``K P y`` (stacked with ``P y`` in one
+    product) instead of a second product with K.
+
+    rotation3 with 10.5k vertices: about 45 CG iterations, against 576 with block Jacobi and 130 with the
+    two-level preconditioner (``benchmarks/isometric.py``).
+    """
+
+    def __init__(self, diag: Tensor, K: Tensor, x: Tensor, normal: Tensor, cell: float,
+                 ratio: float = DEFAULT_MULTIGRID_RATIO, max_coarse: int = DEFAULT_MAX_COARSE,
+                 power_iterations: int = 8):
+        """``diag`` ``(V, k, k)``: K's diagonal blocks; ``K``: the operator (:func:`_assemble_sparse`); ``x``,
+        ``normal`` ``(V, D)``: vertices and unit normals; ``cell``: first aggregation cell (a length)."""
+        V, k, _ = diag.shape
+        dev, dt = diag.device, diag.dtype
+        D = x.shape[-1]
+        m = 3 if D == 3 else 1
+        ar = torch.arange(V, device=dev)
+        T = tangent_basis(normal)
+        self.levels = []  # per level: (K, ω D⁻¹, Pᵀ, [P; K P], n unknowns)
+        self.coarse_factor = None  # Cholesky factor of the coarsest level's matrix
+        Kl, n_nodes, p = K, V, k
+        Dl = diag
+        w = 2.0 / 3.0  # finest level: K ≤ 2D (see the class docstring)
+        node = ar  # each vertex's node on the current level
+        F = None  # (V, k, p): each vertex's values of its node's basis (None: the identity, finest level)
+        pts = x  # the nodes' positions
+        while True:
+            agg = _aggregates(pts, cell)
+            A = int(agg.max()) + 1
+            if A == n_nodes and n_nodes > 1:  # the cell is below the node spacing: nothing merged
+                cell *= ratio
+                continue
+            aggv = agg[node]
+            last = (A + 1) * m <= max_coarse or A < 2
+            U = _aggregate_modes(x, normal, T, aggv, A, cell)  # (V, k, m)
+            # The modes in the current level's basis: its basis is orthonormal per node, so Σ Fᵀ U projects.
+            C = U if F is None else torch.zeros(n_nodes, p, m, dtype=dt, device=dev).index_add_(
+                0, node, F.transpose(-1, -2) @ U)
+            C, keep = _orthonormalise(C, agg, A)
+            nodes = torch.arange(n_nodes, device=dev)
+            brow, bcol, bval, Ac = nodes, agg, C, A
+            if last:  # the global rotations, as one more coarse block
+                G = _global_rotations(x, T)
+                G = G if F is None else torch.zeros(n_nodes, p, m, dtype=dt, device=dev).index_add_(
+                    0, node, F.transpose(-1, -2) @ G)
+                G, kg = _global_block(G, C, agg, A)
+                keep = torch.cat([keep, kg])
+                # Each node's two blocks side by side, so the block rows stay sorted.
+                brow = torch.stack([nodes, nodes], 1).reshape(-1)
+                bcol = torch.stack([agg, torch.full_like(agg, A)], 1).reshape(-1)
+                bval, Ac = torch.stack([C, G], 1).reshape(-1, *C.shape[1:]), A + 1
+            P = _block_csr(brow, bcol, bval, n_nodes, Ac, rows_sorted=True)  # (p n, m Ac)
+            PT = _block_csr(bcol, brow, bval.transpose(-1, -2), Ac, n_nodes)
+            KP = Kl @ P
+            Knext = PT @ KP
+            ninv = _block_inverse(Dl) if p <= 2 else torch.linalg.inv(Dl)
+            S = _block_csr(nodes, nodes, w * ninv, n_nodes, n_nodes, rows_sorted=True)
+            self.levels.append((Kl, S, _csr32(PT), _vstack_csr(_csr32(P), _csr32(KP)), P.shape[0]))
+            dropped = (~keep).t().reshape(-1).to(dt)  # coarse unknown (q, a) is q·Ac + a
+            if last:
+                Kc = Knext.to_dense()
+                Kc.diagonal().add_(dropped)
+                L, info = torch.linalg.cholesky_ex(Kc)
+                if int(info) != 0:
+                    raise _CoarseFailure
+                self.coarse_factor = L  # two triangular solves per cycle: cheaper than forming the inverse
+                return
+            # Next level: its diagonal blocks (dropped modes get 1, so they solve to 0 and stay 0), its ω.
+            Kl = _csr32(Knext)
+            Dl = _csr_diagonal_blocks(Kl, A, m)
+            Dl = Dl + torch.diag_embed(dropped.view(m, A).t())
+            w = 4.0 / (3.0 * _power_rho(Kl, torch.linalg.inv(Dl), A, m, power_iterations))
+            F = (torch.eye(k, dtype=dt, device=dev).expand(V, k, k) if F is None else F) @ C[node]
+            node, n_nodes, p = aggv, A, m
+            cnt = torch.bincount(aggv, minlength=A).to(dt)
+            pts = torch.zeros(A, D, dtype=dt, device=dev).index_add_(0, aggv, x) / cnt[:, None]
+            cell *= ratio
+
+    def __call__(self, r: Tensor) -> Tensor:
+        """``M⁻¹ r`` for ``r`` ``(k, V)`` (component-major, contiguous)."""
+        return self._cycle(0, r.reshape(-1)).reshape(r.shape)
+
+    def _cycle(self, level: int, r: Tensor) -> Tensor:
+        if level == len(self.levels):
+            L = self.coarse_factor
+            y = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False)
+            return torch.linalg.solve_triangular(L.mT, y, upper=True).squeeze(-1)
+        K, S, PT, PKP, n = self.levels[level]
+        z = torch.mv(S, r)
+        t = torch.addmv(r, K, z, alpha=-1.0)
+        y = torch.mv(PKP, self._cycle(level + 1, torch.mv(PT, t)))  # [P e; K P e] for the coarse correction e
+        z = z + y[:n]
+        return torch.addmv(z, S, t - y[n:])
+
+
+class _CoarseFailure(RuntimeError):
+    """A coarse matrix was numerically singular."""
+
+
+def _global_block(G: Tensor, C: Tensor, agg: Tensor, A: int) -> Tuple[Tensor, Tensor]:
+    """The global modes ``G`` ``(n, p, g)`` made orthonormal to the aggregates' orthonormal modes ``C``
+    ``(n, p, m)`` (``agg`` ``(n,)``, 0..A−1) and to each other: the same coarse space, but modes already in
+    the aggregates' span (a global rotation of a flat mesh about its normal) are dropped instead of making
+    the coarse matrix singular. Returns ``(n, p, g)`` and ``keep`` ``(1, g)``."""
+    coef = torch.zeros(A, C.shape[-1], G.shape[-1], dtype=G.dtype, device=G.device).index_add_(
+        0, agg, C.transpose(-1, -2) @ G)
+    Gp = G - C @ coef[agg]
+    H = (Gp.transpose(-1, -2) @ Gp).sum(0)
+    lam, Q = torch.linalg.eigh(H)
+    ref = (G * G).sum() / G.shape[-1]  # the modes' size before the projection
+    keep = lam > 1e-8 * ref.clamp_min(torch.finfo(G.dtype).tiny)
+    scale = torch.where(keep, lam.clamp_min(torch.finfo(G.dtype).tiny).rsqrt(), torch.zeros_like(lam))
+    return Gp @ (Q * scale), keep[None]
+
+
+def _power_rho(K: Tensor, Dinv: Tensor, n: int, m: int, iterations: int) -> float:
+    """ρ(D⁻¹K) by power iterations from a fixed pseudo-random start (deterministic); ``Dinv`` ``(n, m, m)``
+    blocks of a component-major ``(m n, m n)`` K."""
+    g = torch.Generator(device=K.device).manual_seed(0)
+    v = torch.randn(m, n, generator=g, dtype=K.dtype, device=K.device)
+    lam = 0.0
+    for _ in range(iterations):  # a fixed handful of products on a coarse level, not a loop over points
+        u = torch.mv(K, v.reshape(-1)).view(m, n)
+        u = (Dinv @ u.t().unsqueeze(-1)).squeeze(-1).t()
+        lam = float(torch.linalg.vector_norm(u)) / max(float(torch.linalg.vector_norm(v)), torch.finfo(K.dtype).tiny)
+        v = u / max(float(torch.linalg.vector_norm(u)), torch.finfo(K.dtype).tiny)
+    return max(lam, torch.finfo(K.dtype).tiny)
+
+
+def _aggregate_modes(x: Tensor, normal: Tensor, T: Tensor, agg: Tensor, A: int, cell: float) -> Tensor:
+    """The rigid motions of each aggregate's mean tangent plane (line) at its vertices, in each vertex's
+    tangent coordinates ``T`` ``(V, D, k)``: ``(V, k, m)``, m = 3 in 3D (two tangential translations and the
+    rotation about the mean normal, lever arm in units of ``cell``), 1 in 2D (the tangential translation).
+    ``agg`` ``(V,)``: each vertex's aggregate, 0..A−1."""
+    D = x.shape[-1]
+    like = dict(dtype=x.dtype, device=x.device)
+    cnt = torch.bincount(agg, minlength=A).to(x.dtype)
+    centre = torch.zeros(A, D, **like).index_add_(0, agg, x) / cnt[:, None]
+    nbar = torch.zeros(A, D, **like).index_add_(0, agg, normal)
+    nbar = nbar / torch.linalg.vector_norm(nbar, dim=-1, keepdim=True).clamp_min(torch.finfo(x.dtype).tiny)
+    tb = tangent_basis(nbar)  # (A, D, D−1)
+    modes = [tb[agg, :, q] for q in range(D - 1)]
+    if D == 3:
+        modes.append(torch.linalg.cross(nbar[agg], (x - centre[agg]) / cell, dim=-1))
+    return T.transpose(-1, -2) @ torch.stack(modes, -1)
+
+
+def _global_rotations(x: Tensor, T: Tensor) -> Tensor:
+    """The rigid rotations about the centroid (3 in 3D, 1 in 2D) at each vertex, in its tangent coordinates
+    ``T`` ``(V, D, k)``: ``(V, k, m)``, lever arm in units of the largest distance from the centroid."""
+    like = dict(dtype=x.dtype, device=x.device)
+    c0 = x.mean(0)
+    rel = (x - c0) / torch.linalg.vector_norm(x - c0, dim=-1).max().clamp_min(torch.finfo(x.dtype).tiny)
+    if x.shape[-1] == 3:
+        U = torch.stack([torch.linalg.cross(e.expand_as(rel), rel, dim=-1) for e in torch.eye(3, **like)], -1)
+    else:
+        U = torch.stack([-rel[:, 1], rel[:, 0]], -1).unsqueeze(-1)
+    return T.transpose(-1, -2) @ U
+
+
+def _orthonormalise(C: Tensor, agg: Tensor, A: int) -> Tuple[Tensor, Tensor]:
+    """Orthonormalise each group's modes over its members: ``C`` ``(n, p, m)`` the modes' coefficients at n
+    members, ``agg`` ``(n,)`` each member's group 0..A−1. With the Gram matrix ``G = Σ Cᵀ C`` of a group,
+    returns ``C W`` ``(n, p, m)`` with ``Wᵀ G W = I`` on the kept modes, and ``keep`` ``(A, m)``: in groups
+    whose ``G`` is close to singular (``G = Q Λ Qᵀ``, ``W = Q Λ^-1/2``) modes with ``λ ≤ 1e-8 λ_max``
+    (dependent modes of tiny or straight groups) are dropped as zero columns."""
+    m = C.shape[-1]
+    tiny = torch.finfo(C.dtype).tiny
+    G = torch.zeros(A, m, m, dtype=C.dtype, device=C.device).index_add_(0, agg, C.transpose(-1, -2) @ C)
+    # Well-conditioned groups: C L⁻ᵀ with G = L Lᵀ (~10× cheaper than eigh on this CPU). Pivots above
+    # 1e-2 of G's largest diagonal entry bound λ_min ≥ 1e-6/27 λ_max (det = Π pivots ≤ λ_min λ_max²), so
+    # none of those groups has a mode to drop; the others (tiny or straight groups) go through eigh.
+    L, info = torch.linalg.cholesky_ex(G)
+    piv = L.diagonal(dim1=-2, dim2=-1).square().amin(-1)
+    ok = (info == 0) & (piv > 1e-2 * G.diagonal(dim1=-2, dim2=-1).amax(-1).clamp_min(tiny))
+    W = torch.linalg.inv_ex(torch.where(ok[:, None, None], L, torch.eye(m, dtype=C.dtype, device=C.device)))[0]
+    W = W.transpose(-1, -2)
+    keep = torch.ones(A, m, dtype=torch.bool, device=C.device)
+    if not bool(ok.all()):
+        bad = (~ok).nonzero().squeeze(-1)
+        lam, Q = torch.linalg.eigh(G[bad])
+        kb = lam > 1e-8 * lam[:, -1:].clamp_min(tiny)
+        W[bad] = Q * torch.where(kb, lam.clamp_min(tiny).rsqrt(), torch.zeros_like(lam))[:, None, :]
+        keep[bad] = kb
+    return C @ W[agg], keep
+
+
 def _aggregates(x: Tensor, cell: float) -> Tensor:
     """Index ``(V,)`` of the voxel (edge ``cell``) holding each vertex, numbered 0..A−1."""
     key = torch.floor((x - x.min(0).values) / cell).long()
@@ -278,6 +495,19 @@ def _aggregates(x: Tensor, cell: float) -> Tensor:
     for d in range(1, x.shape[-1]):  # over the D ≤ 3 axes, not over vertices
         lin = lin * size[d] + key[:, d]
     return torch.unique(lin, return_inverse=True)[1]
+
+
+class _Lazy:
+    """A preconditioner built on its first use: a warm start that already meets the tolerance (the tracker's
+    usual case after its first step) costs no setup."""
+
+    def __init__(self, build: Callable[[], Callable[[Tensor], Tensor]]):
+        self._build, self._pre = build, None
+
+    def __call__(self, r: Tensor) -> Tensor:
+        if self._pre is None:
+            self._pre = self._build()
+        return self._pre(r)
 
 
 class _ImplicitSolve(torch.autograd.Function):
@@ -348,25 +578,78 @@ def _check_edges(edges, V: int, device) -> Tensor:
     return edges
 
 
+#: Preconditioners by name: ``fn(diag, K, x, normal, cell, max_coarse) -> M`` (``M(r)`` for ``(k, V)``
+#: residuals), with ``cell`` the first aggregation cell as a length, and the default cell in mean edge lengths.
+PRECONDITIONERS: Dict[str, Tuple[Callable, float]] = {}
+
+
+def register_preconditioner(name: str, cell: float = 0.0):
+    """Register a preconditioner factory under ``name``; ``cell``: its default ``coarse_cell``."""
+
+    def deco(fn):
+        PRECONDITIONERS[name] = (fn, float(cell))
+        return fn
+
+    return deco
+
+
+@register_preconditioner("block_jacobi")
+def _block_jacobi(diag, K, x, normal, cell, max_coarse):
+    return _TwoLevel(diag, K)
+
+
+@register_preconditioner("two_level", cell=8.0)
+def _two_level(diag, K, x, normal, cell, max_coarse):
+    return _TwoLevel(diag, K, x, normal, cell, max_coarse)
+
+
+@register_preconditioner("multigrid", cell=3.0)
+def _multigrid(diag, K, x, normal, cell, max_coarse):
+    try:
+        return _Multigrid(diag, K, x, normal, cell, max_coarse=max_coarse)
+    except _CoarseFailure:  # numerically singular coarse matrix: block Jacobi alone (slower, same system)
+        return _TwoLevel(diag, K)
+
+
+def _make_preconditioner(name: str, coarse_cell: Optional[float], diag: Tensor, K: Tensor, x: Tensor,
+                         normal: Tensor, h: float, max_coarse: int):
+    fn, default_cell = PRECONDITIONERS[name]  # name and cell checked by isometric_solve
+    cell = default_cell if coarse_cell is None else float(coarse_cell)
+    if h <= 0 or cell == 0 or diag.shape[0] < 2:  # no edges to measure a cell by, or nothing to coarsen
+        return _TwoLevel(diag, K)
+    return fn(diag, K, x, normal, cell * h, int(max_coarse))
+
+
 @register_solver("isometric")
 def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Tensor] = None,
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
                     v0: Optional[Tensor] = None,
                     rtol: float = 1e-10, max_iter: int = 2000, tikhonov: float = 1e-10, tol: float = 1e-6,
-                    coarse_cell: float = DEFAULT_COARSE_CELL, max_coarse: int = DEFAULT_MAX_COARSE, **_) -> Tuple[Tensor, Dict]:
+                    preconditioner: str = DEFAULT_PRECONDITIONER, coarse_cell: Optional[float] = None,
+                    max_coarse: int = DEFAULT_MAX_COARSE, **_) -> Tuple[Tensor, Dict]:
     """Global solve of the per-vertex rows plus the edge rows (see the module docstring).
 
     Options: ``edges`` ``(E, 2)`` (required), ``isometry_weight`` (default 10), ``a0`` ``(V, D−1)`` warm start
     (tangential coordinates in this call's tangent basis; use ``info["tangential"]`` of a previous call),
     ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used),
     ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal,
-    ``coarse_cell``: edge of the aggregation cells of the coarse correction (:class:`_TwoLevel`) in mean edge
-    lengths (default :data:`DEFAULT_COARSE_CELL` = 0: block Jacobi alone; 8 is the measured best, opt-in),
-    enlarged until there are at most ``max_coarse`` coarse unknowns (default :data:`DEFAULT_MAX_COARSE`).
+    ``preconditioner`` of the conjugate gradients, a name in :data:`PRECONDITIONERS` (default
+    :data:`DEFAULT_PRECONDITIONER` = ``"multigrid"``; ``"two_level"``, ``"block_jacobi"``), ``coarse_cell``:
+    edge of its first aggregation cell in mean edge lengths (default: the preconditioner's own, 3 for
+    ``"multigrid"``, 8 for ``"two_level"``), ``max_coarse``: most unknowns of its dense coarsest level
+    (default :data:`DEFAULT_MAX_COARSE`).
+
+    Raises:
+        ValueError: no or malformed ``edges``, negative ``isometry_weight``, an unknown ``preconditioner``,
+            ``coarse_cell`` not > 0, wrongly shaped ``a0`` or ``v0``.
     """
     x, fr = ctx.x, ctx.frame
     V = x.shape[0]
     edges = _check_edges(edges, V, x.device)
+    if preconditioner not in PRECONDITIONERS:
+        raise ValueError(f"unknown preconditioner {preconditioner!r}; available: {sorted(PRECONDITIONERS)}")
+    if coarse_cell is not None and not float(coarse_cell) > 0:
+        raise ValueError(f"coarse_cell must be a number > 0 (mean edge lengths), got {coarse_cell!r}")
     w_edge = float(isometry_weight)
     if not w_edge >= 0:
         raise ValueError(f"isometry_weight must be >= 0, got {isometry_weight!r}")
@@ -398,10 +681,9 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         Bd, gid, gjd = blocks.detach(), gi.detach(), gj.detach()
         diag = _diagonal_blocks(Bd, gid, gjd, edges, w_edge)
         K = _assemble_sparse(Bd, gid, gjd, edges, w_edge, diag)
-        cell = 0.0
-        if coarse_cell and edges.shape[0]:
-            cell = float(coarse_cell) * float(torch.linalg.vector_norm(x[edges[:, 0]] - x[edges[:, 1]], dim=-1).mean())
-        pre = _TwoLevel(diag, K, x.detach(), fr.normal.detach(), cell, int(max_coarse))
+        h = float(torch.linalg.vector_norm(x[edges[:, 0]] - x[edges[:, 1]], dim=-1).mean()) if edges.shape[0] else 0.0
+        xd, nd = x.detach(), fr.normal.detach()
+        pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, h, int(max_coarse)))
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats)
     with torch.no_grad():
         eig = sym_eigvalsh(Nm)
