@@ -112,6 +112,20 @@ def test_block_csr_matches_dense_with_repeated_blocks():
     assert torch.allclose(torch.mv(_block_csr(brow, bcol, bval, R, C), x), ref @ x, atol=1e-13)
 
 
+def _random_operator(x, edges, dim, seed=2):
+    """A random SPD operator with this mesh's structure, its diagonal blocks and random unit normals."""
+    from torchsurf.velocity.isometric import _diagonal_blocks
+    g = torch.Generator().manual_seed(seed)
+    V, k = x.shape[0], dim - 1
+    nrm = torch.randn(V, dim, generator=g, dtype=F64)
+    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+    B = torch.randn(V, k, k, generator=g, dtype=F64)
+    B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
+    gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
+    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
+    return diag, _assemble_sparse(B, gi, gj, edges, 2.0, diag), nrm
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     """The two-level preconditioner's coarse matrix is PᵀKP, and it solves the same system in fewer CG
@@ -126,16 +140,9 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     assert int(i1["cg_iterations"]) < int(i0["cg_iterations"])
     assert (v1 - v0).norm(dim=-1).max() < 1e-6 * v0.norm(dim=-1).max()
     # The Galerkin property on a random SPD system of this mesh's size and structure.
-    from torchsurf.velocity.isometric import _TwoLevel, _diagonal_blocks
-    g = torch.Generator().manual_seed(2)
+    from torchsurf.velocity.isometric import _TwoLevel
     V, k = x.shape[0], dim - 1
-    nrm = torch.randn(V, dim, generator=g, dtype=F64)
-    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
-    B = torch.randn(V, k, k, generator=g, dtype=F64)
-    B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
-    gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
-    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
-    K = _assemble_sparse(B, gi, gj, edges, 2.0, diag)
+    diag, K, nrm = _random_operator(x, edges, dim)
     h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
     pre = _TwoLevel(diag, K, x, nrm, 5 * h)
     assert pre.coarse is not None
@@ -156,20 +163,6 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     Mref = Dinv.reshape(n, n) + Pd @ Ainv @ Pd.T
     assert torch.allclose(M, Mref[:: max(1, n // 60)], atol=1e-10)
     assert torch.linalg.eigvalsh(0.5 * (M[:, cols] + M[:, cols].T)).min() > 0
-
-
-def _random_operator(x, edges, dim, seed=2):
-    """A random SPD operator with this mesh's structure, its diagonal blocks and random unit normals."""
-    from torchsurf.velocity.isometric import _diagonal_blocks
-    g = torch.Generator().manual_seed(seed)
-    V, k = x.shape[0], dim - 1
-    nrm = torch.randn(V, dim, generator=g, dtype=F64)
-    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
-    B = torch.randn(V, k, k, generator=g, dtype=F64)
-    B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
-    gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
-    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
-    return diag, _assemble_sparse(B, gi, gj, edges, 2.0, diag), nrm
 
 
 @pytest.mark.parametrize("dim", [2, 3])
