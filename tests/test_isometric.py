@@ -247,6 +247,23 @@ def test_gradcheck_field_parameters():
     assert torch.autograd.gradcheck(fn, (w0, c0), eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
 
 
+def test_gradcheck_through_a_multilevel_hierarchy():
+    """The implicit backward with the default multigrid on a mesh large enough for two coarse levels."""
+    from torchsurf.velocity.isometric import _Multigrid
+    field, x, f = rotation3(3, resolution=40)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    diag, K, nrm = _random_operator(x, edges, 3)
+    h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
+    assert len(_Multigrid(diag, K, x, nrm, 3 * h).levels) >= 2  # this mesh's size does give two levels
+    w0 = field.angular_velocity.clone().requires_grad_(True)
+
+    def fn(w):
+        g = ts.RigidMotion(field.field, w)
+        return ts.surface_velocity(g, x, 0.0, method="isometric", edges=edges, rtol=1e-13)[::97]
+
+    assert torch.autograd.gradcheck(fn, (w0,), eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
 def test_bad_input():
     field, x, f = rotation3(3, resolution=10)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
