@@ -85,7 +85,7 @@ METHOD_OPTIONS = ("total_weight",)
 
 
 def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: Optional[str],
-           options: Dict) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
+           options: Dict, want_info: bool = True) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
     method_opts = {k: options[k] for k in METHOD_OPTIONS if k in options}
     rows = METHODS[method](**method_opts)
@@ -96,7 +96,7 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     system = assemble(j, frame, rows.weights)
     solver_opts = {k: v for k, v in options.items() if k not in method_opts}
-    ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options)
+    ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options, want_info=want_info)
     a, sinfo = SOLVERS[solver](system, ctx, **solver_opts)
     v = sinfo.pop("velocity", None)
     all_valid = bool(frame.valid.all())
@@ -185,7 +185,7 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
     j = jet if jet is not None else compute_jet(field, x, t, backend=backend)
     if j.f.shape[0] != x.shape[0]:
         raise ValueError(f"jet has {j.f.shape[0]} points but x has {x.shape[0]}")
-    v, sinfo, system, frame = _solve(field, x, t, j, method, solver, options)
+    v, sinfo, system, frame = _solve(field, x, t, j, method, solver, options, want_info=return_info)
     if not return_info:
         return v
     with torch.no_grad():

@@ -552,14 +552,20 @@ class _ImplicitSolve(torch.autograd.Function):
 def edge_rows(x: Tensor, edges: Tensor, normal: Tensor, tangents: Tensor, normal_velocity: Tensor):
     """Edge rows ``ê·(v_i − v_j) = 0`` in the tangential unknowns: ``gi = T_iᵀê``, ``gj = T_jᵀê`` ``(E, k)``
     and the known part ``c = ê·(v_n,i n_i − v_n,j n_j)`` ``(E,)``, so the row is ``gi·a_i − gj·a_j + c``."""
+    return _edge_rows(x, edges, tangents, normal_velocity)[:3]
+
+
+def _edge_rows(x: Tensor, edges: Tensor, tangents: Tensor, normal_velocity: Tensor):
+    """:func:`edge_rows` plus the edge lengths ``(E,)``."""
     i, j = edges[:, 0], edges[:, 1]
     e = x[i] - x[j]
-    ehat = (e / torch.linalg.vector_norm(e, dim=-1, keepdim=True)).unsqueeze(1)  # (E, 1, D)
+    length = torch.linalg.vector_norm(e, dim=-1, keepdim=True)
+    ehat = (e / length).unsqueeze(1)  # (E, 1, D)
     # Project ê on [T | v_n n] of both ends: one gather and one bmm per end (~2× faster than sums over D).
     W = torch.cat([tangents, normal_velocity.unsqueeze(-1)], -1)  # (V, D, k + 1)
     ri = torch.bmm(ehat, W[i]).squeeze(1)
     rj = torch.bmm(ehat, W[j]).squeeze(1)
-    return ri[:, :-1], rj[:, :-1], ri[:, -1] - rj[:, -1]
+    return ri[:, :-1], rj[:, :-1], ri[:, -1] - rj[:, -1], length.squeeze(-1)
 
 
 def _check_edges(edges, V: int, device) -> Tensor:
@@ -658,7 +664,7 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     # Edges touching an invalid vertex carry no information.
     if not bool(fr.valid.all()):
         edges = edges[fr.valid[edges[:, 0]] & fr.valid[edges[:, 1]]]
-    gi, gj, c = edge_rows(x, edges, fr.normal, fr.tangents, fr.normal_velocity)
+    gi, gj, c, length = _edge_rows(x, edges, fr.tangents, fr.normal_velocity)
     i, j = edges[:, 0], edges[:, 1]
     rhs = r.index_add(0, torch.cat([i, j]), (-w_edge * c).repeat(2).unsqueeze(-1) * torch.cat([gi, -gj]))  # one scatter
     with torch.no_grad():
@@ -681,14 +687,15 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         Bd, gid, gjd = blocks.detach(), gi.detach(), gj.detach()
         diag = _diagonal_blocks(Bd, gid, gjd, edges, w_edge)
         K = _assemble_sparse(Bd, gid, gjd, edges, w_edge, diag)
-        h = float(torch.linalg.vector_norm(x[edges[:, 0]] - x[edges[:, 1]], dim=-1).mean()) if edges.shape[0] else 0.0
+        h = float(length.mean()) if edges.shape[0] else 0.0  # mean edge length: the unit of coarse_cell
         xd, nd = x.detach(), fr.normal.detach()
         pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, h, int(max_coarse)))
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats)
-    with torch.no_grad():
-        eig = sym_eigvalsh(Nm)
-    info = {"determined": fr.valid.clone(), "eigenvalues": eig, "tangential": a.detach(),
+    info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
-            "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0)),
-            "edge_residual": (gi * a[i]).sum(-1) - (gj * a[j]).sum(-1) + c}
+            "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0))}
+    if ctx.want_info:  # diagnostics only the caller's info dict reports
+        with torch.no_grad():
+            info["eigenvalues"] = sym_eigvalsh(Nm)
+            info["edge_residual"] = (gi * a[i]).sum(-1) - (gj * a[j]).sum(-1) + c
     return a, info

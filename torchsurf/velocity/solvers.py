@@ -25,7 +25,8 @@ __all__ = ["SOLVERS", "register_solver", "SolveContext", "sym_eigvalsh", "sym_ei
 
 @dataclass
 class SolveContext:
-    """What a solver may need beyond the linear system: the field, points, time, jet and frame."""
+    """What a solver may need beyond the linear system: the field, points, time, jet and frame;
+    ``want_info``: whether the caller returns the diagnostics (a solver may skip those it only reports)."""
 
     field: Any
     x: Tensor
@@ -33,6 +34,7 @@ class SolveContext:
     jet: Any
     frame: Any
     options: Dict[str, Any]
+    want_info: bool = True
 
 
 SolverFn = Callable[..., Tuple[Tensor, Dict[str, Tensor]]]
