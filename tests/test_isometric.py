@@ -62,6 +62,22 @@ def test_warm_start_reduces_iterations():
     assert int(warm["cg_iterations"]) < int(info["cg_iterations"]) // 4
 
 
+def test_converged_warm_start_builds_no_preconditioner(monkeypatch):
+    """The preconditioner is built on its first use: a warm start that already meets rtol builds none."""
+    import torchsurf.velocity.isometric as iso
+    field, x, f = rotation3(3, resolution=16)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    built = []
+    make = iso._make_preconditioner
+    monkeypatch.setattr(iso, "_make_preconditioner", lambda *a, **k: built.append(1) or make(*a, **k))
+    _, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    assert len(built) == 1 and int(info["cg_iterations"]) > 0
+    _, warm = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True,
+                                  a0=info["tangential"])
+    assert int(warm["cg_iterations"]) == 0 and len(built) == 1
+    assert float(warm["cg_relative_residual"]) <= 1e-10
+
+
 def test_sparse_operator_is_the_normal_matrix():
     """The assembled sparse K equals the matrix-free operator (which the backward differentiates)."""
     from torchsurf.velocity.isometric import _matvec
