@@ -78,6 +78,29 @@ def test_converged_warm_start_builds_no_preconditioner(monkeypatch):
     assert float(warm["cg_relative_residual"]) <= 1e-10
 
 
+def test_deflated_pcg_solves_along_a_near_null_mode():
+    """pcg with a deflation subspace W: along a mode of eigenvalue 1e-10, which the residual cannot see,
+    plain PCG stops at rtol with that component of the solution wrong; deflated PCG solves it exactly."""
+    from torchsurf.velocity.isometric import pcg
+    g = torch.Generator().manual_seed(3)
+    n = 60
+    Q = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=F64))[0]
+    lam = torch.logspace(-2, 0, n, dtype=F64)
+    lam[0] = 1e-10
+    K = (Q * lam) @ Q.T
+    x_true = torch.randn(n, generator=g, dtype=F64)
+    b = K @ x_true  # consistent data, as the isometric rows are: the null mode's part of b is tiny
+    mv = lambda a: (K @ a.reshape(-1)).reshape(a.shape)  # noqa: E731
+    ident = lambda r: r.clone()  # noqa: E731
+    w = Q[:, :1]
+    deflation = (w.T.reshape(1, 1, n), (K @ w).T.reshape(1, 1, n), torch.linalg.inv(w.T @ K @ w))
+    x, _, res = pcg(mv, b.reshape(1, n), ident, rtol=1e-10, deflation=deflation)
+    assert res <= 1e-10
+    assert (x.reshape(-1) - x_true).norm() < 1e-5 * x_true.norm()
+    x0, _, res0 = pcg(mv, b.reshape(1, n), ident, rtol=1e-10)
+    assert res0 <= 1e-10 and (x0.reshape(-1) - x_true).norm() > 1e-2 * x_true.norm()
+
+
 def test_sparse_operator_is_the_normal_matrix():
     """The assembled sparse K equals the matrix-free operator (which the backward differentiates)."""
     from torchsurf.velocity.isometric import _matvec
@@ -96,21 +119,26 @@ def test_sparse_operator_is_the_normal_matrix():
     assert torch.allclose(K, K.T)
 
 
-def test_translating_sphere_has_no_spurious_spin():
+@pytest.mark.parametrize("resolution", [24, 60])
+def test_translating_sphere_has_no_spurious_spin(resolution):
     """A lone blob is a sphere: the tangential rotations about its centre keep every edge length, so they
     are exact null modes of the data, held only by the Tikhonov term ε, and round-off decides the solution
-    along them. Measured here: multigrid 1.8e-7 and two-level 2.9e-7 relative (whatever the rtol; a dense
-    direct solve of the same system gives 1.8e-7); block-Jacobi CG from zero keeps the sphere's symmetry in
-    its Krylov space and returns the bare translation (1e-8). Without the global rotations in the coarse
-    space the aggregate modes left a 1.5 % spin (measured), which is what the bounds guard against."""
+    along them. CG deflates them (solves along them exactly, keeps every search direction K-orthogonal to
+    them), so no preconditioner can leave an uncontrolled spin there and all three return the same answer.
+    Measured: spin 3.1e-7 (582 vertices) and 9.5e-8 (3558 vertices, two multigrid levels), the three
+    preconditioners within 1.9e-8 and 6e-10 of each other. Before the deflation the multigrid left 1.6e-4
+    on the larger mesh (and 1.5 % without any global modes), which is what the bounds guard against."""
     u = torch.tensor([2.0, 0.0, 0.0], dtype=F64)
     field = ts.RigidMotion(ts.BlobField(torch.tensor([[-1.0, 0.0, 0.0]], dtype=F64), radii=1.0),
                            torch.zeros(3, dtype=F64), u)
-    x, f = ts.from_field(field, 0.0, resolution=24)
+    x, f = ts.from_field(field, 0.0, resolution=resolution)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
-    for pre, bound in (("multigrid", 1e-6), ("two_level", 1e-6), ("block_jacobi", 1e-7)):
-        v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner=pre)
-        assert rel(v, u.expand_as(v)).max() < bound, pre
+    vs = [ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner=pre)
+          for pre in ("multigrid", "two_level", "block_jacobi")]
+    for v in vs:
+        assert rel(v, u.expand_as(v)).max() < 1e-6
+    for v in vs[1:]:
+        assert (v - vs[0]).norm(dim=-1).max() < 1e-7 * u.norm()
 
 
 def test_block_csr_matches_dense_with_repeated_blocks():
@@ -126,6 +154,9 @@ def test_block_csr_matches_dense_with_repeated_blocks():
     assert torch.allclose(_block_csr(brow, bcol, bval, R, C).to_dense(), ref, atol=1e-14)
     x = torch.randn(q * C, generator=g, dtype=F64)
     assert torch.allclose(torch.mv(_block_csr(brow, bcol, bval, R, C), x), ref @ x, atol=1e-13)
+    order = torch.sort(brow, stable=True).indices  # the same blocks, presorted: no sort inside
+    assert torch.equal(_block_csr(brow[order], bcol[order], bval[order], R, C, rows_sorted=True).to_dense(),
+                       _block_csr(brow, bcol, bval, R, C).to_dense())
 
 
 def _random_operator(x, edges, dim, seed=2):

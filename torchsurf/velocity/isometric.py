@@ -16,13 +16,14 @@ tangential unknowns ``a`` ``(V, D−1)``. The solver minimises
 the system positive definite for open meshes) by preconditioned conjugate gradients on the normal
 equations, warm started from ``a0`` when given. The operator is one sparse CSR matrix. The preconditioner
 (:data:`PRECONDITIONERS`) is by default one V-cycle of aggregation multigrid (:class:`_Multigrid`), which
-keeps the iteration count from growing with the resolution (10.5k vertices: 45 iterations; 130 with the
-additive two-level ``"two_level"``, :class:`_TwoLevel`; 576 with ``"block_jacobi"``). Where the data leave
-a mode undetermined (the tangential rotations of a sphere about its centre keep every edge length), ε alone
-holds it and round-off decides the solution along it: on a translating sphere the multigrid and two-level
-solves return a spin of 1.8e-7 and 2.9e-7 relative at the default ε (a dense direct solve of the same
-system: 1.8e-7; the multigrid at ε = 1e-12: 6.8e-4), block-Jacobi CG from zero keeps the sphere's symmetry in its Krylov
-space and returns the bare translation (1e-8). For deforming surfaces the edge
+keeps the iteration count from growing much with the resolution (rotation3: 29, 41, 41 and 62 iterations
+on 1.9k, 3.4k, 10.5k and 21k vertices; on 10.5k, 123 with the additive two-level ``"two_level"``,
+:class:`_TwoLevel`, and 471 with ``"block_jacobi"``). Where the data leave
+modes undetermined (the tangential rotations of a sphere about its centre keep every edge length), ε
+alone holds them and round-off decides the solution along them. CG deflates the global rotations (solves
+along them exactly and keeps every search direction K-orthogonal to them), so no preconditioner leaves an
+uncontrolled component there: on a translating sphere all three return the same spin, 3.1e-7 relative on
+582 vertices and 9.5e-8 on 3558. For deforming surfaces the edge
 rows are a preference, not a truth: they pick the least-distorting tangential motion that satisfies eq 2.
 
 Differentiable by implicit differentiation: the backward pass solves the same system once more for the
@@ -45,8 +46,8 @@ __all__ = ["isometric_solve", "pcg", "edge_rows", "register_preconditioner", "PR
 
 #: Weight of the edge rows (speeds, like every other row). The issue's prototype used 10.
 DEFAULT_ISOMETRY_WEIGHT = 10.0
-#: Preconditioner of the conjugate gradients (a name in :data:`PRECONDITIONERS`). ``"multigrid"``: 45 CG
-#: iterations on a 10k-vertex mesh, against 130 with ``"two_level"`` and 576 with ``"block_jacobi"``
+#: Preconditioner of the conjugate gradients (a name in :data:`PRECONDITIONERS`). ``"multigrid"``: 41 CG
+#: iterations on a 10k-vertex mesh, against 123 with ``"two_level"`` and 471 with ``"block_jacobi"``
 #: (``benchmarks/isometric.py``).
 DEFAULT_PRECONDITIONER = "multigrid"
 #: Growth of the aggregation cell from one multigrid level to the next.
@@ -71,14 +72,25 @@ def _outer(u: Tensor, v: Tensor) -> Tensor:
 
 
 def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tensor], Tensor], x0: Optional[Tensor] = None,
-        rtol: float = 1e-10, max_iter: int = 2000) -> Tuple[Tensor, int, float]:
+        rtol: float = 1e-10, max_iter: int = 2000, deflation: Optional[Tuple[Tensor, Tensor, Tensor]] = None
+        ) -> Tuple[Tensor, int, float]:
     """Preconditioned conjugate gradients for an SPD operator on ``(V, k)`` tensors.
 
     Stops when ``‖rhs − K x‖ ≤ rtol ‖rhs‖``. Returns ``(x, iterations, relative residual)``. Runs without
-    autograd (see :class:`_ImplicitSolve`).
+    autograd (see :class:`_ImplicitSolve`). ``deflation``: ``(W, KW, E⁻¹)`` with ``W`` ``(g, …)`` g vectors
+    shaped like ``rhs``, ``KW`` their products with K and ``E = Wᵀ K W``: deflated PCG (Saad, Yeung, Erhel &
+    Guyomarc'h 2000). The solution's part in span(W) is solved exactly and every search direction is made
+    K-orthogonal to W, so a preconditioner cannot leave an uncontrolled component there (see
+    :func:`_deflation`).
     """
     with torch.no_grad():
         dot = lambda u, v: float(torch.dot(u.reshape(-1), v.reshape(-1)))  # noqa: E731
+        if deflation is not None:
+            W, KW, Einv = deflation
+            Wf, KWf = W.reshape(W.shape[0], -1), KW.reshape(KW.shape[0], -1)  # (g, n)
+
+            def deflate(z):  # z − W E⁻¹ (KW)ᵀ z: z made K-orthogonal to W
+                return z - (Wf.t() @ (Einv @ (KWf @ z.reshape(-1)))).reshape(z.shape)
         x = torch.zeros_like(rhs) if x0 is None else x0.clone()
         r = rhs - matvec(x)
         bnorm = float(torch.linalg.vector_norm(rhs))
@@ -88,9 +100,18 @@ def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tens
         res = float(torch.linalg.vector_norm(r)) / bnorm
         if res <= rtol or max_iter <= 0:  # before the preconditioner: a good warm start needs none built
             return x, it, res
+        if deflation is not None:  # x += W E⁻¹ Wᵀ r: then Wᵀ r = 0, and it stays 0
+            c = Einv @ (Wf @ r.reshape(-1))
+            x.add_((Wf.t() @ c).reshape(x.shape))
+            r.sub_((KWf.t() @ c).reshape(r.shape))
+            res = float(torch.linalg.vector_norm(r)) / bnorm
+            if res <= rtol:
+                return x, it, res
         z = precond(r)
-        p = z
-        rz = dot(r, z)
+        p = z if deflation is None else deflate(z)
+        # (r, z) with the deflated z: the same in exact arithmetic (Wᵀ r = 0), and it keeps round-off in Wᵀ r
+        # (which no deflated direction can reduce) out of the recurrences.
+        rz = dot(r, p)
         while it < max_iter and res > rtol:
             Ap = matvec(p)
             alpha = rz / dot(p, Ap)
@@ -101,6 +122,8 @@ def pcg(matvec: Callable[[Tensor], Tensor], rhs: Tensor, precond: Callable[[Tens
             if res <= rtol:
                 break
             z = precond(r)
+            if deflation is not None:
+                z = deflate(z)
             rz_new = dot(r, z)
             p = torch.add(z, p, alpha=rz_new / rz)  # not in place: precond may return its argument
             rz = rz_new
@@ -174,14 +197,15 @@ class _TwoLevel:
     """Preconditioner: block Jacobi plus an additive coarse correction on vertex aggregates.
 
     Block Jacobi alone needs a number of CG iterations that grows with the mesh resolution: the edge
-    rows are differences, so smooth near-isometric tangential fields are barely penalised (576
-    iterations on 10.5k vertices, 130 with this). The coarse space holds, per aggregate (the vertices in one cell of a
+    rows are differences, so smooth near-isometric tangential fields are barely penalised (471
+    iterations on 10.5k vertices, 123 with this). The coarse space holds, per aggregate (the vertices in one cell of a
     voxel grid), the rigid motions of its mean tangent plane: the D−1 tangential translations and, in 3D,
     the rotation about its mean normal, projected into each vertex's tangent coordinates and
     orthonormalised per aggregate (dependent modes of tiny or straight aggregates are dropped). With
     ``P`` that basis, ``M⁻¹ r = D⁻¹ r + P (PᵀKP)⁻¹ Pᵀ r`` (``PᵀKP`` dense and inverted once; ``P``, ``Pᵀ``
-    sparse). A last coarse block holds the global rotations (see below). ``preconditioner="two_level"``;
-    without ``x`` (or with ``cell=0``) it is block Jacobi alone (``"block_jacobi"``).
+    sparse). ``preconditioner="two_level"``; without ``x`` (or with ``cell=0``) it is block Jacobi alone
+    (``"block_jacobi"``). The global rotations, which no aggregate basis holds exactly, are deflated by
+    :func:`pcg` for every preconditioner.
     """
 
     def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
@@ -200,50 +224,35 @@ class _TwoLevel:
         m = 3 if D == 3 else 1  # modes per aggregate: the rigid motions of a tangent plane (line), below
         agg = _aggregates(x, cell)
         A = int(agg.max()) + 1
-        # (+1: the global block below.) A surface's cell count goes as 1/cell²: a few rounds at most.
-        while (A + 1) * m > max_coarse:
-            cell *= max(1.1, ((A + 1) * m / max_coarse) ** 0.5)
+        # A surface's cell count goes as 1/cell²: a few rounds at most.
+        while A * m > max_coarse:
+            cell *= max(1.1, (A * m / max_coarse) ** 0.5)
             agg = _aggregates(x, cell)
             A = int(agg.max()) + 1
         if A < 2:  # one aggregate: its modes are as global as they get; not worth a dense solve either way
             return
-        T = tangent_basis(normal)
-        Pm, keep = _orthonormalise(_aggregate_modes(x, normal, T, agg, A, cell), agg, A)
-        # One more block of m modes shared by all vertices: the global rotations (3 in 3D, 1 in 2D) about
-        # the centroid. On spheres and surfaces of revolution they are (near-)null modes of K: without them
-        # the aggregate modes, which do not share the surface's symmetry, put components there that the
-        # residual cannot see (a translating sphere: 1.5 % spurious spin at rtol 1e-10; 1.4e-7 with them,
-        # the exact solution's own, whatever the rtol). They also save a few iterations elsewhere.
-        Gm, kg = _global_block(_global_rotations(x, T), Pm, agg, A)
-        keep = torch.cat([keep, kg])
-        A1 = A + 1  # coarse blocks: the aggregates, then the global one (block A)
-        # Each vertex's two blocks side by side, so the block rows are already sorted.
-        brow = torch.stack([ar, ar], 1).reshape(-1)
-        bcol = torch.stack([agg, torch.full_like(agg, A)], 1).reshape(-1)
-        bval = torch.stack([Pm, Gm], 1).reshape(-1, *Pm.shape[1:])
-        P = _block_csr(brow, bcol, bval, V, A1, rows_sorted=True)  # (k V, m A1)
-        PT = _block_csr(bcol, brow, bval.transpose(-1, -2), A1, V)  # (m A1, k V)
-        # Coarse matrix PᵀKP by two sparse products (n = m A1 is a few hundred: dense from here on).
+        Pm, keep = _orthonormalise(_aggregate_modes(x, normal, tangent_basis(normal), agg, A, cell), agg, A)
+        P = _block_csr(ar, agg, Pm, V, A, rows_sorted=True)  # (k V, m A)
+        PT = _block_csr(agg, ar, Pm.transpose(-1, -2), A, V)  # (m A, k V)
+        # Coarse matrix PᵀKP by two sparse products (n = m A is a few hundred: dense from here on).
         Ac = (PT @ (K @ P)).to_dense()
-        Ac.diagonal().add_((~keep).t().reshape(-1).to(x.dtype))  # coarse unknown (q, a) is q·A1 + a
+        Ac.diagonal().add_((~keep).t().reshape(-1).to(x.dtype))  # coarse unknown (q, a) is q·A + a
         L, info = torch.linalg.cholesky_ex(Ac)
         if int(info) != 0:  # numerically singular coarse matrix: fall back to block Jacobi alone
             return
         # [D⁻¹ | P] as one CSR matrix applied to [r; y]: one sparse product instead of two (each costs
-        # per row). Row (r, v) holds D⁻¹'s k entries (columns c·V + v) and P's 2m (k V + q·A1 + agg(v) and
-        # k V + q·A1 + A).
+        # per row). Row (r, v) holds D⁻¹'s k entries (columns c·V + v) and P's m (k V + q·A + agg(v)).
         itype = self.inv.col_indices().dtype
-        q_ = torch.arange(m, device=x.device) * A1
-        cols = torch.cat([ar[:, None] + torch.arange(k, device=x.device) * V, k * V + agg[:, None] + q_,
-                          (k * V + A + q_).expand(V, m)], -1).to(itype)  # (V, k + 2m)
-        vals = torch.cat([inv, Pm, Gm], -1).transpose(0, 1)  # (k, V, k + 2m)
+        cols = torch.cat([ar[:, None] + torch.arange(k, device=x.device) * V,
+                          k * V + agg[:, None] + torch.arange(m, device=x.device) * A], -1).to(itype)  # (V, k + m)
+        vals = torch.cat([inv, Pm], -1).transpose(0, 1)  # (k, V, k + m)
         crow = torch.arange(k * V + 1, device=x.device, dtype=itype) * cols.shape[-1]
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
             DP = torch.sparse_csr_tensor(crow, cols.expand(k, -1, -1).reshape(-1), vals.reshape(-1),
-                                         (k * V, k * V + A1 * m), check_invariants=False)
+                                         (k * V, k * V + A * m), check_invariants=False)
         self.coarse = (DP, PT, torch.cholesky_inverse(L))
-        self.prolongation = P  # (k V, m A1), for inspection
+        self.prolongation = P  # (k V, m A), for inspection
 
     def __call__(self, r: Tensor) -> Tensor:
         """``M⁻¹ r`` for ``r`` ``(k, V)`` (component-major, contiguous)."""
@@ -293,8 +302,8 @@ class _Multigrid:
     coarse level, ``ratio`` times larger at each next one, aggregating the previous level's aggregates by
     their centres) until a level has at most ``max_coarse`` unknowns; that one is solved exactly (dense
     Cholesky factor, two triangular solves per cycle). A level's basis is that of :class:`_TwoLevel`: the rigid motions of each aggregate's
-    mean tangent plane, expressed in the previous level's basis and orthonormalised per aggregate; the
-    coarsest level also holds the global rotations. Operators are Galerkin, ``K_{l+1} = Pᵀ K_l P``.
+    mean tangent plane, expressed in the previous level's basis and orthonormalised per aggregate.
+    Operators are Galerkin, ``K_{l+1} = Pᵀ K_l P``. (The global rotations are deflated by :func:`pcg`.)
 
     On level l, for a residual r: ``z = S r``, ``z += P M_{l+1}⁻¹ Pᵀ (r − K z)``, ``z += S (r − K z)``
     with ``S = ω D⁻¹`` (D: K_l's diagonal blocks), which is symmetric, and positive definite when
@@ -303,7 +312,7 @@ class _Multigrid:
     iterations. ``K P`` is kept, so the second residual costs ``K P y`` (stacked with ``P y`` in one
     product) instead of a second product with K.
 
-    rotation3 with 10.5k vertices: about 45 CG iterations, against 576 with block Jacobi and 130 with the
+    rotation3 with 10.5k vertices: 41 CG iterations, against 471 with block Jacobi and 123 with the
     two-level preconditioner (``benchmarks/isometric.py``).
     """
 
@@ -321,7 +330,7 @@ class _Multigrid:
         self.levels = []  # per level: (K, ω D⁻¹, Pᵀ, [P; K P], n unknowns)
         self.coarse_factor = None  # Cholesky factor of the coarsest level's matrix
         Kl, n_nodes, p = K, V, k
-        Dl = diag
+        Dl, Dinv = diag, None  # the current level's diagonal blocks (and their inverses below the finest)
         w = 2.0 / 3.0  # finest level: K ≤ 2D (see the class docstring)
         node = ar  # each vertex's node on the current level
         F = None  # (V, k, p): each vertex's values of its node's basis (None: the identity, finest level)
@@ -333,32 +342,21 @@ class _Multigrid:
                 cell *= ratio
                 continue
             aggv = agg[node]
-            last = (A + 1) * m <= max_coarse or A < 2
+            last = A * m <= max_coarse or A < 2
             U = _aggregate_modes(x, normal, T, aggv, A, cell)  # (V, k, m)
             # The modes in the current level's basis: its basis is orthonormal per node, so Σ Fᵀ U projects.
             C = U if F is None else torch.zeros(n_nodes, p, m, dtype=dt, device=dev).index_add_(
                 0, node, F.transpose(-1, -2) @ U)
             C, keep = _orthonormalise(C, agg, A)
             nodes = torch.arange(n_nodes, device=dev)
-            brow, bcol, bval, Ac = nodes, agg, C, A
-            if last:  # the global rotations, as one more coarse block
-                G = _global_rotations(x, T)
-                G = G if F is None else torch.zeros(n_nodes, p, m, dtype=dt, device=dev).index_add_(
-                    0, node, F.transpose(-1, -2) @ G)
-                G, kg = _global_block(G, C, agg, A)
-                keep = torch.cat([keep, kg])
-                # Each node's two blocks side by side, so the block rows stay sorted.
-                brow = torch.stack([nodes, nodes], 1).reshape(-1)
-                bcol = torch.stack([agg, torch.full_like(agg, A)], 1).reshape(-1)
-                bval, Ac = torch.stack([C, G], 1).reshape(-1, *C.shape[1:]), A + 1
-            P = _block_csr(brow, bcol, bval, n_nodes, Ac, rows_sorted=True)  # (p n, m Ac)
-            PT = _block_csr(bcol, brow, bval.transpose(-1, -2), Ac, n_nodes)
+            P = _block_csr(nodes, agg, C, n_nodes, A, rows_sorted=True)  # (p n, m A)
+            PT = _block_csr(agg, nodes, C.transpose(-1, -2), A, n_nodes)
             KP = Kl @ P
             Knext = PT @ KP
-            ninv = _block_inverse(Dl) if p <= 2 else torch.linalg.inv(Dl)
+            ninv = _block_inverse(Dl) if Dinv is None else Dinv
             S = _block_csr(nodes, nodes, w * ninv, n_nodes, n_nodes, rows_sorted=True)
             self.levels.append((Kl, S, _csr32(PT), _vstack_csr(_csr32(P), _csr32(KP)), P.shape[0]))
-            dropped = (~keep).t().reshape(-1).to(dt)  # coarse unknown (q, a) is q·Ac + a
+            dropped = (~keep).t().reshape(-1).to(dt)  # coarse unknown (q, a) is q·A + a
             if last:
                 Kc = Knext.to_dense()
                 Kc.diagonal().add_(dropped)
@@ -369,9 +367,11 @@ class _Multigrid:
                 return
             # Next level: its diagonal blocks (dropped modes get 1, so they solve to 0 and stay 0), its ω.
             Kl = _csr32(Knext)
-            Dl = _csr_diagonal_blocks(Kl, A, m)
-            Dl = Dl + torch.diag_embed(dropped.view(m, A).t())
-            w = 4.0 / (3.0 * _power_rho(Kl, torch.linalg.inv(Dl), A, m, power_iterations))
+            Dl = _csr_diagonal_blocks(Kl, A, m) + torch.diag_embed(dropped.view(m, A).t())
+            Dinv, info = torch.linalg.inv_ex(Dl)
+            if bool((info != 0).any()):
+                raise _CoarseFailure
+            w = 4.0 / (3.0 * _power_rho(Kl, Dinv, A, m, power_iterations))
             F = (torch.eye(k, dtype=dt, device=dev).expand(V, k, k) if F is None else F) @ C[node]
             node, n_nodes, p = aggv, A, m
             cnt = torch.bincount(aggv, minlength=A).to(dt)
@@ -396,23 +396,7 @@ class _Multigrid:
 
 
 class _CoarseFailure(RuntimeError):
-    """A coarse matrix was numerically singular."""
-
-
-def _global_block(G: Tensor, C: Tensor, agg: Tensor, A: int) -> Tuple[Tensor, Tensor]:
-    """The global modes ``G`` ``(n, p, g)`` made orthonormal to the aggregates' orthonormal modes ``C``
-    ``(n, p, m)`` (``agg`` ``(n,)``, 0..A−1) and to each other: the same coarse space, but modes already in
-    the aggregates' span (a global rotation of a flat mesh about its normal) are dropped instead of making
-    the coarse matrix singular. Returns ``(n, p, g)`` and ``keep`` ``(1, g)``."""
-    coef = torch.zeros(A, C.shape[-1], G.shape[-1], dtype=G.dtype, device=G.device).index_add_(
-        0, agg, C.transpose(-1, -2) @ G)
-    Gp = G - C @ coef[agg]
-    H = (Gp.transpose(-1, -2) @ Gp).sum(0)
-    lam, Q = torch.linalg.eigh(H)
-    ref = (G * G).sum() / G.shape[-1]  # the modes' size before the projection
-    keep = lam > 1e-8 * ref.clamp_min(torch.finfo(G.dtype).tiny)
-    scale = torch.where(keep, lam.clamp_min(torch.finfo(G.dtype).tiny).rsqrt(), torch.zeros_like(lam))
-    return Gp @ (Q * scale), keep[None]
+    """A coarse matrix (or one of its diagonal blocks) was numerically singular."""
 
 
 def _power_rho(K: Tensor, Dinv: Tensor, n: int, m: int, iterations: int) -> float:
@@ -510,6 +494,25 @@ class _Lazy:
         return self._pre(r)
 
 
+def _deflation(x: Tensor, normal: Tensor, K: Tensor):
+    """``(W, KW, E⁻¹)`` for :func:`pcg`: W the global rotations about the centroid in each vertex's tangent
+    coordinates, ``(g, k, V)`` (orthonormal, dependent ones dropped), ``E = Wᵀ K W``. None if E is not
+    positive definite in floating point."""
+    V = x.shape[0]
+    zero = torch.zeros(V, dtype=torch.long, device=x.device)
+    G, kg = _orthonormalise(_global_rotations(x, tangent_basis(normal)), zero, 1)
+    W = G[:, :, kg[0]].permute(2, 1, 0).contiguous()  # (g, k, V)
+    g = W.shape[0]
+    if g == 0:
+        return None
+    KW = torch.stack([torch.mv(K, w.reshape(-1)) for w in W]).reshape(W.shape)  # g ≤ 3 products
+    E = W.reshape(g, -1) @ KW.reshape(g, -1).t()
+    L, info = torch.linalg.cholesky_ex(0.5 * (E + E.t()))
+    if int(info) != 0:
+        return None
+    return W, KW, torch.cholesky_inverse(L)
+
+
 class _ImplicitSolve(torch.autograd.Function):
     """``a = K(blocks, gi, gj)⁻¹ rhs`` by PCG; backward: one adjoint PCG solve (K is symmetric).
 
@@ -518,14 +521,16 @@ class _ImplicitSolve(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, rtol, max_iter, stats):
+    def forward(ctx, rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, rtol, max_iter, stats, defl):
         mv = lambda a: torch.mv(K, a.reshape(-1)).reshape(a.shape)  # noqa: E731
         # CG on (k, V) tensors: the component-major order of K (see _block_csr).
-        a, it, res = pcg(mv, rhs.t().contiguous(), pre, None if a0 is None else a0.t().contiguous(), rtol, max_iter)
+        a, it, res = pcg(mv, rhs.t().contiguous(), pre, None if a0 is None else a0.t().contiguous(), rtol, max_iter,
+                         defl)
         a = a.t().contiguous()
         stats.update(iterations=it, relative_residual=res)
         ctx.save_for_backward(a, blocks, gi, gj, edges)
         ctx.w_edge, ctx.rtol, ctx.max_iter, ctx.stats, ctx.K, ctx.pre = w_edge, rtol, max_iter, stats, K, pre
+        ctx.defl = defl
         return a
 
     @staticmethod
@@ -533,7 +538,7 @@ class _ImplicitSolve(torch.autograd.Function):
         a, blocks, gi, gj, edges = ctx.saved_tensors
         w, K = ctx.w_edge, ctx.K
         mv = lambda z: torch.mv(K, z.reshape(-1)).reshape(z.shape)  # noqa: E731
-        lam, it, res = pcg(mv, grad_a.t().contiguous(), ctx.pre, None, ctx.rtol, ctx.max_iter)
+        lam, it, res = pcg(mv, grad_a.t().contiguous(), ctx.pre, None, ctx.rtol, ctx.max_iter, ctx.defl)
         lam = lam.t()
         ctx.stats.update(adjoint_iterations=it, adjoint_relative_residual=res)
         # dL/dθ = −λᵀ (∂K/∂θ) a: differentiate the bilinear form at fixed λ and a.
@@ -546,7 +551,7 @@ class _ImplicitSolve(torch.autograd.Function):
                 form = -(lam.detach() * _matvec(B, Gi, Gj, edges, w, a.detach())).sum()
                 gs = torch.autograd.grad(form, needed, allow_unused=True)
                 grads = {id(t): g for t, g in zip(needed, gs)}
-        return (lam, grads.get(id(B)), grads.get(id(Gi)), grads.get(id(Gj))) + (None,) * 8
+        return (lam, grads.get(id(B)), grads.get(id(Gi)), grads.get(id(Gj))) + (None,) * 9
 
 
 def edge_rows(x: Tensor, edges: Tensor, normal: Tensor, tangents: Tensor, normal_velocity: Tensor):
@@ -690,7 +695,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         h = float(length.mean()) if edges.shape[0] else 0.0  # mean edge length: the unit of coarse_cell
         xd, nd = x.detach(), fr.normal.detach()
         pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, h, int(max_coarse)))
-    a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats)
+        defl = _deflation(xd, nd, K)  # the global rotations, exactly (see pcg)
+    a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats, defl)
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
             "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0))}
