@@ -148,6 +148,15 @@ def _diagonal_blocks(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_ed
         0, ends, (w_edge * _outer(g, g)).reshape(-1, k * k)).view(V, k, k)
 
 
+def _csr(crow: Tensor, col: Tensor, val: Tensor, shape) -> Tensor:
+    """``torch.sparse_csr_tensor`` without invariant checks (the callers build valid arrays) and without
+    the beta-status warnings."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
+        warnings.filterwarnings("ignore", message=".*Sparse invariant checks are implicitly disabled.*")
+        return torch.sparse_csr_tensor(crow, col, val, shape, check_invariants=False)
+
+
 def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int, rows_sorted: bool = False) -> Tensor:
     """Scalar CSR matrix ``(p·nrows, q·ncols)`` from ``B`` blocks ``bval`` ``(B, p, q)`` at block positions
     ``(brow, bcol)`` ``(B,)``, in component-major order: block row ``v``, component ``r`` is scalar row
@@ -171,11 +180,7 @@ def _block_csr(brow: Tensor, bcol: Tensor, bval: Tensor, nrows: int, ncols: int,
     counts = (torch.bincount(brow, minlength=nrows) * q).to(itype).repeat(p)  # entries per scalar row
     crow = torch.zeros(p * nrows + 1, dtype=itype, device=dev)
     crow[1:] = torch.cumsum(counts, 0)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
-        warnings.filterwarnings("ignore", message=".*Sparse invariant checks are implicitly disabled.*")
-        return torch.sparse_csr_tensor(crow, cols.expand(p, -1, -1).reshape(-1), bval.transpose(0, 1).reshape(-1),
-                                       (p * nrows, q * ncols), check_invariants=False)
+    return _csr(crow, cols.expand(p, -1, -1).reshape(-1), bval.transpose(0, 1).reshape(-1), (p * nrows, q * ncols))
 
 
 def _assemble_sparse(blocks: Tensor, gi: Tensor, gj: Tensor, edges: Tensor, w_edge: float,
@@ -209,10 +214,11 @@ class _TwoLevel:
     """
 
     def __init__(self, diag: Tensor, K: Tensor, x: Optional[Tensor] = None, normal: Optional[Tensor] = None,
-                 cell: float = 0.0, max_coarse: int = DEFAULT_MAX_COARSE):
+                 cell: float = 0.0, max_coarse: int = DEFAULT_MAX_COARSE, tangents: Optional[Tensor] = None):
         """``diag`` ``(V, k, k)``: K's diagonal blocks; ``K``: the operator (:func:`_assemble_sparse`); ``x``,
         ``normal`` ``(V, D)``: vertices and unit normals; ``cell``: aggregation cell (0: block Jacobi only),
-        enlarged until there are at most ``max_coarse`` coarse unknowns."""
+        enlarged until there are at most ``max_coarse`` coarse unknowns; ``tangents`` ``(V, D, D−1)``: the
+        unknowns' tangent bases (default ``tangent_basis(normal)``, which is what the solver uses)."""
         V, k, _ = diag.shape
         ar = torch.arange(V, device=diag.device)
         inv = _block_inverse(diag)
@@ -231,7 +237,8 @@ class _TwoLevel:
             A = int(agg.max()) + 1
         if A < 2:  # one aggregate: its modes are as global as they get; not worth a dense solve either way
             return
-        Pm, keep = _orthonormalise(_aggregate_modes(x, normal, tangent_basis(normal), agg, A, cell), agg, A)
+        T = tangent_basis(normal) if tangents is None else tangents
+        Pm, keep = _orthonormalise(_aggregate_modes(x, normal, T, agg, A, cell), agg, A)
         P = _block_csr(ar, agg, Pm, V, A, rows_sorted=True)  # (k V, m A)
         PT = _block_csr(agg, ar, Pm.transpose(-1, -2), A, V)  # (m A, k V)
         # Coarse matrix PᵀKP by two sparse products (n = m A is a few hundred: dense from here on).
@@ -247,10 +254,7 @@ class _TwoLevel:
                           k * V + agg[:, None] + torch.arange(m, device=x.device) * A], -1).to(itype)  # (V, k + m)
         vals = torch.cat([inv, Pm], -1).transpose(0, 1)  # (k, V, k + m)
         crow = torch.arange(k * V + 1, device=x.device, dtype=itype) * cols.shape[-1]
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
-            DP = torch.sparse_csr_tensor(crow, cols.expand(k, -1, -1).reshape(-1), vals.reshape(-1),
-                                         (k * V, k * V + A * m), check_invariants=False)
+        DP = _csr(crow, cols.expand(k, -1, -1).reshape(-1), vals.reshape(-1), (k * V, k * V + A * m))
         self.coarse = (DP, PT, torch.cholesky_inverse(L))
         self.prolongation = P  # (k V, m A), for inspection
 
@@ -269,9 +273,7 @@ def _csr32(M: Tensor) -> Tensor:
     crow, col = M.crow_indices(), M.col_indices()
     if M._nnz() < 2 ** 31 - 1 and max(M.shape) < 2 ** 31 - 1:
         crow, col = crow.to(torch.int32), col.to(torch.int32)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
-        return torch.sparse_csr_tensor(crow, col, M.values(), M.shape, check_invariants=False)
+    return _csr(crow, col, M.values(), M.shape)
 
 
 def _vstack_csr(A: Tensor, B: Tensor) -> Tensor:
@@ -279,10 +281,7 @@ def _vstack_csr(A: Tensor, B: Tensor) -> Tensor:
     ca, cb = A.crow_indices(), B.crow_indices().to(A.crow_indices().dtype)
     crow = torch.cat([ca, cb[1:] + ca[-1]])
     col = torch.cat([A.col_indices(), B.col_indices().to(A.col_indices().dtype)])
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
-        return _csr32(torch.sparse_csr_tensor(crow, col, torch.cat([A.values(), B.values()]),
-                                              (A.shape[0] + B.shape[0], A.shape[1]), check_invariants=False))
+    return _csr32(_csr(crow, col, torch.cat([A.values(), B.values()]), (A.shape[0] + B.shape[0], A.shape[1])))
 
 
 def _csr_diagonal_blocks(M: Tensor, n: int, m: int) -> Tensor:
@@ -318,15 +317,16 @@ class _Multigrid:
 
     def __init__(self, diag: Tensor, K: Tensor, x: Tensor, normal: Tensor, cell: float,
                  ratio: float = DEFAULT_MULTIGRID_RATIO, max_coarse: int = DEFAULT_MAX_COARSE,
-                 power_iterations: int = 8):
+                 power_iterations: int = 8, tangents: Optional[Tensor] = None):
         """``diag`` ``(V, k, k)``: K's diagonal blocks; ``K``: the operator (:func:`_assemble_sparse`); ``x``,
-        ``normal`` ``(V, D)``: vertices and unit normals; ``cell``: first aggregation cell (a length)."""
+        ``normal`` ``(V, D)``: vertices and unit normals; ``cell``: first aggregation cell (a length);
+        ``tangents``: as for :class:`_TwoLevel`."""
         V, k, _ = diag.shape
         dev, dt = diag.device, diag.dtype
         D = x.shape[-1]
         m = 3 if D == 3 else 1
         ar = torch.arange(V, device=dev)
-        T = tangent_basis(normal)
+        T = tangent_basis(normal) if tangents is None else tangents
         self.levels = []  # per level: (K, ω D⁻¹, Pᵀ, [P; K P], n unknowns)
         self.coarse_factor = None  # Cholesky factor of the coarsest level's matrix
         Kl, n_nodes, p = K, V, k
@@ -494,13 +494,13 @@ class _Lazy:
         return self._pre(r)
 
 
-def _deflation(x: Tensor, normal: Tensor, K: Tensor):
+def _deflation(x: Tensor, tangents: Tensor, K: Tensor):
     """``(W, KW, E⁻¹)`` for :func:`pcg`: W the global rotations about the centroid in each vertex's tangent
-    coordinates, ``(g, k, V)`` (orthonormal, dependent ones dropped), ``E = Wᵀ K W``. None if E is not
-    positive definite in floating point."""
+    coordinates (``tangents`` ``(V, D, k)``), ``(g, k, V)`` (orthonormal, dependent ones dropped), and
+    ``E = Wᵀ K W``. None if E is not positive definite in floating point."""
     V = x.shape[0]
     zero = torch.zeros(V, dtype=torch.long, device=x.device)
-    G, kg = _orthonormalise(_global_rotations(x, tangent_basis(normal)), zero, 1)
+    G, kg = _orthonormalise(_global_rotations(x, tangents), zero, 1)
     W = G[:, :, kg[0]].permute(2, 1, 0).contiguous()  # (g, k, V)
     g = W.shape[0]
     if g == 0:
@@ -589,7 +589,7 @@ def _check_edges(edges, V: int, device) -> Tensor:
     return edges
 
 
-#: Preconditioners by name: ``fn(diag, K, x, normal, cell, max_coarse) -> M`` (``M(r)`` for ``(k, V)``
+#: Preconditioners by name: ``fn(diag, K, x, normal, tangents, cell, max_coarse) -> M`` (``M(r)`` for ``(k, V)``
 #: residuals), with ``cell`` the first aggregation cell as a length, and the default cell in mean edge lengths.
 PRECONDITIONERS: Dict[str, Tuple[Callable, float]] = {}
 
@@ -605,30 +605,30 @@ def register_preconditioner(name: str, cell: float = 0.0):
 
 
 @register_preconditioner("block_jacobi")
-def _block_jacobi(diag, K, x, normal, cell, max_coarse):
+def _block_jacobi(diag, K, x, normal, tangents, cell, max_coarse):
     return _TwoLevel(diag, K)
 
 
 @register_preconditioner("two_level", cell=8.0)
-def _two_level(diag, K, x, normal, cell, max_coarse):
-    return _TwoLevel(diag, K, x, normal, cell, max_coarse)
+def _two_level(diag, K, x, normal, tangents, cell, max_coarse):
+    return _TwoLevel(diag, K, x, normal, cell, max_coarse, tangents=tangents)
 
 
 @register_preconditioner("multigrid", cell=3.0)
-def _multigrid(diag, K, x, normal, cell, max_coarse):
+def _multigrid(diag, K, x, normal, tangents, cell, max_coarse):
     try:
-        return _Multigrid(diag, K, x, normal, cell, max_coarse=max_coarse)
+        return _Multigrid(diag, K, x, normal, cell, max_coarse=max_coarse, tangents=tangents)
     except _CoarseFailure:  # numerically singular coarse matrix: block Jacobi alone (slower, same system)
         return _TwoLevel(diag, K)
 
 
 def _make_preconditioner(name: str, coarse_cell: Optional[float], diag: Tensor, K: Tensor, x: Tensor,
-                         normal: Tensor, h: float, max_coarse: int):
+                         normal: Tensor, tangents: Tensor, h: float, max_coarse: int):
     fn, default_cell = PRECONDITIONERS[name]  # name and cell checked by isometric_solve
     cell = default_cell if coarse_cell is None else float(coarse_cell)
     if h <= 0 or cell == 0 or diag.shape[0] < 2:  # no edges to measure a cell by, or nothing to coarsen
         return _TwoLevel(diag, K)
-    return fn(diag, K, x, normal, cell * h, int(max_coarse))
+    return fn(diag, K, x, normal, tangents, cell * h, int(max_coarse))
 
 
 @register_solver("isometric")
@@ -693,9 +693,9 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         diag = _diagonal_blocks(Bd, gid, gjd, edges, w_edge)
         K = _assemble_sparse(Bd, gid, gjd, edges, w_edge, diag)
         h = float(length.mean()) if edges.shape[0] else 0.0  # mean edge length: the unit of coarse_cell
-        xd, nd = x.detach(), fr.normal.detach()
-        pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, h, int(max_coarse)))
-        defl = _deflation(xd, nd, K)  # the global rotations, exactly (see pcg)
+        xd, nd, Td = x.detach(), fr.normal.detach(), fr.tangents.detach()  # Td: the unknowns' own bases
+        pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, Td, h, int(max_coarse)))
+        defl = _deflation(xd, Td, K)  # the global rotations, exactly (see pcg)
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats, defl)
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
