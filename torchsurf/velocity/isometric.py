@@ -300,8 +300,9 @@ class _Multigrid:
     Levels are nested aggregates of vertices (voxel cells of ``cell`` mean edge lengths at the first
     coarse level, ``ratio`` times larger at each next one, aggregating the previous level's aggregates by
     their centres) until a level has at most ``max_coarse`` unknowns; that one is solved exactly (dense
-    Cholesky factor, two triangular solves per cycle). A level's basis is that of :class:`_TwoLevel`: the rigid motions of each aggregate's
-    mean tangent plane, expressed in the previous level's basis and orthonormalised per aggregate.
+    Cholesky factor, two triangular solves per cycle). A level's basis is that of :class:`_TwoLevel`: the
+    rigid motions of each aggregate's mean tangent plane, expressed in the previous level's basis and
+    orthonormalised per aggregate.
     Operators are Galerkin, ``K_{l+1} = Pᵀ K_l P``. (The global rotations are deflated by :func:`pcg`.)
 
     On level l, for a residual r: ``z = S r``, ``z += P M_{l+1}⁻¹ Pᵀ (r − K z)``, ``z += S (r − K z)``
