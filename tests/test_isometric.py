@@ -330,6 +330,54 @@ def test_bad_input():
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="amg")
     with pytest.raises(ValueError, match="coarse_cell"):
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0.0)
+    with pytest.raises(ValueError, match="v0 must have shape"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, v0=x[None, :-1])
+    with pytest.raises(ValueError, match="a0 must have shape"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, a0=torch.zeros(2, x.shape[0], 3, dtype=F64))
+
+
+def _energy_error(K, a, exact):
+    e = (a - exact).t().reshape(-1)
+    return float(e @ torch.mv(K, e))
+
+
+def test_projected_start_is_the_energy_optimal_combination():
+    """The warm start is the candidates' combination closest to the solution in K's energy norm: no worse
+    than any candidate or its best multiple; exact when the solution is a combination, also when the
+    candidates are nearly parallel (the QR's point); zero candidates give zero."""
+    from torchsurf.velocity.isometric import _projected_start
+    field, x, f = rotation3(3, resolution=12)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    diag, K, _ = _random_operator(x, edges, 3)
+    V, n = x.shape[0], K.shape[0]
+    g = torch.Generator().manual_seed(5)
+    exact = torch.linalg.solve(K.to_dense(), torch.randn(n, generator=g, dtype=F64)).reshape(2, V).t()
+    rhs = torch.mv(K, exact.t().reshape(-1)).reshape(2, V).t()
+    cands = exact + 0.3 * torch.randn(3, V, 2, generator=g, dtype=F64)
+    start = _projected_start(K, rhs, cands)
+    assert start.shape == (V, 2) and start.dtype == F64
+    best = min(_energy_error(K, c, exact) for c in cands)
+    assert _energy_error(K, start, exact) <= best
+    one = _projected_start(K, rhs, cands[0])  # a single candidate: its best multiple
+    s = float((cands[0].t().reshape(-1) @ rhs.t().reshape(-1))
+              / (cands[0].t().reshape(-1) @ torch.mv(K, cands[0].t().reshape(-1))))
+    assert torch.allclose(one, s * cands[0], rtol=1e-10, atol=1e-12)
+    near = torch.stack([exact + 1e-9 * cands[1], exact - 1e-9 * cands[1], cands[0]])  # nearly parallel; mean: exact
+    err = _projected_start(K, rhs, near) - exact
+    assert err.norm() < 1e-12 * exact.norm(), float(err.norm() / exact.norm())
+    assert torch.equal(_projected_start(K, rhs, torch.zeros(2, V, 2, dtype=F64)), torch.zeros(V, 2, dtype=F64))
+
+
+def test_stacked_warm_starts_converge_to_the_cold_answer():
+    """``v0`` as a stack of candidates (what SurfaceTracker passes) starts closer and ends at the same answer."""
+    field, x, f = rotation3(3, resolution=16)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    v, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    g = torch.Generator().manual_seed(1)
+    cands = torch.stack([v + 0.1 * torch.randn(v.shape, generator=g, dtype=F64), 0.5 * v, torch.zeros_like(v)])
+    w, winfo = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True, v0=cands)
+    assert int(winfo["cg_iterations"]) < int(info["cg_iterations"])
+    assert (w - v).norm(dim=-1).max() < 1e-7 * v.norm(dim=-1).max()
 
 
 def test_invalid_vertices_get_zero_and_stay_finite():

@@ -495,6 +495,29 @@ class _Lazy:
         return self._pre(r)
 
 
+def _projected_start(K: Tensor, rhs: Tensor, starts: Tensor) -> Tensor:
+    """The warm start ``(V, k)`` closest to the solution in K's energy norm among the combinations of
+    ``starts`` ``(V, k)`` or ``(c, V, k)`` (a Galerkin projection, as for sequences of systems in Fischer
+    1998): ``Q β`` with Q an orthonormal basis of the candidates (QR; dependent ones dropped where R's
+    diagonal is ≤ 1e-10 of its largest) and ``(Qᵀ K Q) β = Qᵀ rhs``. Never worse, in that norm (the one CG
+    minimises), than any one candidate or its multiples. The QR keeps nearly parallel candidates (the
+    tracker's successive velocities) from costing digits: with the normal equations of the candidates
+    themselves a start that already solved the system came back with a residual of 1e-9."""
+    S = starts.unsqueeze(0) if starts.dim() == 2 else starts
+    c, V, k = S.shape
+    Q, R = torch.linalg.qr(S.transpose(1, 2).reshape(c, -1).t())  # (n, c): component-major (see _block_csr)
+    d = R.diagonal().abs()
+    Q = Q[:, d > 1e-10 * d.max().clamp_min(torch.finfo(d.dtype).tiny)]
+    if Q.shape[1] == 0:  # every candidate is zero: start from zero
+        return torch.zeros_like(S[0])
+    KQ = torch.stack([torch.mv(K, q) for q in Q.t()], 1)  # c ≤ a handful of products
+    L, info = torch.linalg.cholesky_ex(0.5 * (Q.t() @ KQ + KQ.t() @ Q))
+    if int(info) != 0:  # no energy along the candidates in floating point: keep the first as given
+        return S[0]
+    beta = torch.cholesky_solve((Q.t() @ rhs.t().reshape(-1)).unsqueeze(-1), L).squeeze(-1)
+    return (Q @ beta).reshape(k, V).t()
+
+
 def _deflation(x: Tensor, tangents: Tensor, K: Tensor):
     """``(W, KW, E⁻¹)`` for :func:`pcg`: W the global rotations about the centroid in each vertex's tangent
     coordinates (``tangents`` ``(V, D, k)``), ``(g, k, V)`` (orthonormal, dependent ones dropped), and
@@ -643,7 +666,9 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
 
     Options: ``edges`` ``(E, 2)`` (required), ``isometry_weight`` (default 10), ``a0`` ``(V, D−1)`` warm start
     (tangential coordinates in this call's tangent basis; use ``info["tangential"]`` of a previous call),
-    ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used),
+    ``v0`` ``(V, D)`` warm start from a full velocity (its tangential part is used); either may also be a
+    stack ``(c, V, ·)`` of candidates: CG starts from their combination closest to the solution in the
+    energy norm (:func:`_projected_start`, also applied to a single warm start: its best multiple),
     ``rtol`` and ``max_iter`` of the conjugate gradients, ``tikhonov`` ``ε`` relative to the mean diagonal,
     ``preconditioner`` of the conjugate gradients, a name in :data:`PRECONDITIONERS` (default
     :data:`DEFAULT_PRECONDITIONER` = ``"multigrid"``; ``"two_level"``, ``"block_jacobi"``), ``coarse_cell``:
@@ -680,13 +705,13 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     # Invalid vertices: identity blocks and zero right-hand side, so they solve to a = 0.
     blocks = torch.where(fr.valid[:, None, None], Nm + eps * eye, eye.expand_as(Nm))
     rhs = torch.where(fr.valid[:, None], rhs, torch.zeros_like(rhs))
-    if a0 is None and v0 is not None:  # warm start from a full velocity (e.g. the previous step's)
-        if v0.shape != x.shape:
-            raise ValueError(f"v0 must have shape {tuple(x.shape)}, got {tuple(v0.shape)}")
+    if a0 is None and v0 is not None:  # warm start from full velocities (e.g. the previous step's)
+        if v0.shape != x.shape and (v0.dim() != 3 or v0.shape[1:] != x.shape or v0.shape[0] < 1):
+            raise ValueError(f"v0 must have shape {tuple(x.shape)} or (c, *{tuple(x.shape)}), got {tuple(v0.shape)}")
         a0 = (fr.tangents.transpose(-1, -2) @ v0.detach().to(x).unsqueeze(-1)).squeeze(-1)
     if a0 is not None:
-        if a0.shape != rhs.shape:
-            raise ValueError(f"a0 must have shape {tuple(rhs.shape)}, got {tuple(a0.shape)}")
+        if a0.shape != rhs.shape and (a0.dim() != 3 or a0.shape[1:] != rhs.shape or a0.shape[0] < 1):
+            raise ValueError(f"a0 must have shape {tuple(rhs.shape)} or (c, *{tuple(rhs.shape)}), got {tuple(a0.shape)}")
         a0 = a0.detach().to(rhs)
     stats: Dict[str, float] = {}
     with torch.no_grad():
@@ -697,6 +722,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         xd, nd, Td = x.detach(), fr.normal.detach(), fr.tangents.detach()  # Td: the unknowns' own bases
         pre = _Lazy(lambda: _make_preconditioner(preconditioner, coarse_cell, diag, K, xd, nd, Td, h, int(max_coarse)))
         defl = _deflation(xd, Td, K)  # the global rotations, exactly (see pcg)
+        if a0 is not None:
+            a0 = _projected_start(K, rhs.detach(), torch.where(fr.valid[:, None], a0, torch.zeros_like(a0)))
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats, defl)
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
