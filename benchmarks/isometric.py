@@ -6,12 +6,18 @@ Prints one JSON object: seconds per solve for ``curvature`` and for ``isometric`
 preconditioner (``multigrid``, the default; ``two_level``; ``block_jacobi``), warm-started from its own
 solution (``isometric_warm``: no CG iteration, and no preconditioner built) and, the tracker's case, at the
 next step (1/40 revolution later, the mesh moved with the material) warm-started from this step's velocity
-(``isometric_next_step``), the ratios to ``curvature``, CG iterations and the median
+as it stands (``isometric_next_step``) and carried with each vertex's frame as ``SurfaceTracker`` does
+(``isometric_next_step_carried``, :func:`torchsurf.tracking.frame_transport`), the ratios to ``curvature``, CG iterations and the median
 relative velocity errors. Every configuration runs once per round, ``--repeat`` rounds interleaved so that
 a slow spell of the machine hits all of them; the best and the median round are reported. ``--sweep`` adds
 the cold multigrid solve for several first aggregation cells ``coarse_cell`` (in mean edge lengths).
 
-    python benchmarks/isometric.py [--resolution 70] [--repeat 10] [--sweep]
+``--tracker`` adds the tracker's own case: ``SurfaceTracker(method="isometric")`` (RK4, 40 steps per revolution,
+no fairing, speed guard off: at this resolution a step moves the outer vertices more than its 4 mean edge
+lengths) for ``--tracker-steps`` steps, once per ``warm_start`` (``carried``, ``previous``, ``none``), with the
+CG iterations of every solve, their mean, the wall time and the mean vertex error against the rigid map.
+
+    python benchmarks/isometric.py [--resolution 70] [--repeat 10] [--sweep] [--tracker [--tracker-steps 8]]
 """
 from __future__ import annotations
 
@@ -37,7 +43,7 @@ def scene(resolution: int):
                         torch.tensor([1.0, 0.9, 1.1], dtype=torch.float64), threshold=0.3)
     field = ts.RigidMotion(blob, torch.tensor([0.0, 0.0, 2 * math.pi], dtype=torch.float64))
     v, f = ts.from_field(field, 0.0, resolution=resolution)
-    return field, v, ts.MeshTopology(f, num_vertices=v.shape[0]).edges
+    return field, v, ts.MeshTopology(f, num_vertices=v.shape[0])
 
 
 def main() -> None:
@@ -45,8 +51,11 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=70)
     ap.add_argument("--repeat", type=int, default=10)
     ap.add_argument("--sweep", action="store_true", help="also time the multigrid with coarse_cell in 2.5, 3, 4, 6, 8")
+    ap.add_argument("--tracker", action="store_true", help="also run the tracker once per warm_start")
+    ap.add_argument("--tracker-steps", type=int, default=8)
     args = ap.parse_args()
-    field, x, edges = scene(args.resolution)
+    field, x, topo = scene(args.resolution)
+    edges = topo.edges
     exact = field.material_velocity(x, 0.0)
     err = lambda v: float(((v - exact).norm(dim=-1) / exact.norm(dim=-1)).median())  # noqa: E731
     iso = lambda **kw: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True, **kw)  # noqa: E731
@@ -58,12 +67,17 @@ def main() -> None:
         x1 = field.material_position(x, dt)
         exact1 = field.material_velocity(x1, dt)
         step = lambda: ts.surface_velocity(field, x1, dt, method="isometric", edges=edges, return_info=True, v0=v_0)  # noqa: E731
+        # What SurfaceTracker passes since it carries the previous velocity with each vertex's frame.
+        v_carried = ts.tracking.frame_transport(v_0, x, x1, ts.tracking.vertex_corners(topo))
+        step_carried = lambda: ts.surface_velocity(field, x1, dt, method="isometric", edges=edges,  # noqa: E731
+                                                   return_info=True, v0=v_carried)
         runs = {"curvature": lambda: (ts.surface_velocity(field, x, 0.0, method="curvature"), None),
                 "isometric": iso,
                 "isometric_two_level": lambda: iso(preconditioner="two_level"),
                 "isometric_block_jacobi": lambda: iso(preconditioner="block_jacobi"),
                 "isometric_warm": lambda: iso(a0=a0),
-                "isometric_next_step": step}
+                "isometric_next_step": step,
+                "isometric_next_step_carried": step_carried}
         if args.sweep:
             for cell in (2.5, 3, 4, 6, 8):
                 runs[f"isometric_coarse_cell_{cell}"] = lambda cell=cell: iso(coarse_cell=cell)
@@ -82,10 +96,43 @@ def main() -> None:
            "ratio_over_curvature_best": {n: best[n] / best["curvature"] for n in runs if n != "curvature"},
            "ratio_over_curvature_median": {n: med[n] / med["curvature"] for n in runs if n != "curvature"},
            "cg_iterations": {n: int(o[1]["cg_iterations"]) for n, o in outs.items() if o[1] is not None},
-           "median_rel_velocity_error": {n: err(o[0]) for n, o in outs.items() if n != "isometric_next_step"}}
-    out["median_rel_velocity_error"]["isometric_next_step"] = float(
-        ((outs["isometric_next_step"][0] - exact1).norm(dim=-1) / exact1.norm(dim=-1)).median())
+           "median_rel_velocity_error": {n: err(o[0]) for n, o in outs.items() if "next_step" not in n}}
+    for n in ("isometric_next_step", "isometric_next_step_carried"):
+        out["median_rel_velocity_error"][n] = float(((outs[n][0] - exact1).norm(dim=-1) / exact1.norm(dim=-1)).median())
+    if args.tracker:
+        out["tracker"] = tracker_runs(field, x, topo, args.tracker_steps)
     print(json.dumps(out))
+
+
+def tracker_runs(field, x, topo, steps: int):
+    """The tracker with each warm start: CG iterations per solve (counted through ``pcg``), their mean, seconds
+    and the mean vertex error over the bounding-box diagonal after ``steps`` steps of 1/40 revolution."""
+    iso = ts.velocity.isometric
+    its, pcg = [], iso.pcg
+
+    def counting_pcg(*a, **k):
+        res = pcg(*a, **k)
+        its.append(res[1])
+        return res
+
+    diag = float((x.max(0).values - x.min(0).values).norm())
+    exact = field.material_position(x, steps / 40.0)
+    out = {}
+    iso.pcg = counting_pcg
+    try:
+        for ws in ("carried", "previous", "none"):
+            its.clear()
+            tr = ts.SurfaceTracker(field, method="isometric", fairing_iterations=0, max_displacement=None,
+                                   warm_start=ws, progress=False)
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                traj = tr(x, topo.faces, 0.0, steps / 40.0, steps)
+            out[ws] = {"seconds": time.perf_counter() - t0, "cg_iterations": list(its),
+                       "mean_cg_iterations": sum(its) / len(its),
+                       "mean_error_over_diagonal": float((traj[-1] - exact).norm(dim=-1).mean()) / diag}
+    finally:
+        iso.pcg = pcg
+    return out
 
 
 if __name__ == "__main__":

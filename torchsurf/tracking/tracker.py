@@ -18,8 +18,22 @@ from ..mesh.topology import MeshTopology, validate_vertices
 from ..velocity.estimator import METHOD_OPTIONS, METHODS, surface_velocity
 from ..velocity.frame import surface_frame
 from .integrators import INTEGRATORS
+from .warm_start import frame_transport, vertex_corners
 
-__all__ = ["SurfaceTracker"]
+__all__ = ["SurfaceTracker", "WARM_STARTS"]
+
+#: Warm starts of a global velocity solve by name: ``fn(history, x, corners) -> v0`` (``(V, D)``, a stack
+#: ``(c, V, D)`` of candidates the solver combines, or None), with ``history`` the last
+#: :data:`WARM_START_HISTORY` velocity results, newest first, as ``(v, x_at)`` pairs, ``x`` where the
+#: next solve is, and ``corners`` from :func:`vertex_corners`.
+WARM_STARTS: Dict[str, Callable[[List[Tuple[Tensor, Tensor]], Tensor, Tensor], Optional[Tensor]]] = {
+    "carried": lambda hist, x, corners: torch.stack([frame_transport(v, xa, x, corners) for v, xa in hist]
+                                                    + [v for v, _ in hist]),
+    "previous": lambda hist, x, corners: hist[0][0],
+    "none": lambda hist, x, corners: None,
+}
+#: How many previous velocity results the tracker keeps for its warm starts.
+WARM_START_HISTORY = 2
 
 
 def _takes_info(callback) -> bool:
@@ -55,7 +69,7 @@ class SurfaceTracker(nn.Module):
     Args:
         field: the field ``f(x, t)``; registered as a submodule when it is an ``nn.Module``.
         method: velocity method, a name in :data:`~torchsurf.velocity.METHODS` (``"normal"``, ``"total"``,
-            ``"curvature"``, ``"isometric"`` — which gets the mesh edges and, as warm start, the previous velocity).
+            ``"curvature"``, ``"isometric"`` — which gets the mesh edges and a warm start, see ``warm_start``).
         fairing_iterations: spring-fairing passes per step; 0 turns fairing off. Ignored when ``fairing``
             is given.
         integrator: a name in :data:`~torchsurf.tracking.INTEGRATORS` (``"euler"``, ``"rk2"``, ``"rk4"``).
@@ -77,6 +91,13 @@ class SurfaceTracker(nn.Module):
             (Powell stalls on exactly such points; the closed form has no local minima). Suspect vertices
             are never anchors, and ``info['suspect']`` counts them per step.
         progress: show a tqdm progress bar.
+        warm_start: what a global solve (``"isometric"``) starts from, a name in :data:`WARM_STARTS`:
+            ``"carried"`` (default) the best combination (in the solve's energy norm) of the last two
+            velocity results, as they stand and carried to the new positions with each vertex's frame
+            (:func:`~torchsurf.tracking.frame_transport`, exact for rigid motions); ``"previous"`` the last
+            result as it stands; ``"none"`` a cold start. Measured on rotation3 (10.5k vertices, RK4, 40
+            steps per revolution, 8 steps): 15.4 CG iterations per solve carried, 36.6
+            with the previous result, 41.7 cold (``python benchmarks/isometric.py --tracker``).
         **velocity_options: passed to :func:`~torchsurf.velocity.surface_velocity` (``solver``,
             ``total_weight``, ``tol``, ``backend``, ...).
 
@@ -123,7 +144,7 @@ class SurfaceTracker(nn.Module):
                  fairing: Optional[nn.Module] = None, projection_iterations: int = 3,
                  callback: Optional[Callable[..., None]] = None, anchor_determined: bool = False,
                  max_displacement: Optional[float] = 4.0, suspect_rcond: float = 1e-3, progress: bool = True,
-                 **velocity_options) -> None:
+                 warm_start: str = "carried", **velocity_options) -> None:
         super().__init__()
         if not callable(field):
             raise TypeError(f"field must be callable f(x, t), got {type(field).__name__}")
@@ -142,6 +163,8 @@ class SurfaceTracker(nn.Module):
                     or not (0.0 < float(max_displacement) < float("inf")):
                 raise ValueError(f"max_displacement must be a positive finite number or None, got {max_displacement!r}")
             max_displacement = float(max_displacement)
+        if warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {sorted(WARM_STARTS)}, got {warm_start!r}")
         if callback is not None and not callable(callback):
             raise TypeError(f"callback must be callable, got {type(callback).__name__}")
         self.field = field
@@ -155,27 +178,36 @@ class SurfaceTracker(nn.Module):
         self.suspect_rcond = float(suspect_rcond)
         self.max_displacement = max_displacement
         self.progress = bool(progress)
+        self.warm_start = warm_start
         self.velocity_options = dict(velocity_options)
         self.info: Dict[str, Tensor] = {}
         self._edges: Optional[Tensor] = None  # set per call, for methods that solve over the whole mesh
-        self._v_prev: Optional[Tensor] = None
+        self._corners: Optional[Tensor] = None  # each vertex's frame corners (warm_start.vertex_corners)
+        self._history: List[Tuple[Tensor, Tensor]] = []  # the last velocity results and where, newest first
 
-    def _options(self) -> Dict:
+    def _options(self, x: Tensor) -> Dict:
         """Velocity options plus what a global method needs from the mesh: the edges and, as warm start,
-        the previous velocity."""
+        the previous velocity call's result, brought to ``x`` by ``warm_start`` (:data:`WARM_STARTS`)."""
         opts = dict(self.velocity_options)
         if METHODS[self.method](**{k: opts[k] for k in METHOD_OPTIONS if k in opts}).solver == "isometric":
             if self._edges is None:
                 raise ValueError(f"method {self.method!r} needs the mesh: call the tracker on (vertices, faces)")
             opts.setdefault("edges", self._edges)
-            if self._v_prev is not None:
-                opts.setdefault("v0", self._v_prev)
+            hist = [(v, xa) for v, xa in self._history if v.shape == x.shape]
+            if hist:
+                with torch.no_grad():
+                    v0 = WARM_STARTS[self.warm_start](hist, x.detach(), self._corners)
+                if v0 is not None:
+                    opts.setdefault("v0", v0)
         return opts
+
+    def _remember(self, v: Tensor, x: Tensor) -> None:
+        self._history = [(v.detach(), x.detach())] + self._history[:WARM_START_HISTORY - 1]
 
     def velocity(self, x: Tensor, t: float, return_info: bool = False):
         """The surface velocity ``(N, D)`` of ``method`` (no speed guard), optionally with its info dict."""
-        out = surface_velocity(self.field, x, t, method=self.method, return_info=return_info, **self._options())
-        self._v_prev = (out[0] if return_info else out).detach()
+        out = surface_velocity(self.field, x, t, method=self.method, return_info=return_info, **self._options(x))
+        self._remember(out[0] if return_info else out, x)
         return out
 
     def guarded_velocity(self, x: Tensor, t: float, max_speed: Optional[float], return_info: bool = False):
@@ -190,10 +222,10 @@ class SurfaceTracker(nn.Module):
             bad = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
             return (v, bad, out[1]) if return_info else (v, bad)
         j = compute_jet(self.field, x, t, backend=self.velocity_options.get("backend", "auto"))
-        opts = {k: val for k, val in self._options().items() if k != "backend"}
+        opts = {k: val for k, val in self._options(x).items() if k != "backend"}
         out = surface_velocity(self.field, x, t, method=self.method, return_info=return_info, jet=j, **opts)
         v = out[0] if return_info else out
-        self._v_prev = v.detach()
+        self._remember(v, x)
         with torch.no_grad():
             bad = ~torch.isfinite(v).all(-1) | (torch.linalg.vector_norm(v, dim=-1) > max_speed)
         if bool(bad.any()):
@@ -228,7 +260,7 @@ class SurfaceTracker(nn.Module):
             rest = spring_rest_lengths(vertices, topo, self.field, t0)
         else:
             rest = None
-        self._edges, self._v_prev = topo.edges, None
+        self._edges, self._corners, self._history = topo.edges, vertex_corners(topo), []
         step_fn = INTEGRATORS[self.integrator]
         dt = (t1 - t0) / steps
         with_info = self.callback is not None and _takes_info(self.callback)
@@ -308,4 +340,5 @@ class SurfaceTracker(nn.Module):
     def extra_repr(self) -> str:
         return (f"method={self.method!r}, integrator={self.integrator!r}, projection_iterations="
                 f"{self.projection_iterations}, anchor_determined={self.anchor_determined}, "
-                f"max_displacement={self.max_displacement}, velocity_options={self.velocity_options}")
+                f"max_displacement={self.max_displacement}, warm_start={self.warm_start!r}, "
+                f"velocity_options={self.velocity_options}")
