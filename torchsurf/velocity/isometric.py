@@ -501,8 +501,9 @@ def _projected_start(K: Tensor, rhs: Tensor, starts: Tensor) -> Tensor:
     1998): ``Q β`` with Q an orthonormal basis of the candidates (QR; dependent ones dropped where R's
     diagonal is ≤ 1e-10 of its largest) and ``(Qᵀ K Q) β = Qᵀ rhs``. Never worse, in that norm (the one CG
     minimises), than any one candidate or its multiples. The QR keeps nearly parallel candidates (the
-    tracker's successive velocities) from costing digits: with the normal equations of the candidates
-    themselves a start that already solved the system came back with a residual of 1e-9."""
+    tracker's successive velocities) from costing digits: solved through the normal equations of the
+    candidates themselves (eigh), a stack holding the exact answer still left 10 CG iterations to do
+    (``tests/test_warm_start.py``, the tracker's second solve), against 0."""
     S = starts.unsqueeze(0) if starts.dim() == 2 else starts
     c, V, k = S.shape
     Q, R = torch.linalg.qr(S.transpose(1, 2).reshape(c, -1).t())  # (n, c): component-major (see _block_csr)
