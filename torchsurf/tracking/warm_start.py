@@ -30,7 +30,7 @@ def vertex_corners(topology: MeshTopology) -> Tensor:
         0, faces.reshape(-1), fid, reduce="amin")  # deterministic: the lowest face index per vertex
     own = torch.arange(V, device=faces.device)
     has = first < F
-    f = faces[first.clamp_max(max(F - 1, 0))] if F else own[:, None].expand(V, k)
+    f = faces[first.clamp_max(F - 1)]  # MeshTopology has at least one face
     # The face's vertices after this one, in cyclic order (keeps the frame's handedness consistent).
     pos = (f == own[:, None]).long().argmax(-1)
     idx = (pos[:, None] + torch.arange(1, k, device=faces.device)) % k
