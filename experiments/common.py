@@ -44,7 +44,7 @@ def method_options(cfg: DictConfig, method: str, faces: Optional[Tensor] = None,
     """The options of ``ts.surface_velocity`` for ``method`` from the ``method`` config group (and, for
     ``"isometric"`` outside the tracker, the mesh's edges from ``faces``)."""
     opts: Dict = {}
-    if method == "curvature":
+    if method == "curvature" and cfg.method.get("total_weight") is not None:
         opts["total_weight"] = float(cfg.method.total_weight)
     if method == "isometric":
         opts["isometry_weight"] = float(cfg.method.get("isometry_weight", 10.0))

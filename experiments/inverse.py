@@ -125,7 +125,8 @@ def rigid(cfg: DictConfig, out_dir: Path) -> Dict:
         p = p_true
     fairing = ts.SpringFairing(int(cfg.fairing.iterations), step=float(cfg.fairing.step),
                                projection_iterations=int(e.fairing_projection_iterations))
-    opts = {"total_weight": float(cfg.method.total_weight)} if str(e.method) == "curvature" else {}
+    opts = ({"total_weight": float(cfg.method.total_weight)}
+            if str(e.method) == "curvature" and cfg.method.get("total_weight") is not None else {})
     tracker = ts.SurfaceTracker(ts.RigidMotion(blob, w, 0.0, p), method=str(e.method), integrator=str(e.integrator),
                                 fairing=fairing, projection_iterations=int(cfg.integrator.projection_iterations),
                                 progress=False, **opts)

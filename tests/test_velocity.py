@@ -70,9 +70,9 @@ def test_smoke_shapes_dtypes(dim, method, dtype):
 def test_module_equals_function(method, solver):
     field = rigid(3, [0.2, 0.4, -0.3], [0.1, 0.0, 0.2], [0.1, 0.0, 0.0])
     x = surface_points(field, 40)
-    est = ts.VelocityEstimator(method=method, solver=solver, total_weight=0.01)
-    assert torch.equal(est(field, x, 0.3), ts.surface_velocity(field, x, 0.3, method=method, solver=solver,
-                                                                total_weight=0.01))
+    opts = {"total_weight": 0.01} if method == "curvature" else {}
+    est = ts.VelocityEstimator(method=method, solver=solver, **opts)
+    assert torch.equal(est(field, x, 0.3), ts.surface_velocity(field, x, 0.3, method=method, solver=solver, **opts))
     assert "method='%s'" % method in repr(est)
 
 
@@ -171,8 +171,9 @@ def test_translation_exact(dim, method):
     x = surface_points(field, 200, t=0.4)
     v, info = ts.surface_velocity(field, x, 0.4, method=method, return_info=True)
     ref = torch.tensor(u, dtype=F64).expand_as(v)
-    # Every point: the curvature system with its default Total-Velocity rows is full rank here.
-    assert (info["eigenvalues"][:, 0] > 1e-6).all()
+    # Every point: the curvature rows and, where they leave directions free, the Total-Velocity rows fix
+    # every tangential direction here.
+    assert (info["rank"] + info["secondary_rank"] == dim - 1).all()
     assert rel_err(v, ref).max() < 1e-10
 
 
@@ -251,10 +252,13 @@ def test_closed_form_matches_oracle_powell(dim, method, tw):
     """Same objective as the NumPy oracle's Powell minimisation (the paper's procedure), on points where the
     system is full rank (elsewhere the minimiser is not unique and Powell wanders to its iteration limit)."""
     field, x = moving_blobs(dim, seed=1)
-    _, info = ts.surface_velocity(field, x, 0.0, method=method, total_weight=tw, return_info=True)
-    x = x[info["eigenvalues"][:, 0] > 1e-4][:25]
+    opts = {"total_weight": tw} if method == "curvature" else {}
+    # full rank of the whole weighted system (curvature and Total-Velocity rows together)
+    system = ts.velocity.assemble(ts.jet(field, x, 0.0), ts.velocity.surface_frame(ts.jet(field, x, 0.0)),
+                                  ts.METHODS[method](**opts).levels)
+    x = x[ts.linalg.sym_eigvalsh(system.normal_equations()[0])[:, 0] > 1e-4][:25]
     assert x.shape[0] >= 8
-    v, info = ts.surface_velocity(field, x, 0.0, method=method, total_weight=tw, return_info=True)
+    v, info = ts.surface_velocity(field, x, 0.0, method=method, return_info=True, **opts)
     jet_np = oracle_jet(field, x)
     ref, pinfo = oracle.powell_velocity(jet_np, dim, method, total_weight=tw, return_info=True)
     # the torch solution's objective, evaluated by the oracle in the oracle's own tangent basis
@@ -287,12 +291,17 @@ def test_finite_step_helps_for_large_steps():
 # --------------------------------------------------------------------------------------- gradients
 
 
+def _tw(method):
+    """The weighted curvature method for gradchecks at points of any rank (smooth in the weight)."""
+    return {"total_weight": 1e-2} if method == "curvature" else {}
+
+
 def _gradcheck_field(dim, method):
     blob = blob_cluster(dim)
     w = torch.tensor([0.3, -0.5, 0.8], dtype=F64) if dim == 3 else torch.tensor(0.7, dtype=F64)
     field = ts.RigidMotion(blob, w, torch.tensor([0.1] * dim, dtype=F64), torch.tensor([0.1] + [0.0] * (dim - 1), dtype=F64))
     x = surface_points(field, 60, seed=2)
-    _, info = ts.surface_velocity(field, x, 0.0, method=method, total_weight=1e-2, return_info=True)
+    _, info = ts.surface_velocity(field, x, 0.0, method=method, return_info=True, **_tw(method))
     keep = info["eigenvalues"][:, 0] > 1e-3 if method != "normal" else info["valid"]
     return field, x[keep][:3].clone()
 
@@ -302,7 +311,7 @@ def _gradcheck_field(dim, method):
 def test_gradcheck_points(dim, method):
     field, x = _gradcheck_field(dim, method)
     x.requires_grad_(True)
-    fn = lambda y: ts.surface_velocity(field, y, 0.0, method=method, total_weight=1e-2)  # noqa: E731
+    fn = lambda y: ts.surface_velocity(field, y, 0.0, method=method, **_tw(method))  # noqa: E731
     assert torch.autograd.gradcheck(fn, (x,), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
@@ -318,12 +327,15 @@ def test_gradcheck_field_parameters(method, solver):
     def fn(c, r, w):
         b = ts.BlobField(c, r, blob.weights, threshold=blob.threshold)
         f = ts.RigidMotion(b, w, field.linear_velocity, field.pivot)
-        return ts.surface_velocity(f, x, 0.0, method=method, solver=solver, total_weight=1e-2)
+        return ts.surface_velocity(f, x, 0.0, method=method, solver=solver, **_tw(method))
 
     args = tuple(a.requires_grad_(True) for a in (c0, r0, w0))
     # fast_mode: checks a random projection of the Jacobian (the full one costs ~13 s per case here)
     assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-5, fast_mode=True)
 
 
-def test_default_total_weight_is_used():
-    assert math.isclose(ts.METHODS["curvature"]().weights["total"], DEFAULT_TOTAL_WEIGHT)
+def test_curvature_default_is_prioritised():
+    assert ts.METHODS["curvature"]().levels == ({"curvature": 1.0}, {"total": 1.0})
+    assert ts.METHODS["curvature"](total_weight=DEFAULT_TOTAL_WEIGHT).levels == (
+        {"curvature": 1.0, "total": DEFAULT_TOTAL_WEIGHT},)
+    assert ts.METHODS["paper"]().levels == ({"curvature": 1.0, "total": 1.0},)

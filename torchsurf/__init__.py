@@ -10,7 +10,7 @@ from .velocity import METHODS, SOLVERS, VelocityEstimator, surface_velocity
 from .mesh import MeshTopology, from_field, icosphere, load_mesh, project, save_mesh
 from .fairing import LaplacianFairing, SpringFairing, laplacian_fairing, spring_fairing
 from .tracking import INTEGRATORS, SurfaceTracker
-from . import losses  # noqa: F401  (torchsurf.losses: Chamfer, point-to-mesh, implicit residual, regularisers)
+from . import linalg, losses, metrics, scenes  # noqa: F401  (torchsurf.losses: Chamfer, point-to-mesh, implicit residual, regularisers)
 
 __version__ = "0.1.0"
 

@@ -1,5 +1,5 @@
 # The paper's three velocity models plus the global as-isometric-as-possible solve (beyond the paper).
 names: [normal, total, curvature, isometric]
-total_weight: 1.0e-4  # used by "curvature" only (see all.yaml)
+total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
 isometry_weight: 10.0  # used by "isometric" only: weight of the edge rows e·(v_i − v_j) = 0
 preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

@@ -1,4 +1,4 @@
 # Only the "curvature" velocity model.
 names: [curvature]
-total_weight: 1.0e-4  # used by "curvature" only (weight of its Total-Velocity rows, see all.yaml)
+total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
 isometry_weight: 10.0  # used by "isometric" only

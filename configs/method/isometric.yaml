@@ -1,5 +1,5 @@
 # Only the global as-isometric-as-possible solve (curvature rows + edge-length rows, one CG solve).
 names: [isometric]
-total_weight: 1.0e-4  # unused by "isometric" (its Total-Velocity weight is 0)
+total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
 isometry_weight: 10.0  # weight of the edge rows e·(v_i − v_j) = 0 (the issue's prototype used 10)
 preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

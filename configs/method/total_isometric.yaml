@@ -1,5 +1,5 @@
 # Total Velocity against the global edge-length solve (orbit30's check of issue 6).
 names: [total, isometric]
-total_weight: 1.0e-4  # unused here
+total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
 isometry_weight: 10.0  # used by "isometric" only
 preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi

@@ -12,94 +12,136 @@ from ..fields.base import Field
 from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
 from .normal import level_set_residual
-from .solvers import SOLVERS, SolveContext, sym_eigvalsh_cf
+from .._registry import Registry, bind_options, option_names
+from ..linalg.small import rank_threshold, sym_eigvalsh_cf
+from .solvers import SOLVERS, SolveContext
 from .system import LinearSystem, assemble
 
-__all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT"]
+__all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT",
+           "valid_options"]
 
-#: Default weight of the Total-Velocity rows in ``method="curvature"``. Chosen by ``benchmarks/total_weight.py``
-#: (random rigid motions of a 3-blob cluster): 1e-5…1e-4 gave the lowest median error over all points (0.299;
-#: 1e-2: 0.300, 1: 0.325, 0: 0.78) while the error where curvature alone is determined grows linearly with
-#: the weight (1e-4: 1.9e-4, 1e-2: 1.8e-2, 1: 0.33); 1e-4 keeps a margin above the rank tolerance ``tol``.
+#: The weight of the Total-Velocity rows in ``method="curvature"`` before prioritised least squares became
+#: the default (``total_weight=DEFAULT_TOTAL_WEIGHT`` gives that weighted sum back).
 DEFAULT_TOTAL_WEIGHT = 1e-4
+
 
 @dataclass(frozen=True)
 class MethodRows:
-    """What a method is: the weight of each row group (:data:`~torchsurf.velocity.system.ROW_GROUPS`) and the
-    *primary* groups, the method's own conditions. A point is ``determined`` when the primary rows alone fix
-    its tangential velocity; the other groups (the Total-Velocity rows of ``"curvature"``) only fill in
-    directions the primary rows leave free."""
+    """What a method is: its priority levels, each a mapping from row group
+    (:data:`~torchsurf.velocity.system.ROW_GROUPS`) to weight, earlier levels first, and the *primary*
+    groups, the method's own conditions. A point is ``determined`` when the primary rows alone fix its
+    tangential velocity. With two levels the second (the Total-Velocity rows of ``"curvature"``) decides only
+    the directions the first leaves free."""
 
-    weights: Dict[str, float]
+    levels: Tuple[Dict[str, float], ...]
     primary: Tuple[str, ...]
     #: The solver this method needs when the caller names none (``None``: ``"lstsq"``).
     solver: Optional[str] = None
+    #: Whether the method needs the mesh's ``edges`` (a global solve over the mesh).
+    needs_edges: bool = False
 
 
 MethodFn = Callable[..., MethodRows]
-#: Registry of methods: ``name -> fn(**method_options) -> MethodRows``.
-METHODS: Dict[str, MethodFn] = {}
+#: Registry of methods: ``name -> fn(**method_options) -> MethodRows``; a method's options are the keyword
+#: parameters of its function.
+METHODS: Registry = Registry("method")
 
 
 def register_method(name: str):
-    """Register ``fn(**options) -> MethodRows`` under ``name`` (options it does not know are ignored)."""
+    """Register ``fn(**options) -> MethodRows`` under ``name``; its keyword parameters are its options."""
+    return METHODS.register(name)
 
-    def deco(fn: MethodFn) -> MethodFn:
-        METHODS[name] = fn
-        return fn
 
-    return deco
+def _check_weight(total_weight) -> float:
+    tw = float(total_weight)
+    if not tw >= 0 or tw == float("inf"):
+        raise ValueError(f"total_weight must be a finite number >= 0, got {total_weight!r}")
+    return tw
 
 
 @register_method("normal")
-def _normal(**_) -> MethodRows:
+def _normal() -> MethodRows:
     """Eq 4: no tangential rows, the tangential part is zero."""
-    return MethodRows({}, ())
+    return MethodRows((), ())
 
 
 @register_method("total")
-def _total(**_) -> MethodRows:
+def _total() -> MethodRows:
     """Stam & Schmidt's Total Velocity (eq 5 with eq 2)."""
-    return MethodRows({"total": 1.0}, ("total",))
+    return MethodRows(({"total": 1.0},), ("total",))
 
 
 @register_method("curvature")
-def _curvature(total_weight: float = DEFAULT_TOTAL_WEIGHT, **_) -> MethodRows:
-    """The paper's estimator (eq 10): curvature invariance (eq 8/7) plus Total Velocity × ``total_weight``."""
-    tw = float(total_weight)
-    if not tw >= 0 or tw != tw or tw == float("inf"):
-        raise ValueError(f"total_weight must be a finite number >= 0, got {total_weight!r}")
-    return MethodRows({"curvature": 1.0, "total": tw}, ("curvature",))
+def _curvature(total_weight: Optional[float] = None) -> MethodRows:
+    """Curvature invariance (eq 8/7) with Total Velocity to fill in (§3.3).
+
+    ``total_weight=None`` (default): prioritised least squares, the curvature rows decide every direction
+    they determine and Total Velocity only the rest. A number: the paper's weighted sum (eq 10) with that
+    weight on the Total-Velocity rows (``1`` is the paper's plain sum, also ``method="paper"``; ``0`` pure
+    curvature invariance)."""
+    if total_weight is None:
+        return MethodRows(({"curvature": 1.0}, {"total": 1.0}), ("curvature",))
+    return MethodRows(({"curvature": 1.0, "total": _check_weight(total_weight)},), ("curvature",))
+
+
+@register_method("paper")
+def _paper() -> MethodRows:
+    """The paper's eq 10 as written: curvature rows plus Total-Velocity rows, plain sum (weight 1)."""
+    return _curvature(total_weight=1.0)
 
 
 @register_method("isometric")
-def _isometric(total_weight: float = 0.0, **_) -> MethodRows:
-    """Beyond the paper: curvature rows (and Total Velocity × ``total_weight``, default 0) of every vertex
-    plus the edge rows ``ê·(v_i − v_j) = 0``, solved together (:mod:`torchsurf.velocity.isometric`)."""
-    rows = _curvature(total_weight=total_weight)
-    return MethodRows(rows.weights, (), solver="isometric")
+def _isometric(total_weight: float = 0.0, prioritised: bool = True) -> MethodRows:
+    """Beyond the paper: the curvature rows of every vertex plus the edge rows ``ê·(v_i − v_j) = 0`` (and
+    Total Velocity × ``total_weight``, default 0), solved together (:mod:`torchsurf.velocity.isometric`).
+    ``prioritised`` (default): the curvature rows fix the directions they determine at each vertex and the
+    edge (and Total-Velocity) rows decide the rest; ``False``: every row competes in one weighted sum."""
+    tw = _check_weight(total_weight)
+    levels = ({"curvature": 1.0}, {"total": tw}) if prioritised else ({"curvature": 1.0, "total": tw},)
+    return MethodRows(levels, (), solver="isometric", needs_edges=True)
 
 
-#: Options consumed by the methods (the rest go to the solver).
-METHOD_OPTIONS = ("total_weight",)
+#: Options some method takes (kept for callers that pick method options out of a mixed dict).
+METHOD_OPTIONS = ("total_weight", "prioritised")
+
+
+def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[Dict, Dict, str]:
+    """Bind ``options`` to the method's and the solver's keyword parameters; unknown ones raise TypeError."""
+    method_fn = METHODS.get(method)
+    m_names = option_names(method_fn)
+    method_opts = {k: v for k, v in options.items() if k in m_names}
+    rows = method_fn(**method_opts)
+    solver = solver or rows.solver or "lstsq"
+    if rows.solver is not None and solver != rows.solver:
+        raise ValueError(f"method {method!r} is solved by solver {rows.solver!r}, got solver={solver!r}")
+    s_names = option_names(SOLVERS.get(solver), skip=2)
+    bind_options(options, set(m_names) | set(s_names), f"surface_velocity(method={method!r}, solver={solver!r})")
+    return method_opts, {k: v for k, v in options.items() if k not in method_opts}, solver
+
+
+def valid_options(method: str = "curvature", solver: Optional[str] = None) -> Tuple[str, ...]:
+    """The option names :func:`surface_velocity` accepts for ``method`` and ``solver`` (default: the
+    method's own solver, else ``"lstsq"``).
+
+    Example:
+        >>> import torchsurf as ts
+        >>> ts.velocity.valid_options("curvature")
+        ('tol', 'total_weight')
+    """
+    method_fn = METHODS.get(method)
+    solver = solver or method_fn().solver or "lstsq"
+    return tuple(sorted(set(option_names(method_fn)) | set(option_names(SOLVERS.get(solver), skip=2))))
 
 
 def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: Optional[str],
            options: Dict, want_info: bool = True) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
-    method_opts = {k: options[k] for k in METHOD_OPTIONS if k in options}
-    rows = METHODS[method](**method_opts)
-    solver = solver or rows.solver or "lstsq"
-    if rows.solver is not None and solver != rows.solver:
-        raise ValueError(f"method {method!r} is solved by solver {rows.solver!r}, got solver={solver!r}")
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
-    system = assemble(j, frame, rows.weights)
-    solver_opts = {k: v for k, v in options.items() if k not in method_opts}
+    method_opts, solver_opts, solver = _split_options(method, solver, options)
+    rows = METHODS.get(method)(**method_opts)
+    system = assemble(j, frame, rows.levels)
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options, want_info=want_info)
-    a, sinfo = SOLVERS[solver](system, ctx, **solver_opts)
+    a, sinfo = SOLVERS.get(solver)(system, ctx, **solver_opts)
     v = sinfo.pop("velocity", None)
-    all_valid = bool(frame.valid.all())
     if v is None:
         # v = v_n n + T a with the point index last (products over leading dimensions, fast on CPU).
         T, a_cf = frame.tangents.movedim(0, -1), a.t()  # (D, D-1, N), (D-1, N)
@@ -107,19 +149,20 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
         for m in range(T.shape[1]):
             v.addcmul_(T[:, m], a_cf[m])
         v = torch.stack(v.unbind(0), dim=1)  # (N, D) contiguous (several times faster than .t().contiguous())
-    if not all_valid:
-        v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
-    # Determined: the primary rows alone have full rank (eigenvalues of their normal matrix above tol).
-    tol = float(solver_opts.get("tol", 1e-6))
-    with torch.no_grad():
-        primary = system.subset(rows.primary)
-        if not rows.primary and "determined" in sinfo:  # a global solve decides for itself
-            pass
-        elif primary.A.shape[1]:
-            eig = sym_eigvalsh_cf(primary.normal_equations_cf()[0])
-            sinfo["determined"] = eig[0] > tol
-        else:
-            sinfo["determined"] = torch.zeros_like(frame.valid)
+    v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
+    # Determined: the primary rows alone have full rank under the rank rule (or an absolute ``tol``).
+    first = system.priority_levels[0] if system.priority_levels else ()
+    if rows.primary and (tuple(rows.primary) != tuple(first) or "rank" not in sinfo):
+        with torch.no_grad():
+            primary = system.subset(rows.primary)
+            Nm, _ = primary.normal_equations_cf()
+            eig = sym_eigvalsh_cf(Nm)
+            tol = solver_opts.get("tol")
+            tau = rank_threshold(eig[-1]) if tol is None else torch.full_like(eig[-1], float(tol))
+            sinfo.update(eigenvalues=eig.t(), threshold=tau, rank=(eig > tau).sum(0),
+                         determined=eig[0] > tau)
+    elif not rows.primary and "determined" not in sinfo:
+        sinfo["determined"] = torch.zeros_like(frame.valid)
     return v, sinfo, system, frame
 
 
@@ -128,14 +171,16 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
                      backend: str = "auto", **options):
     r"""Surface velocity of material points on the zero set of ``field`` at time ``t``.
 
-    Every method solves, per point, one weighted least-squares system in the tangential velocity ``a``
-    with the normal part fixed by eq 4 (``v = −f_t ∇f/|∇f|² + T a``); the methods differ by their rows:
+    Every method solves, per point, one least-squares system in the tangential velocity ``a`` with the
+    normal part fixed by eq 4 (``v = −f_t ∇f/|∇f|² + T a``); the methods differ by their rows:
 
     - ``"normal"``: eq 4 alone (``a = 0``).
     - ``"total"``: Total Velocity, ``P(∇f_t + ∇²f v) = 0`` (eq 5).
-    - ``"curvature"``: the paper's eq 10: ``dK/dt = dH/dt = 0`` (3D) or ``dκ/dt = 0`` (2D), plus the
-      Total-Velocity rows weighted by ``total_weight`` (default :data:`DEFAULT_TOTAL_WEIGHT`; 1 is the paper's
-      plain sum, 0 pure curvature invariance).
+    - ``"curvature"``: curvature invariance ``dK/dt = dH/dt = 0`` (3D, eq 8) or ``dκ/dt = 0`` (2D, eq 7),
+      with the Total-Velocity rows filling in (§3.3). By default prioritised: the curvature rows decide
+      every direction they determine, Total Velocity only the rest. ``total_weight=w`` gives the paper's
+      weighted sum (eq 10) instead.
+    - ``"paper"``: eq 10 as written, the plain sum (``"curvature"`` with ``total_weight=1``).
     - ``"isometric"`` (beyond the paper): the curvature rows of every point plus the edge rows
       ``ê·(v_i − v_j) = 0`` of a mesh, one global solve (needs ``edges``; see
       :mod:`torchsurf.velocity.isometric`).
@@ -153,32 +198,37 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         return_info: also return per-point diagnostics.
         jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse.
         backend: jet backend (see :func:`torchsurf.jet`).
-        **options: ``total_weight``; solver options (``tol`` — eigenvalue threshold of the dimensionless
-            normal matrix below which a point is not determined, default 1e-6; ``steps``; ``dt`` for
-            ``"finite_step"``; ``edges`` ``(E, 2)``, ``isometry_weight``, ``a0``, ``rtol``, ``max_iter`` for
-            ``"isometric"``).
+        **options: the method's (``total_weight``) and the solver's keyword options (:func:`valid_options`
+            lists them): ``tol`` — ``None`` (default) for the rank rule of
+            :func:`torchsurf.linalg.rank_threshold` (a direction counts when its singular value exceeds
+            ``100 √ε`` of the rows' size, from the dtype), or an absolute threshold on the eigenvalues of the
+            dimensionless normal matrices; ``steps``; ``dt`` for ``"finite_step"``; ``edges`` ``(E, 2)``,
+            ``isometry_weight``, ``a0``, ``rtol``, ``max_iter`` for ``"isometric"``. Unknown options raise.
 
     Returns:
         ``v`` ``(N, D)``, or ``(v, info)`` with ``info`` a dict of ``(N, ...)`` tensors: ``residuals`` (dict:
         ``level_set`` ``(N,)`` and one ``(N, m)`` entry per row group, in speed units), ``objective`` ``(N,)``,
-        ``eigenvalues`` ``(N, D-1)`` of the normal matrix, ``rcond`` ``(N,)`` (smallest over largest
-        eigenvalue, 0 where undetermined), ``determined`` ``(N,)`` bool, ``valid`` ``(N,)`` bool (False where
-        ``|∇f| = 0`` or the jet is not finite; ``v`` is zero there).
+        ``eigenvalues`` ``(N, D-1)`` of the primary rows' normal matrix, ascending, ``threshold`` ``(N,)`` (the
+        rank rule's eigenvalue threshold), ``rank`` ``(N,)`` (how many of its eigenvalues are above it),
+        ``rcond`` ``(N,)`` (smallest over largest eigenvalue), ``determined`` ``(N,)`` bool (the primary rows
+        fix every tangential direction), ``valid`` ``(N,)`` bool (False where ``|∇f| = 0`` or the jet is not
+        finite; ``v`` is zero there).
 
     Raises:
-        ValueError: unknown method or solver, bad shapes, non-finite points. TypeError: non-float points.
+        ValueError: unknown method or solver, bad shapes, non-finite points. TypeError: non-float points,
+        unknown options.
 
     Example:
-        >>> blob = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
-        >>> field = RigidMotion(blob, torch.zeros(3, dtype=torch.float64), linear_velocity=torch.tensor([1.0, 0, 0]))
+        >>> import torch, torchsurf as ts
+        >>> blob = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> field = ts.RigidMotion(blob, torch.zeros(3, dtype=torch.float64), linear_velocity=torch.tensor([1.0, 0, 0]))
         >>> x = torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64)
-        >>> surface_velocity(field, x, 0.0, method="total")
+        >>> ts.surface_velocity(field, x, 0.0, method="total")
         tensor([[1.0000e+00, 0.0000e+00, 0.0000e+00]], dtype=torch.float64)
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-    if solver is not None and solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    METHODS.get(method)
+    if solver is not None:
+        SOLVERS.get(solver)
     x = check_points(x, "x")
     check_finite(x, "x")
     t = as_time(t, x)
@@ -196,7 +246,7 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         eig = sinfo.get("eigenvalues")
         rcond = torch.where(eig[:, -1] > 0, eig[:, 0].clamp_min(0) / eig[:, -1].clamp_min(torch.finfo(v.dtype).tiny),
                             torch.zeros_like(eig[:, 0])) if eig is not None and eig.shape[-1] else torch.zeros_like(v[:, 0])
-    info = {"residuals": residuals, "objective": system.objective(a), "rcond": rcond,
+    info = {"residuals": residuals, "objective": system.objective(a), "rcond": rcond.clamp_max(1.0),
             "determined": sinfo["determined"] & frame.valid, "valid": frame.valid}
     info.update({k: val for k, val in sinfo.items() if k not in info})
     return v, info
@@ -206,18 +256,16 @@ class VelocityEstimator(nn.Module):
     """Module form of :func:`surface_velocity` with the same options; ``estimator(field, x, t)``.
 
     Example:
-        >>> est = VelocityEstimator(method="total")
-        >>> blob = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> import torch, torchsurf as ts
+        >>> est = ts.VelocityEstimator(method="total")
+        >>> blob = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> est(blob, torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64), 0.0).shape
         torch.Size([1, 3])
     """
 
     def __init__(self, method: str = "curvature", solver: Optional[str] = None, backend: str = "auto", **options) -> None:
         super().__init__()
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        if solver is not None and solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+        _split_options(method, solver, options)  # unknown method, solver or option: raise now, not at forward
         self.method, self.solver, self.backend, self.options = method, solver, backend, dict(options)
 
     def forward(self, field: Field, x: Tensor, t: Union[float, Tensor], return_info: bool = False,

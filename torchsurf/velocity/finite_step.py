@@ -14,7 +14,7 @@ material position. The solve is not differentiated through (inputs are detached)
 """
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Optional, Dict, Tuple
 
 import torch
 from torch import Tensor
@@ -44,8 +44,11 @@ def value_grad_hess(field, y: Tensor, t: Tensor) -> Tuple[Tensor, Tensor, Tensor
 
 @register_solver("finite_step")
 def finite_step_solve(system: LinearSystem, ctx: SolveContext, dt: float | None = None, steps: int = 20,
-                      history: int = 5, level_set_weight: float = 100.0, tol: float = 1e-6, max_move: float = 0.1,
-                      **_) -> Tuple[Tensor, Dict]:
+                      history: int = 5, level_set_weight: float = 100.0, tol: Optional[float] = None,
+                      max_move: float = 0.1) -> Tuple[Tensor, Dict]:
+    """Starts from the closed-form (prioritised) solution and minimises the finite-step conditions of the
+    system's first priority level (with their weights) plus the level set; directions about which those
+    conditions say nothing keep their start value (their gradient is zero), i.e. the later levels' choice."""
     if dt is None or not float(dt) > 0:
         raise ValueError(f"solver 'finite_step' needs a positive time step dt, got {dt!r}")
     a_lin, info = lstsq_solve(system, ctx, tol=tol)
@@ -58,7 +61,8 @@ def finite_step_solve(system: LinearSystem, ctx: SolveContext, dt: float | None 
         qn0 = torch.where(ok, j.grad_norm.detach(), torch.ones_like(f0))
         C0 = j.curvature.detach()
         p = torch.tensor(CURVATURE_ORDER[D], dtype=x.dtype, device=x.device)
-        ws = {g: float(system.w[s][0]) for g, s in system.groups.items()}
+        first = system.priority_levels[0] if system.priority_levels else ()
+        ws = {g: float(system.w[s][0]) for g, s in system.groups.items() if g in first}
     B = torch.cat([n0.unsqueeze(-1), T0], dim=-1)  # (N, D, D): v = B u
     t1 = t + float(dt)
 

@@ -38,6 +38,7 @@ import torch
 from torch import Tensor
 
 from .frame import tangent_basis
+from ..linalg.small import fixed_directions_cf, rank_threshold, sym_eigvalsh_cf
 from .solvers import SolveContext, register_solver, sym_eigvalsh
 from .system import LinearSystem
 
@@ -656,13 +657,47 @@ def _make_preconditioner(name: str, coarse_cell: Optional[float], diag: Tensor, 
     return fn(diag, K, x, normal, tangents, cell * h, int(max_coarse))
 
 
+def _per_vertex_blocks(system: LinearSystem, tol: Optional[float]):
+    """The per-vertex part of the global problem: ``(a_fix, P, N, r)``.
+
+    A prioritised system (two levels, :mod:`torchsurf.velocity.system`) fixes, at each vertex, the directions
+    its first level (the curvature rows) determines (:func:`torchsurf.linalg.fixed_directions_cf`, rank rule
+    or an absolute ``tol``): the unknowns become ``z`` with ``a = a_fix + P z``, ``P`` ``(V, k, k)`` the
+    projector on the free directions, and the blocks ``N = P N₂ P + (I − P) s`` (``N₂``, ``r``: the second
+    level's rows on the free directions; ``s`` the mean diagonal, so that the fixed directions solve to
+    ``z = 0`` without spoiling the conditioning). A one-level system gives ``a_fix = P = None`` and its normal
+    equations: every row competes with the edge rows.
+    """
+    levels = system.level_normal_equations_cf()
+    k, V = system.A.shape[-1], system.A.shape[0]
+    if system.levels is None or len(system.levels) < 2 or not levels:
+        Nm, r = system.normal_equations()
+        return None, None, Nm, r
+    (N1, r1) = levels[0]
+    tau = rank_threshold(sym_eigvalsh_cf(N1)[-1].detach()) if tol is None else torch.full_like(r1[0], float(tol))
+    a_fix, P, _ = fixed_directions_cf(N1, r1, tau)
+    if len(levels) > 1:
+        N2, r2 = levels[1]
+        r2 = r2 - (N2 * a_fix[None]).sum(1)
+    else:
+        N2, r2 = torch.zeros_like(N1), torch.zeros_like(r1)
+    mm = lambda A, B: (A[:, :, None] * B[None]).sum(1)  # noqa: E731  (k, k, N) products
+    Nf = mm(P, mm(N2, P))
+    with torch.no_grad():
+        s = float(N1.diagonal(dim1=0, dim2=1).mean()) if N1.numel() else 1.0
+    eye = torch.eye(k, dtype=N1.dtype, device=N1.device)[:, :, None]
+    Nm = Nf + (eye - P) * (s if s > 0 else 1.0)
+    r = (P * r2[None]).sum(1)
+    return a_fix.t(), P.movedim(-1, 0), Nm.movedim(-1, 0), r.t()
+
+
 @register_solver("isometric")
 def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Tensor] = None,
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
                     v0: Optional[Tensor] = None,
-                    rtol: float = 1e-10, max_iter: int = 2000, tikhonov: float = 1e-10, tol: float = 1e-6,
+                    rtol: float = 1e-10, max_iter: int = 2000, tikhonov: float = 1e-10, tol: Optional[float] = None,
                     preconditioner: str = DEFAULT_PRECONDITIONER, coarse_cell: Optional[float] = None,
-                    max_coarse: int = DEFAULT_MAX_COARSE, **_) -> Tuple[Tensor, Dict]:
+                    max_coarse: int = DEFAULT_MAX_COARSE) -> Tuple[Tensor, Dict]:
     """Global solve of the per-vertex rows plus the edge rows (see the module docstring).
 
     Options: ``edges`` ``(E, 2)`` (required), ``isometry_weight`` (default 10), ``a0`` ``(V, D−1)`` warm start
@@ -691,13 +726,17 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     w_edge = float(isometry_weight)
     if not w_edge >= 0:
         raise ValueError(f"isometry_weight must be >= 0, got {isometry_weight!r}")
-    Nm, r = system.normal_equations()  # (V, k, k), (V, k) of the per-vertex rows
+    a_fix, P, Nm, r = _per_vertex_blocks(system, tol)  # (V, k) | None, (V, k, k) | None, (V, k, k), (V, k)
     k = Nm.shape[-1]
     # Edges touching an invalid vertex carry no information.
     if not bool(fr.valid.all()):
         edges = edges[fr.valid[edges[:, 0]] & fr.valid[edges[:, 1]]]
     gi, gj, c, length = _edge_rows(x, edges, fr.tangents, fr.normal_velocity)
     i, j = edges[:, 0], edges[:, 1]
+    if a_fix is not None:  # unknowns z with a = a_fix + P z: the edge rows see only the free directions
+        c = c + (gi * a_fix[i]).sum(-1) - (gj * a_fix[j]).sum(-1)
+        gi = (P[i] @ gi.unsqueeze(-1)).squeeze(-1)
+        gj = (P[j] @ gj.unsqueeze(-1)).squeeze(-1)
     rhs = r.index_add(0, torch.cat([i, j]), (-w_edge * c).repeat(2).unsqueeze(-1) * torch.cat([gi, -gj]))  # one scatter
     with torch.no_grad():
         diag = Nm.diagonal(dim1=-2, dim2=-1).sum(-1).mean() / max(k, 1) + w_edge * (gi * gi).sum(-1).mean()
@@ -714,6 +753,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         if a0.shape != rhs.shape and (a0.dim() != 3 or a0.shape[1:] != rhs.shape or a0.shape[0] < 1):
             raise ValueError(f"a0 must have shape {tuple(rhs.shape)} or (c, *{tuple(rhs.shape)}), got {tuple(a0.shape)}")
         a0 = a0.detach().to(rhs)
+        if a_fix is not None:  # in the unknowns z: the free part of a0 − a_fix
+            a0 = (P.detach() @ (a0 - a_fix.detach()).unsqueeze(-1)).squeeze(-1)
     stats: Dict[str, float] = {}
     with torch.no_grad():
         Bd, gid, gjd = blocks.detach(), gi.detach(), gj.detach()
@@ -726,6 +767,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         if a0 is not None:
             a0 = _projected_start(K, rhs.detach(), torch.where(fr.valid[:, None], a0, torch.zeros_like(a0)))
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, float(rtol), int(max_iter), stats, defl)
+    if a_fix is not None:
+        a = a_fix + (P @ a.unsqueeze(-1)).squeeze(-1)
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
             "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0))}

@@ -17,10 +17,12 @@ from typing import Any, Callable, Dict, Optional, Tuple
 import torch
 from torch import Tensor
 
+from ..linalg.small import prioritised_solve_cf, rank_threshold, sym_eigvalsh, sym_eigvalsh_cf  # noqa: F401  (re-exported)
+from .._registry import Registry
 from .system import LinearSystem
 
 __all__ = ["SOLVERS", "register_solver", "SolveContext", "sym_eigvalsh", "sym_eigvalsh_cf", "lstsq_solve", "adam_solve",
-           "lbfgs_solve", "batched_lbfgs"]
+           "lbfgs_solve", "batched_lbfgs", "prioritised_solution"]
 
 
 @dataclass
@@ -38,88 +40,86 @@ class SolveContext:
 
 
 SolverFn = Callable[..., Tuple[Tensor, Dict[str, Tensor]]]
-SOLVERS: Dict[str, SolverFn] = {}
+#: Registry of solvers: ``name -> fn(system, ctx, **options) -> (a (N, k), info)``; the options a solver
+#: accepts are its keyword parameters (unknown ones raise ``TypeError`` in :func:`~torchsurf.surface_velocity`).
+SOLVERS: Registry = Registry("solver")
 
 
 def register_solver(name: str):
     """Register ``fn(system, ctx, **options) -> (a (N, k), info)``."""
-
-    def deco(fn: SolverFn) -> SolverFn:
-        SOLVERS[name] = fn
-        return fn
-
-    return deco
+    return SOLVERS.register(name)
 
 
-def sym_eigvalsh(M: Tensor) -> Tensor:
-    """Ascending eigenvalues of symmetric ``(N, k, k)`` matrices, k ∈ {0, 1, 2}, in closed form: ``(N, k)``."""
-    return sym_eigvalsh_cf(M.movedim(0, -1)).t()
+def _level_equations(system: LinearSystem):
+    """Normal equations of the first two priority levels, point index last (``None`` for a missing one)."""
+    levels = system.level_normal_equations_cf()
+    if len(levels) > 2:
+        raise ValueError(f"at most two priority levels are supported, got {len(levels)}")
+    k, N = system.A.shape[-1], system.A.shape[0]
+    if not levels:
+        z = system.A.new_zeros(k, N)
+        return (system.A.new_zeros(k, k, N), z), None
+    return levels[0], (levels[1] if len(levels) > 1 else None)
 
 
-def sym_eigvalsh_cf(M: Tensor) -> Tensor:
-    """:func:`sym_eigvalsh` with the point index last: ``(k, k, N) -> (k, N)``."""
-    k = M.shape[0]
-    if k <= 1:
-        return M.diagonal(dim1=0, dim2=1).t()
-    a, b, d = M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]
-    mean = 0.5 * (a + d)
-    h = 0.5 * (a - d)
-    rad = torch.sqrt(h * h + b * b)
-    return torch.stack([mean - rad, mean + rad])
+def _thresholds(tol: Optional[float], like: Tensor) -> Optional[Tensor]:
+    """An absolute eigenvalue threshold ``tol`` as a per-point tensor, or ``None`` for the rank rule."""
+    if tol is None:
+        return None
+    tol = float(tol)
+    if not tol >= 0:
+        raise ValueError(f"tol must be None or a number >= 0, got {tol!r}")
+    return torch.full_like(like, tol)
 
 
-def _rank_aware_solve(Nm: Tensor, r: Tensor, tol: float) -> Tuple[Tensor, Tensor, Tensor]:
-    """Minimal-norm solution of ``Nm a = r`` with eigenvalues ≤ ``tol`` treated as zero, with the point
-    index last: ``Nm (k, k, N)``, ``r (k, N)``.
+def prioritised_solution(system: LinearSystem, tol: Optional[float] = None, want_reduced: bool = False):
+    """Closed-form prioritised least-squares solution of ``system`` (see :mod:`torchsurf.velocity.system`):
+    ``a`` ``(k, N)`` with the point index last, and the info of
+    :func:`torchsurf.linalg.prioritised_solve_cf`."""
+    (N1, r1), second = _level_equations(system)
+    N2, r2 = second if second is not None else (None, None)
+    tau = _thresholds(tol, r1[0] if r1.shape[0] else system.b.new_zeros(system.b.shape[0]))
+    return prioritised_solve_cf(N1, r1, N2, r2, tau, tau, want_reduced=want_reduced)
 
-    Returns ``a (k, N)``, ``determined (N,)`` (full rank) and the eigenvalues ``(k, N)``.
-    """
-    k = Nm.shape[0]
-    with torch.no_grad():
-        eig = sym_eigvalsh_cf(Nm)
-    full = eig[0] > tol
-    if k == 1:
-        lam = Nm[0, 0]
-        a = torch.where(full, r[0] / torch.where(full, lam, torch.ones_like(lam)), torch.zeros_like(lam))
-        return a.unsqueeze(0), full, eig
-    if bool(full.all()):  # the usual case: Cramer's rule everywhere, no masking (torch.where is slow on CPU)
-        det = Nm[0, 0] * Nm[1, 1] - Nm[0, 1] * Nm[1, 0]
-        a = torch.stack([Nm[1, 1] * r[0] - Nm[0, 1] * r[1], Nm[0, 0] * r[1] - Nm[1, 0] * r[0]]) / det
-        return a, full, eig
-    rank1 = ~full & (eig[1] > tol)
-    eye = torch.eye(2, dtype=Nm.dtype, device=Nm.device)[:, :, None]
-    Ns = torch.where(full, Nm, eye)
-    det = Ns[0, 0] * Ns[1, 1] - Ns[0, 1] * Ns[1, 0]
-    a_full = torch.stack([Ns[1, 1] * r[0] - Ns[0, 1] * r[1], Ns[0, 0] * r[1] - Ns[1, 0] * r[0]]) / det
-    # Rank one: Nm ≈ λ u uᵀ, whose pseudo-inverse is Nm / tr(Nm)² (smooth, no eigenvectors needed).
-    tr = torch.where(rank1, Nm[0, 0] + Nm[1, 1], torch.ones_like(det))
-    a_r1 = (Nm * r[None]).sum(1) / (tr * tr)
-    zero = torch.zeros_like(a_full)
-    a = torch.where(full, a_full, torch.where(rank1, a_r1, zero))
-    return a, full, eig
+
+def _solver_info(info: Dict[str, Tensor], k: int) -> Dict[str, Tensor]:
+    return {"determined": info["rank"] == k if k else torch.zeros_like(info["rank"], dtype=torch.bool),
+            "rank": info["rank"], "secondary_rank": info["secondary_rank"], "eigenvalues": info["eigenvalues"].t(),
+            "threshold": info["threshold"]}
 
 
 @register_solver("lstsq")
-def lstsq_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
-    """Closed-form minimiser. ``tol``: eigenvalues of the (dimensionless) normal matrix at or below it count
-    as zero; such points are not determined. Returns ``a`` ``(N, k)`` and ``eigenvalues`` ``(N, k)`` as
-    views of point-last storage (see :meth:`~torchsurf.velocity.system.LinearSystem.normal_equations_cf`)."""
-    Nm, r = system.normal_equations_cf()
-    a, full, eig = _rank_aware_solve(Nm, r, tol)
-    return a.t(), {"determined": full, "eigenvalues": eig.t()}
+def lstsq_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, tol: Optional[float] = None
+                ) -> Tuple[Tensor, Dict]:
+    """Closed-form minimiser: prioritised where the system has two levels, rank-aware in each.
+
+    ``tol``: ``None`` (default) for the rank rule of :func:`torchsurf.linalg.rank_threshold` (from the dtype
+    and the size of the rows), or an absolute threshold on the eigenvalues of the dimensionless normal
+    matrices. Returns ``a`` ``(N, k)`` and ``determined`` (the first level has full rank), ``rank``,
+    ``eigenvalues`` ``(N, k)`` of the first level's normal matrix and ``threshold`` ``(N,)``."""
+    a, info = prioritised_solution(system, tol)
+    return a.t(), _solver_info(info, system.A.shape[-1])
 
 
-def _scale(Nm: Tensor, r: Tensor, tol: float) -> Tensor:
+def _scale(Nm: Tensor, r: Tensor, tau: Tensor) -> Tensor:
     """A per-point bound on the size of the solution, ``|r| / λ`` with ``λ`` the smallest eigenvalue above
-    ``tol`` (``|a*| ≤ |r|/λ_min``) — the step-size unit of Adam, so that ill-conditioned points still reach
-    the minimiser within the step budget."""
+    ``tau`` ``(N,)`` (``|a*| ≤ |r|/λ_min``) — the step-size unit of Adam, so that ill-conditioned points still
+    reach the minimiser within the step budget."""
     with torch.no_grad():
         if not Nm.shape[-1]:
             return torch.zeros(Nm.shape[0], dtype=Nm.dtype, device=Nm.device)
         eig = sym_eigvalsh(Nm)
-        lam = torch.where(eig[:, 0] > tol, eig[:, 0], eig[:, -1])
+        lam = torch.where(eig[:, 0] > tau, eig[:, 0], eig[:, -1])
         s = torch.linalg.vector_norm(r, dim=-1) / lam.clamp_min(torch.finfo(Nm.dtype).tiny)
-        return torch.where(lam > tol, s, torch.zeros_like(s))
+        return torch.where(lam > tau, s, torch.zeros_like(s))
+
+
+def _reduced(system: LinearSystem, tol: Optional[float]):
+    """The reduced quadratic of the prioritised problem (``(N, k, k)``, ``(N, k)``) and the solver info:
+    what the iterative solvers minimise (its minimiser is the closed-form prioritised solution)."""
+    _, info = prioritised_solution(system, tol, want_reduced=True)
+    Nr, rr = info.pop("reduced")
+    return Nr.movedim(-1, 0), rr.t(), info
 
 
 def _eigenbasis(Nm: Tensor) -> Tensor:
@@ -136,19 +136,22 @@ def _eigenbasis(Nm: Tensor) -> Tensor:
 
 @register_solver("adam")
 def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: int = 500, lr: float = 0.1,
-               betas: Tuple[float, float] = (0.9, 0.999), tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
-    """Batched Adam on ``e(a)`` from ``a = 0`` with a cosine-decayed step ``lr · |r|/λ_min`` per point.
+               betas: Tuple[float, float] = (0.9, 0.999), tol: Optional[float] = None) -> Tuple[Tensor, Dict]:
+    """Batched Adam from ``a = 0`` with a cosine-decayed step ``lr · |r|/λ_min`` per point, on the same
+    problem as ``"lstsq"``: for a prioritised system the reduced quadratic of :func:`_reduced` (the first
+    level's rows along the directions they determine, the second level's along the rest), else ``e(a)``.
 
     Adam runs in the coordinates of the normal matrix's eigenvectors (a rotation, computed in closed form):
     its per-coordinate step normalisation is then a diagonal preconditioner in the right axes, which is
     what lets it reach the closed form at points with condition numbers of 1e4 and more in a few hundred
     steps. In the raw tangent coordinates it stalled there (relative error up to 0.7 after 500 steps).
     """
-    Nm, r = system.normal_equations()
+    Nm, r, pinfo = _reduced(system, tol)
+    tau = rank_threshold(sym_eigvalsh(Nm)[:, -1]) if tol is None else torch.full_like(r[:, 0], float(tol))
     U = _eigenbasis(Nm)  # a = U b
     Nb = U.transpose(-1, -2) @ Nm @ U
     rb = (U.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
-    scale = _scale(Nm, r, tol).unsqueeze(-1)
+    scale = _scale(Nm, r, tau).unsqueeze(-1)
     b = torch.zeros_like(r)
     m = torch.zeros_like(r)
     v = torch.zeros_like(r)
@@ -163,10 +166,7 @@ def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: 
         step = lr * 0.5 * (1 + math.cos(math.pi * i / steps))
         b = b - step * scale * mhat / (vhat.sqrt() + eps)
     a = (U @ b.unsqueeze(-1)).squeeze(-1)
-    with torch.no_grad():
-        eig = sym_eigvalsh(Nm)
-    determined = eig[:, 0] > tol if eig.shape[-1] else torch.zeros_like(r[:, 0], dtype=torch.bool)
-    return a, {"determined": determined, "eigenvalues": eig}
+    return a, _solver_info(pinfo, r.shape[-1])
 
 
 def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, steps: int = 20, history: int = 5,
@@ -252,18 +252,16 @@ def batched_lbfgs(fun: Callable[[Tensor], Tuple[Tensor, Tensor]], a0: Tensor, st
 
 @register_solver("lbfgs")
 def lbfgs_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: int = 10, history: int = 5,
-                tol: float = 1e-6, **_) -> Tuple[Tensor, Dict]:
-    """Batched L-BFGS from ``a = 0`` with exact line search (the objective is quadratic)."""
-    Nm, r = system.normal_equations()
+                tol: Optional[float] = None) -> Tuple[Tensor, Dict]:
+    """Batched L-BFGS from ``a = 0`` with exact line search, on the same quadratic as ``"adam"``."""
+    Nm, r, pinfo = _reduced(system, tol)
     k = r.shape[-1]
-    with torch.no_grad():
-        eig = sym_eigvalsh(Nm)
     if system.A.shape[1] == 0:
-        return torch.zeros_like(r), {"determined": torch.zeros_like(r[:, 0], dtype=torch.bool), "eigenvalues": eig}
+        return torch.zeros_like(r), _solver_info(pinfo, k)
 
     def fun(a):
         Na = (Nm @ a.unsqueeze(-1)).squeeze(-1)
-        return system.objective(a), 2.0 * (Na - r)
+        return (a * (Na - 2.0 * r)).sum(-1), 2.0 * (Na - r)  # the quadratic up to a constant
 
     def exact(a, p):
         g = 2.0 * ((Nm @ a.unsqueeze(-1)).squeeze(-1) - r)
@@ -274,4 +272,4 @@ def lbfgs_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps:
     a0 = torch.zeros_like(r)
     a, _ = batched_lbfgs(fun, a0, steps=steps, history=max(history, k), exact_step=exact,
                          gtol=0.0)
-    return a, {"determined": eig[:, 0] > tol, "eigenvalues": eig}
+    return a, _solver_info(pinfo, k)

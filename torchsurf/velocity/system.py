@@ -6,12 +6,16 @@ by the eq-4 normal part, as in the paper (§3.3: "unknown = tangential velocity"
 - ``"total"``: Total Velocity (eq 5), D−1 rows;
 - ``"curvature"``: curvature invariance (eq 8 / eq 7), 2 rows in 3D, 1 in 2D.
 
-The objective of a point is ``e(a) = Σ_g w_g ‖A_g a − b_g‖²`` (eq 10 with squared residuals).
+The objective of a point is ``e(a) = Σ_g w_g ‖A_g a − b_g‖²`` (eq 10 with squared residuals). A system
+may also be *prioritised*: ``levels`` lists groups of row groups, earlier ones first. The rows of a level
+decide every direction of the tangent plane that they determine; a later level decides only the directions
+the earlier ones leave free (lexicographic least squares, :func:`torchsurf.linalg.prioritised_solve_cf`).
+One level holding every group is the weighted sum above.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Dict, Mapping, Tuple
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -40,13 +44,21 @@ def register_row_group(name: str):
 @dataclass
 class LinearSystem:
     """Stacked rows: ``A`` ``(N, m, k)``, ``b`` ``(N, m)``, per-row weights ``w`` ``(m,)``; ``groups`` maps a
-    group name to its row slice. ``k = D − 1``. (:func:`assemble` gives ``A`` and ``b`` as views of storage
-    with the point index last, which :meth:`normal_equations_cf` reads without a copy.)"""
+    group name to its row slice; ``levels``: the priority levels, tuples of group names (``None``: one level
+    of every group, the weighted sum). ``k = D − 1``. (:func:`assemble` gives ``A`` and ``b`` as views of
+    storage with the point index last, which :meth:`normal_equations_cf` reads without a copy.)"""
 
     A: Tensor
     b: Tensor
     w: Tensor
     groups: Dict[str, slice]
+    levels: Optional[Tuple[Tuple[str, ...], ...]] = None
+
+    @property
+    def priority_levels(self) -> Tuple[Tuple[str, ...], ...]:
+        """The levels that have rows (``()`` for a system without rows)."""
+        levels = self.levels if self.levels is not None else (tuple(self.groups),)
+        return tuple(lv for lv in (tuple(g for g in level if g in self.groups) for level in levels) if lv)
 
     @property
     def num_unknowns(self) -> int:
@@ -88,6 +100,10 @@ class LinearSystem:
             start += m
         return LinearSystem(self.A[:, idx], self.b[:, idx], self.w[idx], groups)
 
+    def level_normal_equations_cf(self) -> Tuple[Tuple[Tensor, Tensor], ...]:
+        """:meth:`normal_equations_cf` of each priority level, ``((k, k, N), (k, N))`` each."""
+        return tuple(self.subset(level).normal_equations_cf() for level in self.priority_levels)
+
     def residuals(self, a: Tensor) -> Tensor:
         """Unweighted row residuals ``A a − b``, ``(N, m)``."""
         return (self.A @ a.unsqueeze(-1)).squeeze(-1) - self.b
@@ -98,12 +114,22 @@ class LinearSystem:
         return (self.w * r * r).sum(-1)
 
 
-def assemble(j: SurfaceJet, frame: SurfaceFrame, weights: Mapping[str, float]) -> LinearSystem:
-    """Stack the row groups with non-zero weight. Rows of invalid points (and non-finite rows) are zeroed,
-    so no NaN or inf reaches a solver."""
+def assemble(j: SurfaceJet, frame: SurfaceFrame,
+             weights: Union[Mapping[str, float], Sequence[Mapping[str, float]]]) -> LinearSystem:
+    """Stack the row groups with non-zero weight. ``weights``: ``{group: weight}`` (one level, the weighted
+    sum), or a sequence of such mappings, one per priority level, earlier levels first. Rows of invalid
+    points (and non-finite rows) are zeroed, so no NaN or inf reaches a solver."""
+    level_maps = [weights] if isinstance(weights, Mapping) else list(weights)
+    flat: Dict[str, float] = {}
+    for level in level_maps:
+        for name, weight in level.items():
+            if name in flat:
+                raise ValueError(f"row group {name!r} appears in more than one priority level")
+            flat[name] = weight
+    levels = tuple(tuple(g for g, w in level.items() if w != 0) for level in level_maps)
     As, bs, ws, groups, start = [], [], [], {}, 0
     N, k = j.f.shape[0], j.dim - 1
-    for name, weight in weights.items():
+    for name, weight in flat.items():
         if name not in ROW_GROUPS:
             raise ValueError(f"unknown row group {name!r}; known: {sorted(ROW_GROUPS)}")
         if weight < 0:
@@ -118,7 +144,7 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame, weights: Mapping[str, float]) -
         start += b.shape[-1]
     like = frame.normal
     if not As:
-        return LinearSystem(like.new_zeros(N, 0, k), like.new_zeros(N, 0), like.new_zeros(0), {})
+        return LinearSystem(like.new_zeros(N, 0, k), like.new_zeros(N, 0), like.new_zeros(0), {}, ())
     # Stacked with the point index last (the row builders return views of such storage).
     A = torch.cat([a.movedim(0, -1) for a in As])  # (m, k, N)
     b = torch.cat([r.t() for r in bs])  # (m, N)
@@ -127,4 +153,4 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame, weights: Mapping[str, float]) -
         ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
         A = torch.where(ok, A, torch.zeros_like(A))
         b = torch.where(ok, b, torch.zeros_like(b))
-    return LinearSystem(A.movedim(-1, 0), b.t(), w, groups)
+    return LinearSystem(A.movedim(-1, 0), b.t(), w, groups, levels)
