@@ -16,7 +16,8 @@ import sys
 sys.path.insert(0, os.path.dirname(__file__))
 import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
-from torchsurf.testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points  # noqa: E402
+from torchsurf.metrics import velocity_error  # noqa: E402
+from torchsurf.scenes import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points  # noqa: E402
 
 
 def main() -> None:
@@ -39,10 +40,10 @@ def main() -> None:
         for m, w in settings:
             opts = {} if w is None else {"total_weight": w}
             v = ts.surface_velocity(field, x, 0.0, method=m, jet=j, **opts)
-            e = (v - vt).norm(dim=-1) / vt.norm(dim=-1)
+            e = velocity_error(v, vt)
             key = m if w is None else f"curvature(total_weight={w:g})"
-            out["median_rel_error"].setdefault(key, []).append(float(e.median()))
-            out["median_rel_error_at_determined"].setdefault(key, []).append(float(e[det].median()))
+            out["median_rel_error"].setdefault(key, []).append(float(e.nanmedian()))
+            out["median_rel_error_at_determined"].setdefault(key, []).append(float(e[det].nanmedian()))
     out["mean_of_medians"] = {k: sum(v) / len(v) for k, v in out["median_rel_error"].items()}
     out["mean_of_medians_at_determined"] = {k: sum(v) / len(v) for k, v in out["median_rel_error_at_determined"].items()}
     print(json.dumps(out, indent=1))

@@ -3,7 +3,7 @@ paper's procedure), and of a plain field evaluation, on the same points, in one 
 
     python benchmarks/velocity.py [--points 2000] [--powell-points 100] [--repeat 3] [--json]
 
-The field is the 3-blob cluster of ``torchsurf.testing`` with moving particles (float64), so the jet uses the
+The field is the 3-blob cluster of ``torchsurf.scenes`` with moving particles (float64), so the jet uses the
 field's fast backend when one is registered; ``methods_autodiff`` is the generic torch.func path on the
 same points. Prints one JSON object (``--json``) or a table.
 """
@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
 from torchsurf.geometry.jet import JET_BACKENDS  # noqa: E402
-from torchsurf.testing import blob_cluster, zero_set_points  # noqa: E402
+from torchsurf.scenes import blob_cluster, zero_set_points  # noqa: E402
 from tests import oracle  # noqa: E402  (the independent NumPy reference)
 
 

@@ -99,7 +99,9 @@ def test_learned_correction_starts_as_curvature_is_equivariant_and_trains():
         torch.testing.assert_close(model(rotated, x @ R.T, 0.0), v @ R.T, rtol=1e-7, atol=1e-9)
         feats = correction_features(field, x, 0.0)[0]
         assert feats.shape == (40, 11) and torch.isfinite(feats).all()
-    _, history = train_correction([0, 1], num_points=60, steps=30)
+    scenes = [(f, zero_set_points(f, 0.0, 60, cluster_inside(f), seed=s))
+              for s in (0, 1) for f in [random_rigid_motion(blob_cluster(), s)]]
+    _, history = train_correction(scenes, steps=30)
     assert history[-1] < history[0]
 
 

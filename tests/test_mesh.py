@@ -138,12 +138,42 @@ class TestFromField:
         v, _ = from_field(rig, 1.0, resolution=10)
         assert torch.allclose(v.mean(0), torch.tensor([0.0, 1.0, 0.0], dtype=F64), atol=1e-2)
 
+    def test_from_field_uses_field_bounds(self):
+        class Ball(torch.nn.Module):  # not a library field: only the bounds protocol is shared
+            dim = 3
+
+            def forward(self, x, t):
+                return 0.09 - ((x - 2.0) ** 2).sum(-1)
+
+            def bounds(self, t):
+                return torch.full((3,), 1.5, dtype=F64), torch.full((3,), 2.5, dtype=F64)
+
+        v, _ = from_field(Ball(), 0.0, resolution=10)
+        assert torch.allclose((v - 2.0).norm(dim=1), torch.full((v.shape[0],), 0.3, dtype=F64), atol=1e-10)
+        b = field_bounds(RigidMotion(Ball(), torch.tensor([0.0, 0.0, math.pi / 2], dtype=F64)), 1.0)
+        # the box [1.5, 2.5]^3 turned a quarter about z: x in [-2.5, -1.5], y in [1.5, 2.5]
+        assert torch.allclose(b, torch.tensor([[-2.5, 1.5, 1.5], [-1.5, 2.5, 2.5]], dtype=F64), atol=1e-12)
+        v, _ = from_field(RigidMotion(Ball(), torch.tensor([0.0, 0.0, math.pi / 2], dtype=F64)), 1.0, resolution=10)
+        assert torch.allclose(v.mean(0), torch.tensor([-2.0, 2.0, 2.0], dtype=F64), atol=1e-2)
+
+    @pytest.mark.parametrize("bad, err, match", [
+        (lambda x, t: (0.25 - (x * x).sum(-1))[:, None], ValueError, r"shape \(N,\) = \(\d+,\).*got \(\d+, 1\)"),
+        (lambda x, t: 0.25 - x * x, ValueError, r"shape \(N,\) = \(\d+,\).*got \(\d+, 3\)"),
+        (lambda x, t: (0.25 - (x * x).sum(-1)).sum(), ValueError, r"shape \(N,\).*got \(\)"),
+        (lambda x, t: (0.25 - (x * x).sum(-1)).numpy(), TypeError, r"torch.Tensor of shape \(N,\).*numpy.ndarray"),
+    ], ids=["N1", "N3", "scalar", "numpy"])
+    def test_bad_field_output(self, bad, err, match):
+        box = torch.tensor([[-1.0, -1, -1], [1.0, 1, 1]], dtype=F64)
+        with pytest.raises(err, match=match):
+            from_field(bad, 0.0, resolution=6, bounds=box)
+
     def test_plain_function_needs_bounds(self):
         def field(x, t):
             return 0.25 - (x * x).sum(-1)
 
-        with pytest.raises(ValueError, match="bounds"):
+        with pytest.raises(ValueError, match=r"bounds \(2, D\) are required for a field without a bounds\(t\)"):
             from_field(field, 0.0, resolution=8)
+        assert field_bounds(field) is None
         box = torch.tensor([[-1.0, -1, -1], [1.0, 1, 1]], dtype=F64)
         v, f = from_field(field, 0.0, resolution=10, bounds=box)
         assert torch.allclose(v.norm(dim=1), torch.full((v.shape[0],), 0.5, dtype=F64), atol=1e-10)
@@ -232,6 +262,29 @@ class TestTopology:
         with pytest.raises(ValueError, match=match):
             MeshTopology(faces, num_vertices=V)
 
+    def test_bow_tie_vertex_rejected(self):
+        # two triangles that meet only at vertex 0: every edge is manifold, the vertex is not
+        with pytest.raises(ValueError, match=r"bow-tie\) vertices.*vertex 0 in 2 fans"):
+            MeshTopology(torch.tensor([[0, 1, 2], [0, 3, 4]]), num_vertices=5)
+        # two closed spheres glued at one vertex: each fan is a closed cycle, still two fans
+        v, f = icosphere(1, dtype=F64)
+        g = f + v.shape[0]
+        g[g == v.shape[0]] = 0
+        with pytest.raises(ValueError, match="bow-tie"):
+            MeshTopology(torch.cat([f, g]), vertices=torch.cat([v, v + 3.0]))
+        # manifold meshes with and without boundary pass: a closed sphere, an annulus, a single triangle
+        MeshTopology(f, vertices=v)
+        ring = trimesh.creation.annulus(0.5, 1.0, height=0.1)
+        MeshTopology(torch.as_tensor(np.asarray(ring.faces)), num_vertices=len(ring.vertices))
+        MeshTopology(torch.tensor([[0, 1, 2]]), num_vertices=3)
+
+    def test_two_column_faces_on_3d_mesh(self):
+        v, f = icosphere(1, dtype=F64)
+        with pytest.raises(ValueError, match=r"2 columns .*3D mesh needs triangles \(F, 3\)"):
+            MeshTopology(f[:, :2], vertices=v)
+        with pytest.raises(ValueError, match=r"2 columns"):
+            save_mesh("/nonexistent/never_written.ply", v, f[:, :2])
+
     def test_invalid_types_and_vertices(self):
         with pytest.raises(TypeError, match="integer"):
             MeshTopology(torch.tensor([[0.0, 1.0, 2.0]]), num_vertices=3)
@@ -260,12 +313,63 @@ def test_ply_roundtrip_with_colours(tmp_path):
     colors = torch.rand(v.shape[0], 3)
     path = str(tmp_path / "mesh.ply")
     save_mesh(path, v, f, colors=colors)
-    v2, f2, c2 = load_mesh(path, dtype=F64)
-    assert torch.allclose(v2, v, atol=1e-6) and torch.equal(f2, f)
+    v2, f2, c2, attrs = load_mesh(path, dtype=F64)
+    assert torch.equal(v2, v) and torch.equal(f2, f) and attrs == {}
     assert c2.shape == (v.shape[0], 4) and torch.allclose(c2[:, :3].float(), (colors * 255).round() / 255, atol=1e-6)
     with pytest.raises(ValueError, match="colors"):
         save_mesh(path, v, f, colors=torch.rand(3, 3))
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         save_mesh(path, v, f, colors=torch.full((v.shape[0], 3), 2.0))
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.floats(1e-12, 1e6))
+def test_ply_float64_roundtrip_is_exact(tmp_path_factory, seed, scale):
+    # positions with all 53 bits of mantissa in use: a float32 store would move them by ~1e-8 relative
+    g = torch.Generator().manual_seed(seed)
+    v, f = icosphere(1, dtype=F64)
+    v = (v + 1e-3 * torch.randn(v.shape, generator=g, dtype=F64)) * scale
+    path = str(tmp_path_factory.mktemp("ply") / "m.ply")
+    save_mesh(path, v, f)
+    m = load_mesh(path, dtype=F64)
+    assert torch.equal(m.vertices, v) and torch.equal(m.faces, f) and m.colors is None
+    assert not torch.equal(v.float().double(), v)  # the test would catch a float32 store
+
+
+def test_ply_attributes_roundtrip(tmp_path):
+    v, f = icosphere(1, dtype=F64)
+    g = torch.Generator().manual_seed(3)
+    vel = torch.randn(v.shape, generator=g, dtype=F64)
+    err = torch.rand(v.shape[0], generator=g, dtype=F64)
+    extra = torch.arange(v.shape[0], dtype=F64) / 7
+    colors = torch.randint(0, 256, (v.shape[0], 4), generator=g, dtype=torch.uint8)
+    path = tmp_path / "attrs.ply"
+    save_mesh(str(path), v, f, colors=colors, velocity=vel, error=err, attributes={"speed_bound": extra})
+    m = load_mesh(str(path), dtype=F64)
+    assert set(m.attributes) == {"velocity", "error", "speed_bound"}
+    assert torch.equal(m.attributes["velocity"], vel) and torch.equal(m.attributes["error"], err)
+    assert torch.equal(m.attributes["speed_bound"], extra)
+    assert torch.equal((m.colors * 255).round().to(torch.uint8), colors)
+    # the file stays a PLY that trimesh reads, with the property names other tools look for
+    raw = trimesh.load(str(path), process=False)
+    assert raw.visual.kind == "vertex" and np.array_equal(raw.vertices, v.numpy())
+    assert {"vx", "vy", "vz", "error", "red", "green", "blue", "alpha"} <= set(raw.metadata["_ply_raw"]["vertex"]["data"].dtype.names)
+    # float32 loads follow the requested dtype
+    assert load_mesh(str(path), dtype=torch.float32).attributes["velocity"].dtype == torch.float32
+
+
+def test_save_mesh_bad_attributes(tmp_path):
+    v, f = icosphere(0, dtype=F64)
+    path = str(tmp_path / "m.ply")
+    with pytest.raises(ValueError, match=r"velocity must have shape \(V, 3\)"):
+        save_mesh(path, v, f, velocity=torch.zeros(12, 2, dtype=F64))
+    with pytest.raises(ValueError, match=r"error must have shape \(V,\)"):
+        save_mesh(path, v, f, error=torch.zeros(11, dtype=F64))
+    with pytest.raises(TypeError, match="velocity must be a torch.Tensor"):
+        save_mesh(path, v, f, velocity=np.zeros((12, 3)))
+    with pytest.raises(ValueError, match="attribute name 'vx'"):
+        save_mesh(path, v, f, attributes={"vx": torch.zeros(12, dtype=F64)})
+    with pytest.raises(ValueError, match="only be written to .ply"):
+        save_mesh(str(tmp_path / "m.obj"), v, f, error=torch.zeros(12, dtype=F64))
 
 

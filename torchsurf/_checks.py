@@ -5,12 +5,17 @@ shape or range, as kornia does at its boundaries.
 """
 from __future__ import annotations
 
-from typing import Sequence
+import functools
+import inspect
+from typing import Sequence, Tuple
 
 import torch
 from torch import Tensor
 
-__all__ = ["check_tensor", "check_points", "check_finite", "as_time", "floating_dtype_of"]
+from ._registry import bind_options, option_names
+
+__all__ = ["check_tensor", "check_points", "check_finite", "check_field_output", "as_time", "floating_dtype_of",
+           "safe_norm", "strict_options", "check_count"]
 
 
 def check_tensor(x: object, name: str) -> Tensor:
@@ -41,6 +46,36 @@ def check_finite(x: Tensor, name: str) -> Tensor:
     return x
 
 
+def check_field_output(value: object, x: Tensor, name: str = "field") -> Tensor:
+    """Check that a field evaluated at points ``x`` ``(..., D)`` returned one floating value per point.
+
+    Raises:
+        TypeError: ``value`` is not a tensor (e.g. a NumPy array), or not floating.
+        ValueError: ``value``'s shape is not ``x.shape[:-1]`` (e.g. ``(N, 1)``, ``(N, 3)`` or a scalar for
+            ``x`` of shape ``(N, D)``).
+
+    Example:
+        >>> import torch
+        >>> from torchsurf._checks import check_field_output
+        >>> x = torch.zeros(5, 3)
+        >>> check_field_output(x[:, :1], x)
+        Traceback (most recent call last):
+            ...
+        ValueError: field must return shape (N,) = (5,) (one value per point of x (5, 3)), got (5, 1)
+    """
+    want = tuple(x.shape[:-1])
+    label = "(N,)" if x.dim() == 2 else "(...)"
+    if not isinstance(value, Tensor):
+        raise TypeError(f"{name} must return a torch.Tensor of shape {label} = {want} (one value per point of x "
+                        f"{tuple(x.shape)}), got {type(value).__module__}.{type(value).__name__}")
+    if tuple(value.shape) != want:
+        raise ValueError(f"{name} must return shape {label} = {want} (one value per point of x {tuple(x.shape)}), "
+                         f"got {tuple(value.shape)}")
+    if not value.is_floating_point():
+        raise TypeError(f"{name} must return a floating point tensor, got {value.dtype}")
+    return value
+
+
 def as_time(t: object, like: Tensor, name: str = "t", check: bool = True) -> Tensor:
     """Return ``t`` as a 0-dim tensor with ``like``'s dtype and device (gradients are kept).
 
@@ -67,3 +102,72 @@ def floating_dtype_of(*tensors: Tensor) -> torch.dtype:
         if isinstance(x, Tensor) and x.is_floating_point():
             return x.dtype
     return torch.get_default_dtype()
+
+
+def safe_norm(x: Tensor, dim: int = -1) -> Tuple[Tensor, Tensor]:
+    """``(|x|, ok)`` along ``dim``, with a finite (zero) gradient where ``x`` vanishes.
+
+    ``ok`` is False where ``|x|² <= tiny^½`` (``tiny`` the dtype's smallest normal number): there the norm is
+    returned as 0, and a caller dividing by it must use ``ok``, since ``1/|x|²`` would overflow.
+
+    Example:
+        >>> import torch
+        >>> from torchsurf._checks import safe_norm
+        >>> x = torch.tensor([[3.0, 4.0], [0.0, 0.0]], requires_grad=True)
+        >>> n, ok = safe_norm(x)
+        >>> n.sum().backward()
+        >>> n.tolist(), ok.tolist(), x.grad.tolist()
+        ([5.0, 0.0], [True, False], [[0.6000000238418579, 0.800000011920929], [0.0, 0.0]])
+    """
+    n2 = (x * x).sum(dim)
+    ok = n2 > torch.finfo(x.dtype).tiny ** 0.5
+    n = torch.sqrt(torch.where(ok, n2, torch.ones_like(n2)))
+    return torch.where(ok, n, torch.zeros_like(n)), ok
+
+
+def check_count(value: object, name: str, minimum: int = 0) -> int:
+    """``value`` as an ``int >= minimum`` (``bool`` is rejected: ``iterations=True`` is a mistake)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        kind = "a non-negative int" if minimum == 0 else f"an int >= {minimum}"
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    return value
+
+
+def strict_options(obj):
+    """Decorator: an unknown keyword option of a function (or of a class's constructor) raises ``TypeError``
+    naming it, the closest valid option and the list of valid ones (:func:`torchsurf._registry.bind_options`),
+    instead of Python's bare "unexpected keyword argument". Known options cost one set test per call.
+
+    Example:
+        >>> from torchsurf._checks import strict_options
+        >>> @strict_options
+        ... def fair(x, iterations=10, step=0.5):
+        ...     return x
+        >>> fair(1.0, iteratons=3)
+        Traceback (most recent call last):
+            ...
+        TypeError: fair() got an unknown option 'iteratons' (did you mean 'iterations'?); valid options: ['iterations', 'step', 'x']
+    """
+    if inspect.isclass(obj):
+        init = obj.__init__
+        names = frozenset(n for n in option_names(init) if n != "self")
+        where = f"{obj.__name__}()"
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            if kwargs and not names.issuperset(kwargs):
+                bind_options(kwargs, names, where)
+            init(self, *args, **kwargs)
+
+        obj.__init__ = __init__
+        return obj
+    names = frozenset(option_names(obj))
+    where = f"{obj.__name__}()"
+
+    @functools.wraps(obj)
+    def wrapper(*args, **kwargs):
+        if kwargs and not names.issuperset(kwargs):
+            bind_options(kwargs, names, where)
+        return obj(*args, **kwargs)
+
+    return wrapper

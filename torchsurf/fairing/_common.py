@@ -1,23 +1,15 @@
 """Shared pieces of the fairing methods: input handling, tangent-plane one-rings, the projection pass."""
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Optional
 
 import torch
 from torch import Tensor
 
-from .._checks import as_time, check_tensor
+from .._checks import as_time, check_count, check_tensor, safe_norm
 from ..fields.base import Field, check_field_time, field_dim
 from ..mesh.projection import field_value_and_grad, project
 from ..mesh.topology import MeshTopology, validate_vertices
-
-
-def safe_norm(x: Tensor) -> Tuple[Tensor, Tensor]:
-    """``(|x|, ok)`` over the last axis with a gradient that is finite at 0 (where ``ok`` is False)."""
-    n2 = (x * x).sum(-1)
-    ok = n2 > torch.finfo(x.dtype).tiny ** 0.5
-    n = torch.sqrt(torch.where(ok, n2, torch.ones_like(n2)))
-    return torch.where(ok, n, torch.zeros_like(n)), ok
 
 
 def unit_normals(field: Field, x: Tensor, t: Tensor) -> Tensor:
@@ -42,10 +34,8 @@ def prepare(vertices: Tensor, topology, field: Field, t, anchors: Optional[Tenso
     """Validate the common arguments; return ``(vertices, topo, t, free (V,) bool)``."""
     if check:
         vertices = validate_vertices(vertices)
-        if not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
-        if not isinstance(projection_iterations, int) or projection_iterations < 0:
-            raise ValueError(f"projection_iterations must be a non-negative int, got {projection_iterations!r}")
+        check_count(iterations, "iterations")
+        check_count(projection_iterations, "projection_iterations")
         d = field_dim(field)
         if d is not None and d != vertices.shape[-1]:
             raise ValueError(f"vertices must have shape (V, {d}) for this field, got {tuple(vertices.shape)}")

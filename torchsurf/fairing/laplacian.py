@@ -5,6 +5,7 @@ from typing import Optional, Union
 
 from torch import Tensor, nn
 
+from .._checks import check_count, strict_options
 from ..fields.base import Field
 from ..mesh.topology import MeshTopology
 from ._common import prepare, reproject, tangent_one_rings, unit_normals
@@ -13,10 +14,11 @@ __all__ = ["laplacian_fairing", "LaplacianFairing"]
 
 
 def _check_step(step):
-    if not isinstance(step, (int, float)) or not (0.0 < float(step) <= 1.0):
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not (0.0 < float(step) <= 1.0):
         raise ValueError(f"step must be a float in (0, 1], got {step!r}")
 
 
+@strict_options
 def laplacian_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], field: Field, t: Tensor | float,
                       iterations: int = 10, step: float = 0.5, anchors: Optional[Tensor] = None,
                       projection_iterations: int = 3, rest_lengths: Optional[Tensor] = None,
@@ -44,6 +46,8 @@ def laplacian_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], f
         ValueError: as :func:`~torchsurf.fairing.spring_fairing`; ``step`` outside ``(0, 1]``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> laplacian_fairing(v, f, field, 0.0, iterations=2).shape
@@ -61,10 +65,13 @@ def laplacian_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], f
     return x
 
 
+@strict_options
 class LaplacianFairing(nn.Module):
     """Module form of :func:`laplacian_fairing`: ``fairing(vertices, topology, field, t, anchors=None)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> LaplacianFairing(iterations=2)(v, f, field, 0.0).shape
@@ -73,10 +80,8 @@ class LaplacianFairing(nn.Module):
 
     def __init__(self, iterations: int = 10, step: float = 0.5, projection_iterations: int = 3) -> None:
         super().__init__()
-        if not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
-        if not isinstance(projection_iterations, int) or projection_iterations < 0:
-            raise ValueError(f"projection_iterations must be a non-negative int, got {projection_iterations!r}")
+        check_count(iterations, "iterations")
+        check_count(projection_iterations, "projection_iterations")
         _check_step(step)
         self.iterations, self.step, self.projection_iterations = iterations, step, projection_iterations
 

@@ -19,14 +19,15 @@ from typing import Optional, Union
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_time
+from .._checks import as_time, check_count, safe_norm, strict_options
 from ..fields.base import Field
 from ..mesh.topology import MeshTopology
-from ._common import prepare, reproject, safe_norm, tangent_one_rings, unit_normals
+from ._common import prepare, reproject, tangent_one_rings, unit_normals
 
 __all__ = ["spring_fairing", "SpringFairing", "spring_displacement", "spring_rest_lengths"]
 
 
+@strict_options
 def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor], field: Field,
                         t: Tensor | float) -> Tensor:
     r"""Rest lengths of spring fairing, measured as the springs measure lengths: ``(V, K)`` per one-ring slot.
@@ -45,6 +46,7 @@ def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor],
         ``(V, K)``, ``K = topology.max_valence``.
 
     Example:
+        >>> from torchsurf import BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -61,6 +63,7 @@ def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor],
     return torch.where(topo.neighbor_mask, L, torch.zeros_like(L))
 
 
+@strict_options
 def spring_displacement(offsets: Tensor, rest: Tensor, mask: Tensor, step: float, inner_steps: int = 1) -> Tensor:
     r"""Tangential move of each vertex toward its spring equilibrium with the neighbours held.
 
@@ -87,12 +90,12 @@ def spring_displacement(offsets: Tensor, rest: Tensor, mask: Tensor, step: float
 
 
 def _check_step(step, inner_steps):
-    if not isinstance(step, (int, float)) or not (0.0 < float(step) <= 2.0):
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not (0.0 < float(step) <= 2.0):
         raise ValueError(f"step must be a float in (0, 2], got {step!r}")
-    if not isinstance(inner_steps, int) or inner_steps < 1:
-        raise ValueError(f"inner_steps must be an int >= 1, got {inner_steps!r}")
+    check_count(inner_steps, "inner_steps", 1)
 
 
+@strict_options
 def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], field: Field, t: Tensor | float,
                    iterations: int = 10, step: float = 0.5, rest_lengths: Optional[Tensor] = None,
                    anchors: Optional[Tensor] = None, inner_steps: int = 1, projection_iterations: int = 3,
@@ -133,6 +136,7 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
             shape, ``step`` outside ``(0, 2]``, negative iteration counts.
 
     Example:
+        >>> from torchsurf import BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -157,6 +161,7 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
     return x
 
 
+@strict_options
 class SpringFairing(nn.Module):
     r"""Module form of :func:`spring_fairing`; the rest lengths are captured at the first call.
 
@@ -169,6 +174,7 @@ class SpringFairing(nn.Module):
         iterations, step, inner_steps, projection_iterations: as :func:`spring_fairing`.
 
     Example:
+        >>> from torchsurf import BlobField, icosphere
         >>> fair = SpringFairing(iterations=2)
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
@@ -178,10 +184,8 @@ class SpringFairing(nn.Module):
 
     def __init__(self, iterations: int = 10, step: float = 0.5, inner_steps: int = 1, projection_iterations: int = 3) -> None:
         super().__init__()
-        if not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
-        if not isinstance(projection_iterations, int) or projection_iterations < 0:
-            raise ValueError(f"projection_iterations must be a non-negative int, got {projection_iterations!r}")
+        check_count(iterations, "iterations")
+        check_count(projection_iterations, "projection_iterations")
         _check_step(step, inner_steps)
         self.iterations, self.step, self.inner_steps, self.projection_iterations = iterations, step, inner_steps, projection_iterations
         self.register_buffer("rest_lengths", None)

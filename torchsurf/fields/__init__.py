@@ -1,8 +1,8 @@
 """Time-varying implicit fields ``f(x, t)``, positive inside (eq 1)."""
 from .base import Field, ImplicitField, field_dim
 from .blob import BlobField, blob_value
-from .keyframes import KeyframedBlobField, finite_difference_velocities
+from .keyframes import KeyframedBlobField, finite_difference_velocities, from_keyframes
 from .rigid import RigidMotion, rotation_matrix
 
 __all__ = ["Field", "ImplicitField", "field_dim", "BlobField", "blob_value", "KeyframedBlobField",
-           "finite_difference_velocities", "RigidMotion", "rotation_matrix"]
+           "finite_difference_velocities", "from_keyframes", "RigidMotion", "rotation_matrix"]

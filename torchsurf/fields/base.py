@@ -6,7 +6,7 @@ neural fields qualify; :class:`ImplicitField` only adds the conveniences the lib
 """
 from __future__ import annotations
 
-from typing import Callable, Union
+from typing import Callable, Tuple, Union
 
 from torch import Tensor, nn
 
@@ -16,12 +16,22 @@ __all__ = ["Field", "ImplicitField", "field_dim"]
 
 
 class ImplicitField(nn.Module):
-    """Base class of the library's fields. Subclasses set ``dim`` and implement ``forward(x, t)``."""
+    """Base class of the library's fields. Subclasses set ``dim`` and implement ``forward(x, t)``; those that
+    can tell where their zero set lies implement :meth:`bounds` (then :func:`~torchsurf.from_field` needs no
+    box)."""
 
     dim: int
 
     def check_time(self, t: Tensor) -> None:
         """Raise ``ValueError`` if ``t`` is outside the field's time range (default: any time is valid)."""
+
+    def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
+        """A box ``(lo (D,), hi (D,))`` holding the zero set ``f(·, t) = 0`` (detached).
+
+        The base class cannot know one and raises ``NotImplementedError``; :class:`~torchsurf.fields.BlobField`
+        and :class:`~torchsurf.fields.RigidMotion` (of a field with bounds) implement it.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not implement bounds(t): pass bounds to from_field")
 
 
 def field_dim(field: Field) -> int | None:

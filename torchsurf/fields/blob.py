@@ -134,14 +134,19 @@ class BlobField(ImplicitField):
         centers, _ = self.particles(t)
         return blob_value(x, centers, self.radii, self.weights, self.threshold)
 
+    def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
+        """The box of the particles' supports at ``t``: ``(lo (D,), hi (D,))`` = min / max of centre ∓ radius
+        (eq 12's kernels vanish outside their radius, so the zero set lies inside). Detached.
+
+        Example:
+            >>> import torch, torchsurf as ts
+            >>> ts.BlobField(torch.tensor([[0.0, 0.0], [1.0, 0.5]]), radii=torch.tensor([1.0, 0.5])).bounds(0.0)
+            (tensor([-1., -1.]), tensor([1.5000, 1.0000]))
+        """
+        with torch.no_grad():
+            c, _ = self.particles(t)
+            r = self.radii.unsqueeze(-1)
+            return (c - r).min(0).values.detach(), (c + r).max(0).values.detach()
+
     def extra_repr(self) -> str:
         return f"num_particles={self.num_particles}, dim={self.dim}, threshold={self.threshold}"
-
-    @classmethod
-    def from_keyframes(cls, times: Tensor, centers: Tensor, velocities: Optional[Tensor] = None, radii=1.0,
-                       weights=None, threshold: float = 0.5, learnable: bool = False) -> "KeyframedBlobField":
-        """Particles that move between keyframes; see :class:`~torchsurf.fields.KeyframedBlobField`."""
-        from .keyframes import KeyframedBlobField
-
-        return KeyframedBlobField(times, centers, velocities=velocities, radii=radii, weights=weights,
-                                  threshold=threshold, learnable=learnable)

@@ -9,7 +9,7 @@ from torch import Tensor
 from .._checks import as_time, check_finite, check_tensor
 from .blob import BlobField
 
-__all__ = ["KeyframedBlobField", "finite_difference_velocities"]
+__all__ = ["KeyframedBlobField", "finite_difference_velocities", "from_keyframes"]
 
 
 def finite_difference_velocities(times: Tensor, centers: Tensor) -> Tensor:
@@ -55,9 +55,11 @@ class KeyframedBlobField(BlobField):
             points) a time outside ``[times[0], times[-1]]``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.fields import KeyframedBlobField
         >>> times = torch.tensor([0.0, 1.0])
         >>> centers = torch.tensor([[[0.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]]])
-        >>> field = BlobField.from_keyframes(times, centers, radii=1.0)
+        >>> field = KeyframedBlobField(times, centers, radii=1.0)
         >>> field.particles(0.5)[0]
         tensor([[0.5000, 0.0000, 0.0000]])
     """
@@ -122,3 +124,25 @@ class KeyframedBlobField(BlobField):
 
     def extra_repr(self) -> str:
         return f"num_particles={self.num_particles}, dim={self.dim}, keyframes={self.key_times.shape[0]}, threshold={self.threshold}"
+
+
+def from_keyframes(times: Tensor, centers: Tensor, velocities: Optional[Tensor] = None, radii=1.0, weights=None,
+                   threshold: float = 0.5, learnable: bool = False) -> KeyframedBlobField:
+    """Blob particles that move between keyframes: a :class:`KeyframedBlobField` (arguments as there).
+
+    Also reachable as ``BlobField.from_keyframes`` (the alias is attached here, so that ``blob.py`` does
+    not import this module).
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> field = ts.BlobField.from_keyframes(torch.tensor([0.0, 2.0]), torch.zeros(2, 1, 3), radii=1.0)
+        >>> type(field).__name__, field.particles(1.0)[0].shape
+        ('KeyframedBlobField', torch.Size([1, 3]))
+    """
+    return KeyframedBlobField(times, centers, velocities=velocities, radii=radii, weights=weights,
+                              threshold=threshold, learnable=learnable)
+
+
+# The alternative constructor documented on BlobField, defined in this one module (a staticmethod: it
+# always builds a KeyframedBlobField).
+BlobField.from_keyframes = staticmethod(from_keyframes)

@@ -1,7 +1,7 @@
 """Any field carried by a rigid motion, with the exact material motion that tests and experiments need."""
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -45,6 +45,7 @@ class RigidMotion(ImplicitField):
     points' dtype and device at call time.
 
     Example:
+        >>> from torchsurf import BlobField
         >>> blob = BlobField(torch.tensor([[1.0, 0.0, 0.0]]), radii=1.0)
         >>> field = RigidMotion(blob, angular_velocity=torch.tensor([0.0, 0.0, 1.0]))
         >>> x = torch.tensor([[0.0, 1.0, 0.0]])
@@ -146,6 +147,38 @@ class RigidMotion(ImplicitField):
         C = self.material_position(c, t)
         R = self.rotation(t, like=c)
         return C, self.material_velocity(C, t) + cdot @ R.transpose(-1, -2)
+
+    def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
+        """A box ``(lo (D,), hi (D,))`` holding the moved zero set at ``t``, from the carried field's
+        ``bounds(t)``: the box of its ``2^D`` corners moved by the rigid motion. For a carried blob field the
+        tighter box of the moved particle supports (centres ∓ radii: a ball is rotation invariant). Detached.
+
+        Raises:
+            NotImplementedError: the carried field has no ``bounds``.
+
+        Example:
+            >>> import torch, torchsurf as ts
+            >>> blob = ts.BlobField(torch.tensor([[1.0, 0.0, 0.0]]), radii=0.5)
+            >>> lo, hi = ts.RigidMotion(blob, torch.tensor([0.0, 0.0, 1.0])).bounds(torch.pi / 2)
+            >>> torch.allclose(lo, torch.tensor([-0.5, 0.5, -0.5]), atol=1e-6)
+            True
+        """
+        with torch.no_grad():
+            if self._carries_blobs():
+                c, _ = self.particles(t)
+                r = self.radii.unsqueeze(-1)
+                return (c - r).min(0).values.detach(), (c + r).max(0).values.detach()
+            inner = getattr(self.field, "bounds", None)
+            if not callable(inner):
+                raise NotImplementedError(f"the carried field ({type(self.field).__name__}) has no bounds(t): "
+                                          "pass bounds to from_field")
+            lo, hi = inner(t)
+            D = self.dim
+            corners = torch.tensor([[(k >> i) & 1 for i in range(D)] for k in range(2 ** D)], dtype=torch.bool,
+                                   device=lo.device)
+            box = torch.where(corners, hi, lo)  # (2^D, D)
+            moved = self.material_position(box, t)
+            return moved.min(0).values.detach(), moved.max(0).values.detach()
 
     def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
         if x.shape[-1] != self.dim:

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value, jacfwd, vmap
 
-from .._checks import as_time, check_finite, check_points
+from .._checks import as_time, check_field_output, check_finite, check_points
 from ..fields.base import Field, check_field_time, field_dim
 from .curvature import CURVATURE_NAMES, curvature_rates_cf
 
@@ -207,8 +207,9 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
         :class:`SurfaceJet`. Gradients flow to ``x``, ``t`` and the field's parameters.
 
     Raises:
-        ValueError: wrong shape of ``x``, non-finite ``x``, ``t`` outside the field's time range, or an
-            unknown backend. TypeError: ``x`` not a floating tensor.
+        ValueError: wrong shape of ``x``, non-finite ``x``, ``t`` outside the field's time range, an
+            unknown backend, or a field that does not return shape ``(N,)`` for ``x`` ``(N, D)``.
+            TypeError: ``x`` not a floating tensor, or a field that does not return a floating tensor.
 
     Example:
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
@@ -226,6 +227,10 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
     name = _auto_backend(field) if backend == "auto" else backend
     if name not in JET_BACKENDS:
         raise ValueError(f"backend must be 'auto' or one of {sorted(JET_BACKENDS)}, got {backend!r}")
+    if name == "autodiff" and x.shape[0]:
+        # One point, outside the transforms, so that a field returning (N, 1), a scalar or a NumPy array
+        # gets the documented error instead of a torch.func one (closed-form backends never call the field).
+        check_field_output(field(x[:1], t), x[:1])
     raw = JET_BACKENDS[name](field, x, t)
     # Outputs follow x's dtype even where the field computes in another one (e.g. a float64 field at
     # float32 points gives float64 f and f_t but float32 spatial derivatives).

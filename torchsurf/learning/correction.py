@@ -19,7 +19,7 @@ from typing import Dict, Iterable, List, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-from ..testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
+from ..metrics import velocity_error
 from ..velocity.estimator import DEFAULT_TOTAL_WEIGHT
 from ..velocity.solvers import sym_eigvalsh
 from .weighted import curvature_system, weighted_curvature_velocity
@@ -104,29 +104,54 @@ class TangentialCorrection(nn.Module):
         return self.apply_features(*correction_features(field, x, t, self.total_weight))
 
 
-def _rigid_sample(seed: int, n: int):
-    field = random_rigid_motion(blob_cluster(), seed)
-    x = zero_set_points(field, 0.0, n, cluster_inside(field), seed=seed)
-    return field, x
-
-
 def velocity_errors(v: Tensor, vs: Tensor) -> Dict[str, float]:
-    rel = torch.linalg.vector_norm(v - vs, dim=-1) / torch.linalg.vector_norm(vs, dim=-1).clamp_min(1e-12)
-    return {"nmse": float(((v - vs) ** 2).sum() / (vs ** 2).sum()), "median_rel": float(rel.median()),
-            "mean_rel": float(rel.mean())}
+    """``nmse`` ``Σ|v − v*|²/Σ|v*|²`` and the median and mean of :func:`torchsurf.metrics.velocity_error`
+    (points where ``v*`` vanishes are left out)."""
+    rel = velocity_error(v, vs)
+    return {"nmse": float(((v - vs) ** 2).sum() / (vs ** 2).sum()), "median_rel": float(rel.nanmedian()),
+            "mean_rel": float(rel.nanmean())}
 
 
-def train_correction(seeds: Sequence[int], num_points: int = 200, steps: int = 300, lr: float = 3e-3,
-                     hidden: int = 32, torch_seed: int = 0) -> Tuple[TangentialCorrection, List[float]]:
-    """Train on random rigid motions of :func:`~torchsurf.testing.blob_cluster` (known exact velocities) with
-    Adam on the normalised velocity MSE ``Σ|v − v*|²/Σ|v*|²`` (per scene, averaged). Returns the module and
-    the loss per step."""
+def _scene_velocity(scene) -> Tuple[object, Tensor, Tensor]:
+    """``(field, x)`` or ``(field, x, v_exact)`` -> ``(field, x, v_exact)`` (``field.material_velocity``)."""
+    if not isinstance(scene, (tuple, list)) or len(scene) not in (2, 3):
+        raise TypeError(f"a training scene must be (field, x) or (field, x, v_exact), got {type(scene).__name__}")
+    field, x = scene[0], scene[1]
+    if len(scene) == 3:
+        vs = scene[2]
+    else:
+        if not callable(getattr(field, "material_velocity", None)):
+            raise TypeError("a (field, x) training scene needs a field with material_velocity(x, t); "
+                            "pass (field, x, v_exact) otherwise")
+        vs = field.material_velocity(x, 0.0)
+    if not isinstance(vs, Tensor) or vs.shape != x.shape:
+        raise ValueError(f"v_exact must have the shape of x {tuple(x.shape)}, got {getattr(vs, 'shape', vs)}")
+    return field, x, vs.detach()
+
+
+def train_correction(scenes: Sequence, steps: int = 300, lr: float = 3e-3, hidden: int = 32,
+                     torch_seed: int = 0) -> Tuple[TangentialCorrection, List[float]]:
+    """Train a :class:`TangentialCorrection` with Adam on the normalised velocity MSE ``Σ|v − v*|²/Σ|v*|²``
+    (per scene, averaged) at ``t = 0``.
+
+    Args:
+        scenes: training scenes ``(field, x (N, 3))`` with exact velocities from ``field.material_velocity``
+            (e.g. random rigid motions of :func:`torchsurf.scenes.blob_cluster`), or ``(field, x, v_exact (N, 3))``.
+        steps, lr: Adam steps and learning rate.
+        hidden: hidden width of the MLP.
+        torch_seed: seed of the initialisation.
+
+    Returns:
+        ``(model, loss per step)``.
+    """
     torch.manual_seed(torch_seed)
     model = TangentialCorrection(hidden=hidden)
     data = []
-    for s in seeds:
-        field, x = _rigid_sample(int(s), num_points)
-        data.append((correction_features(field, x, 0.0, model.total_weight), field.material_velocity(x, 0.0).detach()))
+    for scene in scenes:
+        field, x, vs = _scene_velocity(scene)
+        data.append((correction_features(field, x, 0.0, model.total_weight), vs))
+    if not data:
+        raise ValueError("train_correction needs at least one scene")
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     history = []
     for _ in range(int(steps)):

@@ -87,13 +87,6 @@ def reduce(values: Tensor, reduction: str) -> Tensor:
     return values
 
 
-def safe_norm(d: Tensor, dim: int = -1) -> Tensor:
-    """``|d|`` along ``dim`` with a zero (not NaN) gradient where ``d = 0``."""
-    sq = (d * d).sum(dim)
-    pos = sq > 0
-    return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), torch.zeros_like(sq))
-
-
 def safe_sqrt(sq: Tensor) -> Tensor:
     """``sqrt(sq)`` for ``sq >= 0`` with a zero (not NaN/inf) gradient at 0."""
     pos = sq > 0

@@ -5,8 +5,8 @@ The nearest neighbours are found by brute force in blocks of ``chunk_size × chu
 selected pairs are recomputed with autograd, so the gradient flows to both points of every nearest pair
 (as ``min`` would give it) at ``O(N + M)`` memory for the graph.
 
-Supersedes :func:`torchsurf.mesh.distance.chamfer_distance` (``chamfer_distance(a, b)`` there equals
-``chamfer_distance(a, b)`` here with the defaults ``squared=True, reduction="mean"``).
+With the defaults (``squared=True, reduction="mean"``) :func:`chamfer_distance` is the usual symmetric
+Chamfer distance: the mean squared nearest distance from ``x`` to ``y`` plus that from ``y`` to ``x``.
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from .._checks import strict_options
 from ._common import (check_chunk_size, check_point_batch, check_reduction, check_weights, chunked_argmin,
                       is_list, safe_sqrt)
 from .sampling import _check_mesh, sample_points_on_mesh
@@ -49,6 +50,7 @@ def _nn_sq(x: Tensor, y: Tensor, chunk_size: int) -> Tuple[Tensor, Tensor]:
     return (d * d).sum(-1), idx
 
 
+@strict_options
 def nearest_neighbors(x: Tensor, y: Tensor, chunk_size: int = 2048) -> Tuple[Tensor, Tensor]:
     r"""Nearest point of ``y`` for every point of ``x``: squared distances and indices.
 
@@ -107,6 +109,7 @@ def _combine(dxy: List[Tensor], dyx: List[Tensor], w: Tuple[float, float], reduc
     return torch.stack([w[0] * a.sum() + w[1] * b.sum() for a, b in zip(dxy, dyx)]).sum()
 
 
+@strict_options
 def chamfer_distance(x: Points, y: Points, squared: bool = True, reduction: str = "mean",
                      weights: Optional[Sequence[float]] = None, chunk_size: int = 2048):
     r"""Symmetric Chamfer distance between point sets ``x`` and ``y``.
@@ -179,6 +182,7 @@ def chamfer_distance(x: Points, y: Points, squared: bool = True, reduction: str 
     return w[0] * dxy.sum() + w[1] * dyx.sum()
 
 
+@strict_options
 def mesh_chamfer_distance(vertices: Points, faces: Union[Tensor, Sequence[Tensor]], target_vertices: Points,
                           target_faces: Union[Tensor, Sequence[Tensor]], num_samples: int = 4096,
                           source_samples: Optional[int] = None, generator: Optional[torch.Generator] = None,
@@ -206,6 +210,7 @@ def mesh_chamfer_distance(vertices: Points, faces: Union[Tensor, Sequence[Tensor
         As :func:`chamfer_distance`.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> g = torch.Generator().manual_seed(0)
         >>> near = mesh_chamfer_distance(v, f, v, f, num_samples=2000, generator=g)  # vertices vs samples
@@ -243,6 +248,7 @@ def _source_points(vertices: Tensor, faces: Tensor, n: Optional[int], generator)
     return sample_points_on_mesh(vertices, faces, n, generator=generator)
 
 
+@strict_options
 class ChamferDistance(nn.Module):
     r"""Module form of :func:`chamfer_distance`: ``ChamferDistance(...)(x, y)``.
 
@@ -270,6 +276,7 @@ class ChamferDistance(nn.Module):
         return f"squared={self.squared}, reduction={self.reduction!r}, weights={self.weights}, chunk_size={self.chunk_size}"
 
 
+@strict_options
 class MeshChamferDistance(nn.Module):
     r"""Module form of :func:`mesh_chamfer_distance`:
     ``MeshChamferDistance(...)(vertices, faces, target_vertices, target_faces)``.
@@ -280,6 +287,7 @@ class MeshChamferDistance(nn.Module):
             from a fresh ``torch.Generator`` seeded with it, on the vertices' device.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> loss = MeshChamferDistance(num_samples=500, seed=0)
         >>> bool(loss(v, f, 1.1 * v, f) == loss(v, f, 1.1 * v, f))

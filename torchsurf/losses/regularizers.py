@@ -15,7 +15,8 @@ import torch
 from torch import Tensor, nn
 
 from ..mesh.topology import MeshTopology
-from ._common import check_point_batch, check_reduction, reduce, safe_norm
+from .._checks import safe_norm, strict_options
+from ._common import check_point_batch, check_reduction, reduce
 
 __all__ = ["edge_length_spread", "laplacian_regularizer", "normal_consistency", "face_adjacency",
            "EdgeLengthSpread", "LaplacianRegularizer", "NormalConsistency"]
@@ -47,6 +48,7 @@ def _finish(values: Tensor, batched: bool, reduction: str) -> Tensor:
     return reduce(values if batched else values[0], reduction)
 
 
+@strict_options
 def edge_length_spread(vertices: Tensor, faces: Topology, reduction: str = "mean") -> Tensor:
     r"""Spread of the edge lengths: ``Var(ℓ) / mean(ℓ)²`` over the unique edges (population variance).
 
@@ -68,13 +70,14 @@ def edge_length_spread(vertices: Tensor, faces: Topology, reduction: str = "mean
     reduction = check_reduction(reduction)
     v3, batched, topo = _prepare(vertices, faces)
     e = topo.edges
-    length = safe_norm(v3[:, e[:, 1]] - v3[:, e[:, 0]])  # (B, E)
+    length = safe_norm(v3[:, e[:, 1]] - v3[:, e[:, 0]])[0]  # (B, E)
     m = length.mean(-1)
     var = ((length - m.unsqueeze(-1)) ** 2).mean(-1)
     tiny = torch.finfo(v3.dtype).tiny
     return _finish(var / (m * m).clamp_min(tiny), batched, reduction)
 
 
+@strict_options
 def laplacian_regularizer(vertices: Tensor, faces: Topology, reduction: str = "mean") -> Tensor:
     r"""Uniform (umbrella) Laplacian: ``mean_i |x_i − mean_{j ∈ N(i)} x_j|²`` over vertices with neighbours.
 
@@ -106,6 +109,7 @@ def laplacian_regularizer(vertices: Tensor, faces: Topology, reduction: str = "m
     return _finish(per, batched, reduction)
 
 
+@strict_options
 def face_adjacency(topology: MeshTopology) -> Tensor:
     """Pairs of faces sharing an edge (triangles) or a vertex (segments): ``(P, 2)`` long, cached per topology.
 
@@ -136,6 +140,7 @@ def face_adjacency(topology: MeshTopology) -> Tensor:
     return out
 
 
+@strict_options
 def normal_consistency(vertices: Tensor, faces: Topology, reduction: str = "mean") -> Tensor:
     r"""Normal consistency ``mean over adjacent face pairs of (1 − cos θ)``, θ the angle between their normals.
 
@@ -152,6 +157,7 @@ def normal_consistency(vertices: Tensor, faces: Topology, reduction: str = "mean
             :func:`face_adjacency`).
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(0, dtype=torch.float64)  # regular icosahedron: cos = √5/3 between neighbours
         >>> round(float(normal_consistency(v, f)), 12) == round(1 - 5 ** 0.5 / 3, 12)
         True
@@ -164,7 +170,7 @@ def normal_consistency(vertices: Tensor, faces: Topology, reduction: str = "mean
         n = p[:, :, 1] - p[:, :, 0]
     else:
         n = torch.linalg.cross(p[:, :, 1] - p[:, :, 0], p[:, :, 2] - p[:, :, 0], dim=-1)
-    norm = safe_norm(n)
+    norm = safe_norm(n)[0]
     n = n / torch.where(norm > 0, norm, torch.ones_like(norm)).unsqueeze(-1)
     per = 1 - (n[:, pairs[:, 0]] * n[:, pairs[:, 1]]).sum(-1)  # (B, P)
     if per.shape[-1] == 0 and reduction == "mean":
@@ -186,10 +192,12 @@ class _Regularizer(nn.Module):
         return f"reduction={self.reduction!r}"
 
 
+@strict_options
 class EdgeLengthSpread(_Regularizer):
     r"""Module form of :func:`edge_length_spread`: ``EdgeLengthSpread(reduction)(vertices, faces)``.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> float(EdgeLengthSpread()(v, f)) < 0.01
         True
@@ -197,10 +205,12 @@ class EdgeLengthSpread(_Regularizer):
     _fn = staticmethod(edge_length_spread)
 
 
+@strict_options
 class LaplacianRegularizer(_Regularizer):
     r"""Module form of :func:`laplacian_regularizer`: ``LaplacianRegularizer(reduction)(vertices, faces)``.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(0, dtype=torch.float64)
         >>> round(float(LaplacianRegularizer()(v, f)), 12) == round((1 - 5 ** -0.5) ** 2, 12)
         True
@@ -208,10 +218,12 @@ class LaplacianRegularizer(_Regularizer):
     _fn = staticmethod(laplacian_regularizer)
 
 
+@strict_options
 class NormalConsistency(_Regularizer):
     r"""Module form of :func:`normal_consistency`: ``NormalConsistency(reduction)(vertices, faces)``.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> 0 < float(NormalConsistency()(v, f)) < 0.1
         True

@@ -6,6 +6,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
+from .._checks import strict_options
 from ._common import check_faces, check_point_batch
 
 __all__ = ["sample_points_on_mesh", "face_areas"]
@@ -17,6 +18,7 @@ def _check_mesh(vertices: object, faces: object, vname: str, fname: str) -> Tupl
     return v3, batched, f.to(v3.device)
 
 
+@strict_options
 def face_areas(vertices: Tensor, faces: Tensor) -> Tensor:
     """Triangle areas ``(..., F)`` (or segment lengths for ``(F, 2)`` faces) of ``vertices`` ``(..., V, D)``.
 
@@ -34,6 +36,7 @@ def face_areas(vertices: Tensor, faces: Tensor) -> Tensor:
     return 0.5 * torch.linalg.vector_norm(n, dim=-1)
 
 
+@strict_options
 def sample_points_on_mesh(vertices: Tensor, faces: Tensor, n: int, generator: Optional[torch.Generator] = None,
                           return_faces: bool = False) -> Union[Tensor, Tuple[Tensor, Tensor, Tensor]]:
     r"""``n`` random points on the surface of a mesh, uniform with respect to area.

@@ -13,7 +13,7 @@ from typing import Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_time, check_finite, check_tensor
+from .._checks import as_time, check_finite, check_tensor, strict_options
 from ..fields.base import Field, check_field_time, field_dim
 from ..mesh.projection import field_value_and_grad
 from ._common import check_chunk_size, check_point_batch, chunked_argmin, check_reduction, is_list, reduce, safe_sqrt
@@ -74,6 +74,7 @@ def _triangle_coeffs(ap: Tensor, ab: Tensor, ac: Tensor) -> Tuple[Tensor, Tensor
     return v, w
 
 
+@strict_options
 def closest_point_on_triangles(p: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
     r"""Closest point to ``p`` on the triangle ``(a, b, c)``, elementwise with broadcasting.
 
@@ -95,6 +96,7 @@ def _segment_coeff(ap: Tensor, ab: Tensor) -> Tensor:
     return _safe_div((ap * ab).sum(-1), (ab * ab).sum(-1)).clamp(0, 1)
 
 
+@strict_options
 def closest_point_on_segments(p: Tensor, a: Tensor, b: Tensor) -> Tensor:
     """Closest point to ``p`` on the segment ``[a, b]``, elementwise with broadcasting, any dimension.
 
@@ -153,6 +155,7 @@ def _closest(p3: Tensor, v3: Tensor, f: Tensor, chunk_size: int) -> Tuple[Tensor
     return _residual(p3, sel), idx
 
 
+@strict_options
 def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
                           chunk_size: int = 512) -> Tuple[Tensor, Tensor, Tensor]:
     r"""Nearest point on a triangle mesh (or polyline) for every point.
@@ -181,6 +184,7 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
     return (q, d2, idx) if bp else (q[0], d2[0], idx[0])
 
 
+@strict_options
 def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Union[Tensor, Sequence[Tensor]],
                            faces: Union[Tensor, Sequence[Tensor]], squared: bool = False, reduction: str = "mean",
                            chunk_size: int = 512):
@@ -206,6 +210,7 @@ def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Un
         TypeError: non-tensor inputs, non-floating points, non-integer faces.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(2, dtype=torch.float64)
         >>> x = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
         >>> round(float(point_to_mesh_distance(x, v, f)), 6)
@@ -236,6 +241,7 @@ def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Un
     return reduce(d, reduction)
 
 
+@strict_options
 def implicit_residual(field: Field, x: Tensor, t: Union[Tensor, float], normalize: bool = False,
                       squared: bool = False, reduction: str = "mean", eps: float = 1e-12) -> Tensor:
     r"""Residual of the implicit surface equation at points: ``|f(x, t)|`` (or ``|f| / |∇f|``).
@@ -291,6 +297,7 @@ def implicit_residual(field: Field, x: Tensor, t: Union[Tensor, float], normaliz
     return reduce(r.reshape(lead), reduction)
 
 
+@strict_options
 class PointToMeshDistance(nn.Module):
     r"""Module form of :func:`point_to_mesh_distance`: ``PointToMeshDistance(...)(points, vertices, faces)``.
 
@@ -298,6 +305,7 @@ class PointToMeshDistance(nn.Module):
         squared, reduction, chunk_size: as :func:`point_to_mesh_distance`.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(2, dtype=torch.float64)
         >>> PointToMeshDistance(reduction="none")(torch.zeros(1, 3, dtype=torch.float64), v, f).shape
         torch.Size([1])
@@ -316,6 +324,7 @@ class PointToMeshDistance(nn.Module):
         return f"squared={self.squared}, reduction={self.reduction!r}, chunk_size={self.chunk_size}"
 
 
+@strict_options
 class ImplicitResidual(nn.Module):
     r"""Module form of :func:`implicit_residual`: ``ImplicitResidual(...)(field, x, t)``.
 

@@ -9,7 +9,7 @@ import trimesh
 from skimage import measure
 from torch import Tensor
 
-from .._checks import as_time, check_tensor
+from .._checks import as_time, check_field_output, check_tensor
 from ..fields.base import Field, field_dim
 from .projection import project
 
@@ -17,34 +17,34 @@ __all__ = ["from_field", "field_bounds", "icosphere"]
 
 
 def field_bounds(field: Field, t: Tensor | float = 0.0) -> Optional[Tensor]:
-    """A box ``(2, D)`` (min row, max row) holding the zero set, when the field lets one be derived.
+    """The box ``(2, D)`` (min row, max row) of ``field.bounds(t)`` (see
+    :meth:`~torchsurf.fields.ImplicitField.bounds`), or ``None`` when the field has no bounds (a plain
+    callable, or a field whose ``bounds`` raises ``NotImplementedError``).
 
-    Supported: :class:`~torchsurf.fields.BlobField` (and keyframed blobs): particle centres at ``t`` ± radii
-    (the support of eq 12 is compact, so the zero set lies inside); a
-    :class:`~torchsurf.fields.RigidMotion` of such a field (the carried particle centres are mapped by the
-    rigid motion). Returns ``None`` for any other field.
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> ts.mesh.field_bounds(ts.BlobField(torch.zeros(1, 2), radii=1.0))
+        tensor([[-1., -1.],
+                [ 1.,  1.]])
+        >>> ts.mesh.field_bounds(lambda x, t: 1 - (x * x).sum(-1)) is None
+        True
     """
-    from ..fields.blob import BlobField
-    from ..fields.rigid import RigidMotion
-
-    if isinstance(field, BlobField):
-        c, _ = field.particles(t)
-        r = field.radii.unsqueeze(-1)
-        return torch.stack([(c - r).min(0).values, (c + r).max(0).values]).detach()
-    if isinstance(field, RigidMotion) and isinstance(field.field, BlobField):
-        inner = field.field
-        c, _ = inner.particles(t)
-        c = field.material_position(c, t)
-        r = inner.radii.unsqueeze(-1)
-        return torch.stack([(c - r).min(0).values, (c + r).max(0).values]).detach()
-    return None
+    fn = getattr(field, "bounds", None)
+    if not callable(fn):
+        return None
+    try:
+        lo, hi = fn(t)
+    except NotImplementedError:
+        return None
+    return torch.stack([lo, hi]).detach()
 
 
 def _grid_values(field: Field, axes: Sequence[Tensor], t: Tensor, chunk: int = 1 << 16) -> np.ndarray:
     grids = torch.meshgrid(*axes, indexing="ij")
     pts = torch.stack([g.reshape(-1) for g in grids], dim=-1)
     with torch.no_grad():
-        vals = torch.cat([field(pts[i:i + chunk], t) for i in range(0, pts.shape[0], chunk)])
+        vals = torch.cat([check_field_output(field(pts[i:i + chunk], t), pts[i:i + chunk])
+                          for i in range(0, pts.shape[0], chunk)])
     return vals.reshape(grids[0].shape).cpu().numpy().astype(np.float64)
 
 
@@ -64,8 +64,9 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
         field: a field ``f(x, t)``.
         t: time.
         resolution: grid cells per axis, ``>= 2``.
-        bounds: box ``(2, D)`` (min row, max row). Optional for blob fields (derived from centres ± radii,
-            see :func:`field_bounds`), required otherwise.
+        bounds: box ``(2, D)`` (min row, max row). Optional for fields with a ``bounds(t)`` method
+            (:class:`~torchsurf.fields.BlobField`, a :class:`~torchsurf.fields.RigidMotion` of one, …; see
+            :func:`field_bounds`), required for plain callables.
         project_iterations: eq-11 iterations applied to the extracted vertices (0: raw marching-cubes output).
         dim: spatial dimension when neither the field nor ``bounds`` tells it.
         dtype, device: of the output vertices; default the bounds' (blob fields: the centres') dtype/device.
@@ -75,10 +76,13 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
         segments (2D).
 
     Raises:
-        ValueError: no bounds for a field they cannot be derived from; bad bounds; ``resolution < 2``;
-            no zero crossing inside the box.
+        ValueError: no bounds for a field without ``bounds(t)``; bad bounds; ``resolution < 2``; no zero
+            crossing inside the box; a field that does not return shape ``(N,)`` for points ``(N, D)``.
+        TypeError: a field that does not return a floating tensor.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import BlobField, from_field
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = from_field(field, 0.0, resolution=16)
         >>> v.shape[1], f.shape[1]
@@ -89,8 +93,9 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
     if bounds is None:
         bounds = field_bounds(field, t)
         if bounds is None:
-            raise ValueError("bounds (2, D) are required for fields other than BlobField "
-                             "(or a RigidMotion of one): pass a box holding the zero set")
+            raise ValueError(f"bounds (2, D) are required for a field without a bounds(t) method (got "
+                             f"{type(field).__name__}): pass a box holding the zero set, e.g. "
+                             f"bounds=torch.tensor([[-1.0, -1, -1], [1, 1, 1]])")
     bounds = check_tensor(bounds, "bounds")
     D = field_dim(field) or dim or (bounds.shape[-1] if bounds.dim() == 2 else None)
     if bounds.dim() != 2 or bounds.shape[0] != 2 or bounds.shape[1] not in (2, 3) or (D is not None and bounds.shape[1] != D):
@@ -164,6 +169,7 @@ def icosphere(subdivisions: int = 2, radius: float = 1.0, center: Optional[Seque
         vertices ``(V, 3)``, faces ``(F, 3)`` long, outward orientation.
 
     Example:
+        >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, radius=2.0)
         >>> v.shape, f.shape
         (torch.Size([42, 3]), torch.Size([80, 3]))

@@ -34,19 +34,41 @@ def validate_vertices(vertices: object, name: str = "vertices") -> Tensor:
     return v
 
 
-def validate_faces(faces: object, num_vertices: int, name: str = "faces") -> np.ndarray:
+def validate_faces(faces: object, num_vertices: int, name: str = "faces", dim: Optional[int] = None) -> np.ndarray:
     """Check a faces tensor and return it as an ``int64`` numpy array.
 
-    Triangles ``(F, 3)`` must form an edge-manifold mesh (no edge shared by more than two faces); segments
+    Triangles ``(F, 3)`` must form a manifold mesh: no edge shared by more than two faces, and the faces
+    around every vertex form one fan (no bow-tie vertex, where two fans touch at a single vertex). Segments
     ``(E, 2)`` must form a manifold polyline (no vertex used by more than two segments).
 
+    Args:
+        faces: ``(F, 3)`` triangles or ``(E, 2)`` segments, integer.
+        num_vertices: ``V``.
+        name: the argument's name in error messages.
+        dim: the vertices' ``D`` when known: triangles need ``D = 3``, segments ``D = 2``.
+
     Raises:
-        TypeError: not an integer tensor. ValueError: wrong shape; empty; an index out of ``[0, V)``;
-            a degenerate face (repeated index); duplicate faces; a non-manifold edge or vertex.
+        TypeError: not an integer tensor. ValueError: wrong shape (or a column count that does not match
+            ``dim``); empty; an index out of ``[0, V)``; a degenerate face (repeated index); duplicate
+            faces; a non-manifold edge or vertex.
+
+    Example:
+        >>> import torch
+        >>> from torchsurf.mesh import validate_faces
+        >>> validate_faces(torch.tensor([[0, 1, 2], [0, 3, 4]]), 5)  # two triangles meeting at vertex 0
+        Traceback (most recent call last):
+            ...
+        ValueError: faces has 1 non-manifold (bow-tie) vertices, where separate fans of faces meet, e.g. vertex 0 in 2 fans
     """
     f = check_tensor(faces, name)
     if f.dim() != 2 or f.shape[-1] not in (2, 3):
         raise ValueError(f"{name} must have shape (F, 3) (triangles) or (E, 2) (segments), got {tuple(f.shape)}")
+    if dim == 3 and f.shape[-1] == 2:
+        raise ValueError(f"{name} has 2 columns (polyline segments (E, 2)) but the vertices are 3D: a 3D mesh needs "
+                         f"triangles (F, 3), got {tuple(f.shape)}")
+    if dim == 2 and f.shape[-1] == 3:
+        raise ValueError(f"{name} has 3 columns (triangles (F, 3)), which need 3D vertices, but the vertices are 2D: "
+                         f"a 2D curve needs segments (E, 2), got {tuple(f.shape)}")
     if f.dtype.is_floating_point or f.dtype.is_complex or f.dtype == torch.bool:
         raise TypeError(f"{name} must be an integer tensor, got {f.dtype}")
     if f.shape[0] == 0:
@@ -71,6 +93,11 @@ def validate_faces(faces: object, num_vertices: int, name: str = "faces") -> np.
             k = int(np.flatnonzero(ec > 2)[0])
             raise ValueError(f"{name} has {int((ec > 2).sum())} non-manifold edges (shared by more than two faces), "
                              f"e.g. edge {ue[k].tolist()} in {int(ec[k])} faces")
+        fans = _fans_per_vertex(a, num_vertices)
+        if (fans > 1).any():
+            k = int(np.flatnonzero(fans > 1)[0])
+            raise ValueError(f"{name} has {int((fans > 1).sum())} non-manifold (bow-tie) vertices, where separate fans "
+                             f"of faces meet, e.g. vertex {k} in {int(fans[k])} fans")
     else:
         deg = np.bincount(a.reshape(-1), minlength=num_vertices)
         if (deg > 2).any():
@@ -78,6 +105,39 @@ def validate_faces(faces: object, num_vertices: int, name: str = "faces") -> np.
             raise ValueError(f"{name} has {int((deg > 2).sum())} non-manifold vertices (used by more than two "
                              f"segments), e.g. vertex {k} in {int(deg[k])} segments")
     return a
+
+
+def _fans_per_vertex(a: np.ndarray, num_vertices: int) -> np.ndarray:
+    """Number of fans (edge-connected groups of incident faces) at every vertex of an edge-manifold triangle
+    mesh ``a`` ``(F, 3)``: ``(V,)``, 1 at a manifold vertex, 0 at an unused one.
+
+    The face corners ``3 f + k`` are the nodes; the two corners at each end of an edge shared by two faces are
+    joined; components are labelled by min-label propagation with pointer jumping (vectorised, a few
+    iterations: about log of the largest fan).
+    """
+    F = a.shape[0]
+    he = a[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # half-edge 3f + k runs from corner k to corner k + 1
+    _, inv, counts = np.unique(np.sort(he, axis=1), axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(inv, kind="stable")
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])[counts == 2]
+    h1, h2 = order[start], order[start + 1]  # the two half-edges of every interior edge
+    nxt = lambda h: 3 * (h // 3) + (h % 3 + 1) % 3  # noqa: E731  (the corner at the half-edge's end)
+    flat = a.reshape(-1)
+    same = flat[h1] == flat[h2]  # same direction (inconsistent orientation) or opposite
+    p = np.concatenate([h1, nxt(h1)])
+    q = np.concatenate([np.where(same, h2, nxt(h2)), np.where(same, nxt(h2), h2)])
+    label = np.arange(3 * F)
+    while True:
+        new = label.copy()
+        np.minimum.at(new, p, label[q])
+        np.minimum.at(new, q, label[p])
+        new = new[new]  # pointer jumping: labels are corner ids, so a label's own label is at most it
+        if np.array_equal(new, label):
+            break
+        label = new
+    pairs = np.unique(np.stack([flat, label], axis=1), axis=0)
+    return np.bincount(pairs[:, 0], minlength=num_vertices)
 
 
 def edge_lengths(vertices: Tensor, edges: Tensor) -> Tensor:
@@ -131,13 +191,9 @@ class MeshTopology:
         if int(num_vertices) < 1:
             raise ValueError(f"num_vertices must be >= 1, got {num_vertices}")
         V = int(num_vertices)
-        a = validate_faces(faces, V)
+        a = validate_faces(faces, V, dim=None if vertices is None else int(vertices.shape[-1]))
         device = faces.device
         k = a.shape[1]
-        if vertices is not None and k == 3 and vertices.shape[-1] != 3:
-            raise ValueError(f"triangle faces need 3D vertices, got vertices of shape {tuple(vertices.shape)}")
-        if vertices is not None and k == 2 and vertices.shape[-1] != 2:
-            raise ValueError(f"segment faces (E, 2) need 2D vertices, got vertices of shape {tuple(vertices.shape)}")
         if k == 3:
             half = a[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         else:
