@@ -207,3 +207,38 @@ def test_gradcheck_laplacian(field):
     x = (v + 0.02 * torch.randn(v.shape, generator=g, dtype=F64)).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: laplacian_fairing(x, topo, field, 0.0, iterations=2,
                                                                 projection_iterations=2), (x,))
+
+
+# ------------------------------------------------------------------------------- registry, strict options
+def test_fairings_registry_builds_both_operators(field, mesh):
+    from torchsurf.fairing import FAIRINGS, make_fairing
+
+    assert sorted(FAIRINGS) == ["laplacian", "spring"]
+    assert FAIRINGS.get("spring") is SpringFairing and FAIRINGS.get("laplacian") is LaplacianFairing
+    _, _, topo, vd = mesh
+    fair = make_fairing("laplacian", iterations=2, step=0.3)
+    assert isinstance(fair, LaplacianFairing) and fair.iterations == 2 and fair.step == 0.3
+    torch.testing.assert_close(fair(vd, topo, field, 0.0), laplacian_fairing(vd, topo, field, 0.0, iterations=2, step=0.3),
+                               rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"unknown fairing 'sprng' \(did you mean 'spring'\?\)"):
+        make_fairing("sprng")
+    with pytest.raises(TypeError, match=r"fairing 'laplacian' got an unknown option 'inner_steps'.*valid options: "
+                                        r"\['iterations', 'projection_iterations', 'step'\]"):
+        make_fairing("laplacian", inner_steps=2)
+
+
+@pytest.mark.parametrize("fn, kw", [
+    (spring_fairing, {"iteratons": 2}), (laplacian_fairing, {"stepp": 0.1}), (SpringFairing, {"fairing_iters": 0}),
+    (LaplacianFairing, {"projection_iters": 1}), (spring_rest_lengths, {"tt": 0.0}),
+    (spring_displacement, {"inner_step": 2}),
+])
+def test_unknown_fairing_option_raises_type_error(fn, kw):
+    (bad,) = kw
+    with pytest.raises(TypeError, match=rf"got an unknown option '{bad}'.*valid options: \["):
+        fn(**kw)
+
+
+@pytest.mark.parametrize("kw", [{"iterations": True}, {"projection_iterations": -1}, {"step": True}])
+def test_bool_and_negative_counts_rejected(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        SpringFairing(**kw)

@@ -530,3 +530,96 @@ def test_cluster_and_zero_set_helpers(blob_cluster, surface_points, dim):
     assert float(blob_cluster(2 * c - x, 0.0).abs().max()) > 1e-3
     with pytest.raises(ValueError, match="center must be inside"):
         zero_set_points(blob_cluster, 0.0, 4, 0, center=torch.full((dim,), 9.0, **D64))
+
+
+# ================================================================================ bounds (Field.bounds)
+class TestBounds:
+    def test_blob_bounds_hold_the_zero_set(self, dim):
+        field = random_blob_cluster(dim, 4, seed=2, moving=True)
+        for t in (0.0, 0.7):
+            lo, hi = field.bounds(t)
+            assert lo.shape == hi.shape == (dim,) and lo.dtype == DTYPE and not lo.requires_grad
+            c, _ = field.particles(t)
+            torch.testing.assert_close(lo, (c - field.radii[:, None]).min(0).values, rtol=0, atol=0)
+            x = zero_set_points(field, t, 64, seed=5)
+            assert bool(((x >= lo) & (x <= hi)).all())
+
+    def test_learnable_bounds_are_detached(self):
+        field = random_blob_cluster(3, 3, seed=1, learnable=True)
+        lo, hi = field.bounds(0.2)
+        assert not lo.requires_grad and not hi.requires_grad
+
+    def test_keyframed_bounds_follow_the_particles(self, dim):
+        times, centers = keyframe_data(dim, seed=4)
+        field = KeyframedBlobField(times, centers, radii=0.8)
+        t = float(times[1]) + 0.1
+        lo, hi = field.bounds(t)
+        c, _ = field.particles(t)
+        torch.testing.assert_close(hi, (c + 0.8).max(0).values, rtol=0, atol=0)
+        torch.testing.assert_close(lo, (c - 0.8).min(0).values, rtol=0, atol=0)
+
+    def test_rigid_motion_delegates(self, dim):
+        g, field = rigid_scene(dim, seed=3)
+        for t in (0.0, 0.9):
+            lo, hi = field.bounds(t)
+            X0 = zero_set_points(g, t, 64, seed=6)  # g is static: its zero set at any t
+            x = field.material_position(X0, t)
+            assert bool(((x >= lo - 1e-12) & (x <= hi + 1e-12)).all())
+        # a carried field without bounds: the rigid motion has none either, and from_field asks for a box
+        plain = RigidMotion(lambda x, t: 0.25 - (x * x).sum(-1), torch.tensor([0.0, 0.0, 1.0], **D64))
+        with pytest.raises(NotImplementedError, match="no bounds"):
+            plain.bounds(0.0)
+        with pytest.raises(ValueError, match="bounds"):
+            torchsurf.from_field(plain, 0.0, resolution=6)
+
+    def test_base_class_has_no_bounds(self):
+        class Ball(torchsurf.fields.ImplicitField):
+            dim = 3
+
+            def forward(self, x, t):
+                return 0.25 - (x * x).sum(-1)
+
+        with pytest.raises(NotImplementedError, match="Ball does not implement bounds"):
+            Ball().bounds(0.0)
+        assert torchsurf.mesh.field_bounds(Ball()) is None
+
+
+def test_from_keyframes_lives_in_keyframes_and_blob_does_not_import_it():
+    import ast
+    import inspect
+
+    from torchsurf.fields import blob, from_keyframes, keyframes
+
+    tree = ast.parse(inspect.getsource(blob))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert not any(m and m.endswith("keyframes") for m in imported), imported
+    assert BlobField.from_keyframes is keyframes.from_keyframes is from_keyframes
+    times, centers = keyframe_data(2, seed=3)
+    assert isinstance(from_keyframes(times, centers), KeyframedBlobField)
+
+
+# ============================================================================ field outputs at the jet
+BAD_OUTPUTS = {
+    "N1": (lambda x, t: (0.25 - (x * x).sum(-1))[:, None], ValueError, r"shape \(N,\) = \(1,\).*got \(1, 1\)"),
+    "N3": (lambda x, t: 0.25 - x * x, ValueError, r"shape \(N,\) = \(1,\).*got \(1, 3\)"),
+    "scalar": (lambda x, t: torch.tensor(0.5, dtype=x.dtype), ValueError, r"shape \(N,\) = \(1,\).*got \(\)"),
+    "numpy": (lambda x, t: np.asarray(0.25 - (x.detach() ** 2).sum(-1)), TypeError,
+              r"torch.Tensor of shape \(N,\).*numpy.ndarray"),
+    "integer": (lambda x, t: (x > 0).sum(-1), TypeError, "floating point"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_OUTPUTS))
+def test_bad_field_output_raises_the_documented_error(name):
+    bad, err, match = BAD_OUTPUTS[name]
+    x = torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.5, 0.0]], **D64)
+    with pytest.raises(err, match=match):
+        torchsurf.jet(bad, x, 0.0)
+    with pytest.raises(err, match=match):
+        torchsurf.surface_velocity(bad, x, 0.0, method="total")
+
+
+def test_good_plain_field_passes_the_output_check():
+    x = torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.5, 0.0]], **D64)
+    j = torchsurf.jet(lambda y, t: 0.25 - (y * y).sum(-1), x, 0.0)
+    torch.testing.assert_close(j.grad, -2 * x)

@@ -453,3 +453,28 @@ def test_docstring_examples():
 def test_public_api():
     for name in L.__all__:
         assert hasattr(L, name), name
+
+
+# ------------------------------------------------------------------------------------------ strict options
+def _public_losses():
+    return sorted(n for n in L.__all__ if callable(getattr(L, n)))
+
+
+@pytest.mark.parametrize("name", _public_losses())
+def test_unknown_option_raises_and_lists_the_valid_ones(name):
+    fn = getattr(L, name)
+    with pytest.raises(TypeError, match=r"got an unknown option 'reductoin'.*valid options: \[") as e:
+        fn(reductoin="sum")
+    if "reduction" in str(e.value).split("valid options:")[1]:
+        assert "did you mean 'reduction'?" in str(e.value)
+
+
+def test_known_options_still_work_through_the_strict_wrapper():
+    x, y = rand(20, 3, seed=1), rand(30, 3, seed=2)
+    torch.testing.assert_close(chamfer_distance(x, y, reduction="sum", squared=False),
+                               ChamferDistance(squared=False, reduction="sum")(x, y))
+    with pytest.raises(TypeError, match="unknown option 'chunksize' .*did you mean 'chunk_size'"):
+        ChamferDistance(chunksize=16)
+    with pytest.raises(TypeError, match="unknown option 'num_sample' .*did you mean 'num_samples'"):
+        v, f = icosphere(1, dtype=F64)
+        mesh_chamfer_distance(v, f, v, f, num_sample=10)
