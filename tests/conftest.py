@@ -1,5 +1,10 @@
-"""Shared pytest fixtures. The functions behind them live in :mod:`helpers` (plain functions, importable
-by any test module: ``from helpers import random_blob_cluster, zero_set_points``)."""
+"""Shared pytest fixtures. The functions behind them live in :mod:`helpers` (plain functions).
+
+One import style for the test-side code: pytest puts ``tests/`` on ``sys.path`` (it has no
+``__init__.py``), so test modules write ``from helpers import ...`` and ``import oracle`` /
+``from oracle import ...``, never ``tests.helpers`` or ``tests.oracle``. Library scenes come from
+:mod:`torchsurf.scenes`, which :func:`helpers.zero_set_points` wraps.
+"""
 from __future__ import annotations
 
 import numpy as np

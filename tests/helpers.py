@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchsurf import BlobField
+from torchsurf import BlobField, scenes
 
 __all__ = [
     "DTYPE", "float64_default", "tensor64", "to_numpy", "rel_err", "max_rel_err",
@@ -134,40 +134,23 @@ def inside_point(field, t: float = 0.0) -> Tensor:
 
 @torch.no_grad()
 def zero_set_points(field: Callable, t: float = 0.0, n: int = 64, seed: int = 0,
-                    center: Optional[Tensor] = None, dim: Optional[int] = None,
-                    r_max: float = 4.0, iters: int = 80) -> Tensor:
-    """``n`` points on ``f(·, t) = 0`` by radial bisection from a point ``center`` inside (f > 0).
+                    center: Optional[Tensor] = None, r_max: float = 4.0) -> Tensor:
+    """``n`` points on ``f(·, t) = 0``: :func:`torchsurf.scenes.zero_set_points` (bisection along random rays)
+    from ``center`` (default :func:`inside_point`), with the checks a test wants.
 
-    Random directions from ``center``; along each, the outermost sign change found on a grid of
-    64 radii in ``(0, r_max]`` is bracketed and bisected ``iters`` times. Raises if ``f(center) <= 0``
-    or a ray never leaves the surface. Returns ``(n, D)`` in ``center``'s dtype (float64 by default).
+    Raises if ``f(center) <= 0`` or a ray never leaves the surface within ``r_max``. Returns ``(n, D)`` in
+    ``center``'s dtype (float64 by default).
     """
     if center is None:
         center = inside_point(field, t)
     center = center.to(DTYPE) if not center.is_floating_point() else center
-    D = int(center.shape[-1]) if dim is None else dim
-    tt = torch.tensor(float(t), dtype=center.dtype)
-    if not float(field(center[None], tt)[0]) > 0:
+    if not float(field(center[None], torch.tensor(float(t), dtype=center.dtype))[0]) > 0:
         raise ValueError("center must be inside the surface (f > 0)")
-    rng = np.random.default_rng(seed)
-    dirs = torch.tensor(random_unit_vectors(n, D, rng), dtype=center.dtype)
-    radii = torch.linspace(0.0, r_max, 65, dtype=center.dtype)[1:]
-    pts = center + dirs[:, None, :] * radii[None, :, None]  # (n, 64, D)
-    vals = field(pts.reshape(-1, D), tt).reshape(n, -1)
-    pos = vals > 0
-    if bool(pos[:, -1].any()):
+    x = scenes.zero_set_points(field, float(t), n, center, seed=seed, rmax=r_max)
+    # the bisection ends at r_max on a ray that stays inside
+    if bool(((x - center).norm(dim=-1) >= r_max * (1.0 - 1e-9)).any()):
         raise ValueError(f"r_max={r_max} does not leave the surface along some ray")
-    # Outermost radius index with f > 0 (index -1 means the centre itself).
-    idx = torch.arange(64).expand(n, 64)
-    last_in = torch.where(pos, idx, torch.full_like(idx, -1)).max(1).values
-    lo = torch.where(last_in >= 0, radii[last_in.clamp(min=0)], torch.zeros((), dtype=center.dtype))
-    hi = radii[last_in + 1]
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        inside = field(center + dirs * mid[:, None], tt) > 0
-        lo = torch.where(inside, mid, lo)
-        hi = torch.where(inside, hi, mid)
-    return center + dirs * (0.5 * (lo + hi))[:, None]
+    return x
 
 
 def near_zero_set_points(field: Callable, t: float = 0.0, n: int = 64, seed: int = 0, offset: float = 0.05,

@@ -16,7 +16,7 @@ from torchsurf.fields import BlobField, KeyframedBlobField, blob_value
 from torchsurf.geometry import JET_BACKENDS, jet, radius_candidates
 from torchsurf.geometry import blob_jet
 from torchsurf.geometry.jet import RAW_KEYS, _auto_backend
-from tests.oracle.blob import blob_jet as oracle_blob_jet
+from oracle.blob import blob_jet as oracle_blob_jet
 
 F64 = torch.float64
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 import torchsurf as ts
 from torchsurf.testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
 from torchsurf.velocity import DEFAULT_TOTAL_WEIGHT, SOLVERS
-from tests import oracle
+import oracle
 
 F64 = torch.float64
 
