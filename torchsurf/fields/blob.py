@@ -41,7 +41,8 @@ class BlobField(ImplicitField):
     r"""Sum of compactly supported blobs (eq 12), optionally with particles in uniform linear motion.
 
     The particle centre at time ``t`` is ``centers + velocities * t`` (static particles when ``velocities``
-    is ``None``). Moving particles give ``f_t`` through the particle velocities.
+    is ``None``). Moving particles give ``f_t`` through the particle velocities. Particles that follow
+    keyframes: ``BlobField.from_keyframes`` (:func:`torchsurf.fields.from_keyframes`).
 
     Args:
         centers: particle centres at ``t = 0``, ``(P, D)``, D = 2 or 3.
