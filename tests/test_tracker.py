@@ -67,7 +67,7 @@ def test_register_custom_integrator(translating):
         b = SurfaceTracker(field, method="total", integrator="euler", fairing_iterations=0, progress=False)(v, f, 0, 0.1, 1)
         assert torch.equal(a, b)
     finally:
-        INTEGRATORS.pop("test_euler_copy")
+        INTEGRATORS._entries.pop("test_euler_copy")  # Registry has no public removal
 
 
 # ----------------------------------------------------------------------------------------------- physics
@@ -96,7 +96,8 @@ def test_rotation_curvature_beats_normal(rotating):
     assert 0.2 < float(det.double().mean()) < 1.0
     errs = {}
     for method in ("normal", "curvature"):
-        tracker = SurfaceTracker(field, method=method, fairing_iterations=0, progress=False, total_weight=0.0)
+        opts = dict(total_weight=0.0) if method == "curvature" else {}  # options are bound to the method
+        tracker = SurfaceTracker(field, method=method, fairing_iterations=0, progress=False, **opts)
         traj = tracker(v, f, 0.0, 0.2, 2)
         errs[method] = (traj[-1] - field.material_position(v, 0.2)).norm(dim=1) / diag
     # measured: mean 0.0087 vs 0.049; on determined vertices 4e-8 vs 0.043

@@ -1,26 +1,23 @@
 """Explicit time integrators over a velocity function ``v(x, t) -> (N, D)``: a registry by name."""
 from __future__ import annotations
 
-from typing import Callable, Dict
+from typing import Callable
 
 from torch import Tensor
+
+from .._registry import Registry
 
 __all__ = ["INTEGRATORS", "register_integrator", "euler_step", "rk2_step", "rk4_step"]
 
 VelocityFn = Callable[[Tensor, float], Tensor]
 Integrator = Callable[[VelocityFn, Tensor, float, float], Tensor]
-#: name → ``step(velocity, x, t, dt) -> x(t + dt)``.
-INTEGRATORS: Dict[str, Integrator] = {}
+#: name → ``step(velocity, x, t, dt) -> x(t + dt)`` (a :class:`~torchsurf._registry.Registry`).
+INTEGRATORS: Registry[Integrator] = Registry("integrator")
 
 
 def register_integrator(name: str):
-    """Register ``step(velocity, x, t, dt) -> x_next`` under ``name``."""
-
-    def deco(fn: Integrator) -> Integrator:
-        INTEGRATORS[name] = fn
-        return fn
-
-    return deco
+    """Register ``step(velocity, x, t, dt) -> x_next`` under ``name`` (a decorator)."""
+    return INTEGRATORS.register(name)
 
 
 @register_integrator("euler")
@@ -41,6 +38,8 @@ def rk4_step(velocity: VelocityFn, x: Tensor, t: float, dt: float) -> Tensor:
     """Classical Runge–Kutta, fourth order.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.tracking import rk4_step
         >>> rk4_step(lambda x, t: -x, torch.ones(1, 2), 0.0, 0.1)
         tensor([[0.9048, 0.9048]])
     """

@@ -9,14 +9,24 @@ incident triangle, or segment in 2D), it is exact for every rigid motion of cons
 """
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Callable, List, Optional, Tuple
 
 import torch
 from torch import Tensor
 
+from .._registry import Registry
 from ..mesh.topology import MeshTopology
 
-__all__ = ["vertex_corners", "corner_frames", "frame_transport"]
+__all__ = ["vertex_corners", "corner_frames", "frame_transport", "WARM_STARTS", "WARM_START_HISTORY"]
+
+WarmStart = Callable[[List[Tuple[Tensor, Tensor]], Tensor, Tensor], Optional[Tensor]]
+#: Warm starts of a global velocity solve by name (a :class:`~torchsurf._registry.Registry`):
+#: ``fn(history, x, corners) -> v0`` (``(V, D)``, a stack ``(c, V, D)`` of candidates the solver combines,
+#: or None), with ``history`` the last :data:`WARM_START_HISTORY` velocity results, newest first, as
+#: ``(v, x_at)`` pairs, ``x`` where the next solve is, and ``corners`` from :func:`vertex_corners`.
+WARM_STARTS: Registry[WarmStart] = Registry("warm_start")
+#: How many previous velocity results the tracker keeps for its warm starts.
+WARM_START_HISTORY = 2
 
 
 def vertex_corners(topology: MeshTopology) -> Tensor:
@@ -92,3 +102,21 @@ def frame_transport(v: Tensor, x_from: Tensor, x_to: Tensor, corners: Tensor) ->
     R1, ok1 = corner_frames(x_to, corners)
     w = (R1 @ (R0.transpose(-1, -2) @ v.unsqueeze(-1))).squeeze(-1)
     return torch.where((ok0 & ok1)[:, None], w, v)
+
+
+@WARM_STARTS.register("carried")
+def _carried(history: List[Tuple[Tensor, Tensor]], x: Tensor, corners: Tensor) -> Tensor:
+    """Each previous result carried to ``x`` with the vertices' frames, and as it stands: a stack."""
+    return torch.stack([frame_transport(v, xa, x, corners) for v, xa in history] + [v for v, _ in history])
+
+
+@WARM_STARTS.register("previous")
+def _previous(history: List[Tuple[Tensor, Tensor]], x: Tensor, corners: Tensor) -> Tensor:
+    """The last result as it stands."""
+    return history[0][0]
+
+
+@WARM_STARTS.register("none")
+def _none(history: List[Tuple[Tensor, Tensor]], x: Tensor, corners: Tensor) -> None:
+    """A cold start."""
+    return None
