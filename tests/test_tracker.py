@@ -395,3 +395,366 @@ def test_suspect_vertices_are_counted_and_never_anchors():
     assert sum(runs[0.0][2]) > 0
     with pytest.raises(ValueError, match="suspect_rcond"):
         SurfaceTracker(field, suspect_rcond=-1.0)
+
+
+# ================================================================================ issues 16-19: track, hooks, guards
+import io  # noqa: E402
+from typing import NamedTuple  # noqa: E402
+
+from torchsurf._registry import Registry  # noqa: E402
+from torchsurf.mesh.projection import OffSurfaceWarning, check_on_surface  # noqa: E402
+from torchsurf.tracking import (WARM_STARTS, SpeedGuardWarning, TrackResult, TrackState)  # noqa: E402
+
+
+class RemeshResult(NamedTuple):  # the remesher contract (torchsurf.mesh.remesh returns one of these)
+    vertices: torch.Tensor
+    faces: torch.Tensor
+    attributes: dict
+    info: dict
+
+
+def subdivide(vertices, faces, field, t, attributes):
+    """Fake remesher: every triangle into four at its projected edge midpoints; attributes interpolated."""
+    V = vertices.shape[0]
+    E = MeshTopology(faces, num_vertices=V).edges
+    key = lambda a, b: torch.minimum(a, b) * V + torch.maximum(a, b)  # noqa: E731
+    ek = key(E[:, 0], E[:, 1])
+    order = torch.argsort(ek)
+
+    def eid(a, b):
+        return V + order[torch.searchsorted(ek[order], key(a, b))]
+
+    mids = project(field, 0.5 * (vertices[E[:, 0]] + vertices[E[:, 1]]), t, iterations=5)
+    a, b, c = faces.unbind(1)
+    ab, bc, ca = eid(a, b), eid(b, c), eid(c, a)
+    nf = torch.cat([torch.stack(s, 1) for s in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    attrs = {k: torch.cat([x, 0.5 * (x[E[:, 0]] + x[E[:, 1]])]) for k, x in attributes.items()}
+    return RemeshResult(torch.cat([vertices, mids]), nf, attrs, {"splits": int(E.shape[0])})
+
+
+def permute(vertices, faces, field, t, attributes):
+    """Fake remesher: the same mesh, vertices re-indexed by a permutation (seeded by t)."""
+    V = vertices.shape[0]
+    perm = torch.randperm(V, generator=torch.Generator().manual_seed(int(round(t * 1e6))))
+    inv = torch.argsort(perm)
+    return RemeshResult(vertices[perm], inv[faces], {k: x[perm] for k, x in attributes.items()}, {"permuted": V})
+
+
+def permute_forgetful(vertices, faces, field, t, attributes):
+    """Like ``permute`` but carries only the user's attributes (drops the tracker's warm-start keys)."""
+    out = permute(vertices, faces, field, t, attributes)
+    return out._replace(attributes={k: x for k, x in out.attributes.items() if not k.startswith("_tracker")})
+
+
+@pytest.fixture(scope="module")
+def rotating_small():
+    field = RigidMotion(blob_cluster(), torch.tensor([0.3, -0.2, 0.9], dtype=F64))
+    v, f = from_field(field, 0.0, resolution=6)
+    return field, v, f
+
+
+def test_registries_are_registry():
+    assert isinstance(INTEGRATORS, Registry) and isinstance(WARM_STARTS, Registry)
+    assert {"carried", "previous", "none"} <= set(WARM_STARTS)
+    with pytest.raises(ValueError, match="did you mean 'rk4'"):
+        INTEGRATORS.get("rk5")
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_track_without_hooks_equals_forward(translating, dtype):
+    field, v, f = translating
+    v = v.to(dtype)
+    colors = torch.rand(v.shape[0], 3, dtype=dtype)
+    tr = SurfaceTracker(field, method="total", fairing_iterations=2, progress=False)
+    traj = tr(v, f, 0.0, 0.3, 3)
+    res = tr.track(v, f, 0.0, 0.3, 3, attributes={"rgb": colors}, save_every=2)
+    assert isinstance(res, TrackResult) and torch.equal(res.vertices, traj[-1]) and res.vertices.dtype == dtype
+    assert torch.equal(res.faces, MeshTopology(f, num_vertices=v.shape[0]).faces)
+    assert [fr.step for fr in res.frames] == [0, 2, 3]
+    assert [round(fr.t, 12) for fr in res.frames] == [0.0, 0.2, 0.3]
+    assert torch.equal(res.frames[1].vertices, traj[2]) and res.attributes["rgb"] is colors
+    assert res.info["num_vertices"].tolist() == [v.shape[0]] * 3 and res.info["topology_events"].tolist() == [0] * 3
+    assert res.info["remesh"] == [] and res.info["max_speed"].dtype == dtype
+    single = tr.track(v, f, 0.0, 0.3, 1, attributes=colors)  # one tensor in, one tensor out
+    assert single.attributes is colors and set(single.frames[0].attributes) == {"attributes"}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_track_with_subdividing_remesher_follows_translation(translating, dtype):
+    field, v, f = translating
+    v = v.to(dtype)
+    X = v.clone()
+    tr = SurfaceTracker(field, method="total", fairing_iterations=3, progress=False, remesh=subdivide, remesh_every=2)
+    res = tr.track(v, f, 0.0, 0.3, 3, attributes={"X": X}, save_every=1)
+    V, E = v.shape[0], MeshTopology(f, num_vertices=v.shape[0]).edges.shape[0]
+    assert res.info["num_vertices"].tolist() == [V, V + E, V + E]
+    assert res.vertices.shape == (V + E, 3) and res.vertices.dtype == dtype and res.faces.shape[0] == 4 * f.shape[0]
+    assert res.attributes["X"].shape == (V + E, 3) and torch.equal(res.attributes["X"][:V], X)
+    assert res.info["remesh"] == [{"step": 2, "t": pytest.approx(0.2), "splits": E}]
+    # the remeshed mesh (frame 2) moves on with the translation: every vertex, old and new, exactly
+    u = torch.tensor([0.7, -0.2, 0.1], dtype=dtype)
+    tol = 1e-5 if dtype == torch.float32 else 1e-12  # measured 5.8e-8 / 2.7e-16
+    assert float((res.vertices - res.frames[2].vertices - 0.1 * u).norm(dim=1).max()) < tol
+    assert float(field(res.vertices.double(), 0.3).abs().max()) < (1e-5 if dtype == torch.float32 else 1e-10)
+    with pytest.raises(RuntimeError, match="track"):
+        tr(v, f, 0.0, 0.3, 3)
+
+
+def test_isometric_gets_new_edges_and_carried_history_after_remesh(rotating_small):
+    """A remesher that only re-indexes the vertices must not change the isometric run (beyond the solver's
+    tolerance): the solve gets the new edges, and the warm-start history rides through as attributes.
+    (No fairing: a remesh re-measures the springs' rest lengths, which moves vertices by ~1e-8 here.)"""
+    field, v, f = rotating_small
+    ids = torch.arange(v.shape[0], dtype=F64)[:, None]
+    plain = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False).track(v, f, 0.0, 0.3, 3)
+    states = []
+    tr = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, remesh=permute)
+    res = tr.track(v, f, 0.0, 0.3, 3, attributes={"id": ids}, callback=lambda k, s: states.append(s))
+    order = res.attributes["id"][:, 0].long()
+    assert not torch.equal(order, torch.arange(v.shape[0]))
+    assert float((res.vertices - plain.vertices[order]).abs().max()) < 1e-11  # measured 5.7e-13 (2.3e-11 reset)
+    assert all(len(s.history) == 2 for s in states)  # remapped, not reset
+    exact = field.material_position(v, 0.3)[order]
+    assert float((res.vertices - exact).norm(dim=1).max()) < 1e-4
+    forgetful = []
+    SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, remesh=permute_forgetful).track(
+        v, f, 0.0, 0.2, 2, callback=lambda k, s: forgetful.append(len(s.history)))
+    assert forgetful == [0, 0]  # the vertex set changed and nothing carried the history: reset
+
+
+def test_isometric_subdivided_mid_run_stays_material(rotating_small):
+    field, v, f = rotating_small
+    tr = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, remesh=subdivide,
+                        remesh_every=2)
+    res = tr.track(v, f, 0.0, 0.2, 2, save_every=1)
+    assert res.vertices.shape[0] > v.shape[0] and torch.isfinite(res.vertices).all()
+    assert float(field(res.vertices, 0.2).abs().max()) < 1e-10
+
+
+def test_topology_hook_counts_events_and_composes_with_remesh(rotating_small):
+    field, v, f = rotating_small
+    calls = []
+
+    def repair(x, faces, field_, t, attrs):
+        calls.append(round(t, 9))
+        if len(calls) == 2:  # one event, repaired by re-indexing
+            out = permute(x, faces, field_, t, attrs)
+            return out.vertices, out.faces, out.attributes, 1
+        return x, faces, attrs, 0
+
+    seen = []
+    tr = SurfaceTracker(field, method="curvature", fairing_iterations=2, progress=False, topology=repair,
+                        remesh=subdivide, remesh_every=3, callback=lambda k, t, x, info: seen.append(info))
+    res = tr.track(v, f, 0.0, 0.3, 3, attributes={"c": torch.ones(v.shape[0], 2, dtype=F64)})
+    assert calls == [0.1, 0.2, 0.3] and res.info["topology_events"].tolist() == [0, 1, 0]
+    assert [d["topology_events"] for d in seen] == [0, 1, 0]
+    assert res.info["num_vertices"][-1] > v.shape[0] and torch.equal(res.attributes["c"], torch.ones_like(res.attributes["c"]))
+    with pytest.raises(RuntimeError, match="track"):
+        tr(v, f, 0.0, 0.3, 3)
+
+    def bad(x, faces, field_, t, attrs):
+        return x, faces, {}, 0
+
+    with pytest.raises(ValueError, match="dropped the attributes"):
+        SurfaceTracker(field, method="normal", progress=False, topology=bad).track(
+            v, f, 0.0, 0.1, 1, attributes={"c": torch.ones(v.shape[0], dtype=F64)})
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_resume_is_bit_identical(rotating_small, dtype):
+    """Stop a run after step 2 of 4 (its state through torch.save / torch.load(weights_only=True)), continue
+    with a fresh tracker: the final mesh, attributes, frames and info equal the uninterrupted run's."""
+    field, v, f = rotating_small
+    v = v.to(dtype)
+    method = "isometric" if dtype == F64 else "curvature"  # float32 isometric is the velocity issue's (#17)
+
+    def make():
+        return SurfaceTracker(field, method=method, fairing_iterations=2, progress=False, remesh=permute,
+                              remesh_every=2)
+
+    attrs = {"X": v.clone()}
+    full = make().track(v, f, 0.0, 0.4, 4, attributes=attrs, save_every=1)
+    saved = {}
+
+    def checkpoint(step, state):
+        assert isinstance(state, TrackState) and state.step == step
+        if step == 2:
+            buf = io.BytesIO()
+            torch.save(state.as_dict(), buf)
+            saved["bytes"] = buf.getvalue()
+
+    make().track(v, f, 0.0, 0.4, 4, attributes=attrs, save_every=1, callback=checkpoint)
+    state = torch.load(io.BytesIO(saved["bytes"]), weights_only=True)
+    res = make().track(None, None, 0.0, 0.4, 4, save_every=1, state=state)
+    assert torch.equal(res.vertices, full.vertices) and torch.equal(res.faces, full.faces)
+    assert res.vertices.dtype == dtype and torch.equal(res.attributes["X"], full.attributes["X"])
+    assert [fr.step for fr in res.frames] == [fr.step for fr in full.frames] == [0, 1, 2, 3, 4]
+    assert all(torch.equal(a.vertices, b.vertices) for a, b in zip(res.frames, full.frames))
+    for k in ("fallback", "suspect", "zero_gradient", "max_speed", "num_vertices", "topology_events"):
+        assert torch.equal(res.info[k], full.info[k]), k
+    assert res.info["remesh"] == full.info["remesh"]
+    with pytest.raises(ValueError, match="state is of a run"):
+        make().track(None, None, 0.0, 0.5, 4, state=state)
+
+
+def test_speed_guard_warns_once_with_count_and_fraction(blowup):
+    field, v, f = blowup
+    tr = SurfaceTracker(field, method="total", fairing_iterations=0, progress=False)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        tr(v, f, 0.0, 0.2, 2)
+    guard = [w for w in rec if issubclass(w.category, SpeedGuardWarning)]
+    assert len(guard) == 1 and guard[0].filename == __file__  # once per run, pointing at the caller
+    n, total = int(tr.info["fallback"].sum()), 2 * v.shape[0]
+    assert n > 0 and f"replaced {n} of {total}" in str(guard[0].message)
+    assert f"{n / total:.2%}" in str(guard[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SpeedGuardWarning)  # nothing replaced: no warning
+        SurfaceTracker(field, method="total", fairing_iterations=0, progress=False).track(v, f, 0.0, 0.002, 1)
+
+
+def test_speed_guard_default_per_method_and_why(rotating_small):
+    field, v, f = rotating_small
+    assert SurfaceTracker(field, method="isometric").max_displacement is None  # a global, smooth solve
+    for m in ("normal", "total", "curvature"):
+        assert SurfaceTracker(field, method=m).max_displacement == 4.0
+    assert SurfaceTracker(field, method="isometric", max_displacement=4.0).max_displacement == 4.0
+    # the measurement behind the default: 2D rotating cluster, 40 steps per turn, one turn
+    f2 = RigidMotion(blob_cluster(2), torch.tensor(2 * math.pi, dtype=F64))
+    v2, s2 = from_field(f2, 0.0, resolution=40)
+    exact = f2.material_position(v2, 1.0)
+    errs = {}
+    for md in ("auto", 4.0):
+        tr = SurfaceTracker(f2, method="isometric", fairing_iterations=0, progress=False, max_displacement=md)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SpeedGuardWarning)
+            errs[md] = (float((tr(v2, s2, 0.0, 1.0, 40)[-1] - exact).norm(dim=1).max()), int(tr.info["fallback"].sum()))
+    assert errs["auto"][1] == 0 and errs["auto"][0] < 1e-4 < 0.1 < errs[4.0][0]  # measured 2.7e-5 vs 0.29
+    assert errs[4.0][1] > 0
+
+
+def test_check_on_surface():
+    blob = BlobField(torch.zeros(1, 3, dtype=F64), radii=1.0)
+    v, f = from_field(blob, 0.0, resolution=8)
+    h = float(MeshTopology(f, vertices=v).edge_lengths(v).mean())
+    assert not bool(check_on_surface(blob, v, 0.0, mesh_size=h).any())
+    off = v.clone()
+    off[:3] *= 1.0 + 0.5 * h  # about half an edge outside
+    mask = check_on_surface(blob, off, 0.0, mesh_size=h, on_fail="ignore")
+    assert mask.tolist() == [True] * 3 + [False] * (v.shape[0] - 3)
+    scaled = lambda x, t: 7.0 * blob(x, t)  # noqa: E731  relative to |∇f|: the same answer for 7 f
+    assert torch.equal(check_on_surface(scaled, off, 0.0, mesh_size=h, on_fail="ignore"), mask)
+    big = lambda x, t: blob(x / 2, t)  # noqa: E731  space and mesh scaled together: the same answer
+    assert torch.equal(check_on_surface(big, 2 * off, 0.0, mesh_size=2 * h, on_fail="ignore"), mask)
+    with pytest.warns(OffSurfaceWarning, match="3 of"):
+        check_on_surface(blob, off, 0.0, mesh_size=h)
+    with pytest.raises(ValueError, match="off the surface"):
+        check_on_surface(blob, off, 0.0, mesh_size=h, on_fail="raise")
+    far = torch.full((1, 3), 5.0, dtype=F64)  # outside the support: ∇f = 0, f ≠ 0
+    assert bool(check_on_surface(blob, far, 0.0, mesh_size=h, on_fail="ignore")[0])
+    assert check_on_surface(blob, v.float(), 0.0, mesh_size=h).dtype == torch.bool
+    for kw, match in ((dict(on_fail="shout"), "on_fail"), (dict(rtol=-1.0), "rtol"), (dict(mesh_size=-1.0), "mesh_size")):
+        with pytest.raises(ValueError, match=match):
+            check_on_surface(blob, v, 0.0, **kw)
+    with pytest.raises(TypeError):
+        check_on_surface(blob, v.long(), 0.0)
+
+
+def test_tracker_checks_input_is_on_surface(translating):
+    field, v, f = translating
+    off = v * 1.1
+    with pytest.warns(OffSurfaceWarning):
+        SurfaceTracker(field, method="normal", fairing_iterations=0, progress=False)(off, f, 0.0, 0.1, 1)
+    with pytest.raises(ValueError, match="off the surface"):
+        SurfaceTracker(field, method="normal", progress=False, check_surface="raise").track(off, f, 0.0, 0.1, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OffSurfaceWarning)
+        SurfaceTracker(field, method="normal", fairing_iterations=0, progress=False, check_surface=None)(off, f, 0.0, 0.1, 1)
+        SurfaceTracker(field, method="normal", fairing_iterations=0, progress=False)(v, f, 0.0, 0.1, 1)
+    with pytest.raises(ValueError, match="check_surface"):
+        SurfaceTracker(field, check_surface="loud")
+
+
+def test_bad_inputs_raise_documented_errors(translating):
+    field, v, f = translating
+    tr = SurfaceTracker(field, method="total", fairing_iterations=0, progress=False)
+    for steps in (True, 2.0, "3"):
+        with pytest.raises(TypeError, match="steps"):
+            tr(v, f, 0.0, 1.0, steps)
+        with pytest.raises(TypeError, match="steps"):
+            tr.track(v, f, 0.0, 1.0, steps)
+    for t in (True, "0", None):
+        with pytest.raises(TypeError, match="t0"):
+            tr(v, f, t, 1.0, 1)
+    with pytest.raises(ValueError, match="t0"):
+        tr(v, f, torch.zeros(2), 1.0, 1)
+    with pytest.raises(ValueError, match="save_every"):
+        tr.track(v, f, 0.0, 1.0, 1, save_every=0)
+    with pytest.raises(TypeError, match="save_every"):
+        tr.track(v, f, 0.0, 1.0, 1, save_every=True)
+    with pytest.raises(ValueError, match="attributes"):
+        tr.track(v, f, 0.0, 1.0, 1, attributes={"c": torch.zeros(3)})
+    with pytest.raises(TypeError, match="attributes"):
+        tr.track(v, f, 0.0, 1.0, 1, attributes=[1, 2])
+    with pytest.raises(ValueError, match="remesh_every"):
+        SurfaceTracker(field, remesh_every=0)
+    with pytest.raises(TypeError, match="topology_every"):
+        SurfaceTracker(field, topology_every=True)
+    for kw in (dict(remesh=3), dict(topology="x"), dict(callback=1)):
+        with pytest.raises(TypeError, match="callable"):
+            SurfaceTracker(field, **kw)
+    with pytest.raises(TypeError, match="progress"):
+        SurfaceTracker(field, progress="yes")
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(fairing_iters=0), "fairing_iters"),
+    (dict(totl_weight=3.0), "totl_weight"),
+    (dict(method="isometric", isometry_wieght=5.0), "isometry_wieght"),
+    (dict(method="total", isometry_weight=5.0), "isometry_weight"),  # not an option of this method
+    (dict(method="isometric", edges=torch.zeros(1, 2, dtype=torch.long)), "edges"),
+])
+def test_unknown_velocity_options_raise_at_construction(translating, kwargs, name):
+    field, _, _ = translating
+    with pytest.raises(TypeError, match=name):
+        SurfaceTracker(field, **kwargs)
+
+
+def test_velocity_options_are_checked_and_used(translating):
+    field, v, f = translating
+    with pytest.raises(ValueError, match="total_weight"):
+        SurfaceTracker(field, method="curvature", total_weight=-1.0)  # the value, at construction
+    with pytest.raises(ValueError, match="solver"):
+        SurfaceTracker(field, method="curvature", solver="newton")
+    tr = SurfaceTracker(field, method="curvature", total_weight=0.5, tol=1e-8, fairing_iterations=0, progress=False)
+    assert tr.estimator.options == {"total_weight": 0.5, "tol": 1e-8}
+    out = tr(v, f, 0.0, 0.1, 1)[-1]
+    ref = SurfaceTracker(field, method="curvature", total_weight=0.5, tol=1e-8, fairing_iterations=0, progress=False,
+                         integrator="rk4")(v, f, 0.0, 0.1, 1)[-1]
+    assert torch.equal(out, ref)
+    assert tr.needs_edges is False and SurfaceTracker(field, method="isometric").needs_edges is True
+
+
+@pytest.mark.parametrize("vdtype, fdtype", [(torch.float32, F64), (F64, torch.float32), (torch.float32, torch.float32)])
+def test_outputs_follow_the_vertices_dtype(vdtype, fdtype):
+    field = BlobField(torch.zeros(1, 3, dtype=fdtype), radii=1.0,
+                      velocities=torch.tensor([[1.0, 0.0, 0.0]], dtype=fdtype))
+    v, f = from_field(field, 0.0, resolution=8)
+    v = v.to(vdtype)
+    tr = SurfaceTracker(field, method="total", fairing_iterations=2, progress=False)
+    traj = tr(v, f, 0.0, 0.1, 2)
+    assert traj.dtype == vdtype and traj.device == v.device and tr.info["max_speed"].dtype == vdtype
+    assert tr.info["rest_lengths"].dtype == vdtype
+    res = tr.track(v, f, 0.0, 0.1, 2, attributes={"X": v}, save_every=1)
+    assert res.vertices.dtype == vdtype and all(fr.vertices.dtype == vdtype for fr in res.frames)
+    shift = torch.tensor([0.1, 0.0, 0.0], dtype=vdtype)
+    tol = 1e-5 if torch.float32 in (vdtype, fdtype) else 1e-9
+    assert float((traj[-1] - (v + shift)).norm(dim=1).max()) < tol
+
+
+def test_progress_default_is_quiet_for_short_runs(translating, capsys):
+    field, v, f = translating
+    tr = SurfaceTracker(field, method="total", fairing_iterations=0)
+    assert tr.progress is None
+    tr(v, f, 0.0, 0.1, 2)
+    assert "tracking" not in capsys.readouterr().err

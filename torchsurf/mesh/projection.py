@@ -66,6 +66,8 @@ def project(field: Field, x: Tensor, t: Tensor | float, iterations: int = 3,
         TypeError: ``x`` not a floating tensor.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import BlobField, project
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> y = project(field, torch.tensor([[0.5, 0.0, 0.0]], dtype=torch.float64), 0.0, iterations=5)
         >>> round(float(y[0, 0]), 6)  # the lone blob's surface radius sqrt(1 - 0.5**(1/3))
