@@ -758,3 +758,52 @@ def test_progress_default_is_quiet_for_short_runs(translating, capsys):
     assert tr.progress is None
     tr(v, f, 0.0, 0.1, 2)
     assert "tracking" not in capsys.readouterr().err
+
+
+def split_segments(vertices, faces, field, t, attributes):
+    """Fake 2D remesher: every segment split at its projected midpoint."""
+    V, E = vertices.shape[0], faces.shape[0]
+    mids = project(field, 0.5 * (vertices[faces[:, 0]] + vertices[faces[:, 1]]), t, iterations=5)
+    m = V + torch.arange(E)
+    nf = torch.cat([torch.stack([faces[:, 0], m], 1), torch.stack([m, faces[:, 1]], 1)])
+    attrs = {k: torch.cat([x, 0.5 * (x[faces[:, 0]] + x[faces[:, 1]])]) for k, x in attributes.items()}
+    return RemeshResult(torch.cat([vertices, mids]), nf, attrs, {"splits": E})
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_track_2d_polyline_remeshed(dtype):
+    field = BlobField(torch.tensor([[0.0, 0.0], [0.3, 0.1]], dtype=F64), radii=1.0,
+                      velocities=torch.tensor([[0.5, 0.2], [0.5, 0.2]], dtype=F64))
+    v, s = from_field(field, 0.0, resolution=12)
+    v = v.to(dtype)
+    tr = SurfaceTracker(field, method="total", fairing_iterations=2, progress=False, remesh=split_segments,
+                        remesh_every=1)
+    res = tr.track(v, s, 0.0, 0.4, 2, attributes={"X": v})
+    assert res.info["num_vertices"].tolist() == [2 * v.shape[0], 4 * v.shape[0]] and res.faces.shape == (4 * s.shape[0], 2)
+    assert res.vertices.dtype == dtype and float(field(res.vertices.double(), 0.4).abs().max()) < 1e-5
+    # the start vertices (kept first by the remesher) moved by the translation
+    shift = torch.tensor([0.2, 0.08], dtype=dtype)
+    assert float((res.vertices[:v.shape[0]] - (v + shift)).norm(dim=1).max()) < (1e-5 if dtype == torch.float32 else 1e-9)
+
+
+def test_track_is_differentiable_through_remeshing():
+    blob = cluster()
+    w = torch.tensor([0.1, 0.2, 1.0], dtype=F64, requires_grad=True)
+    v, f = from_field(RigidMotion(blob, w.detach()), 0.0, resolution=6)
+
+    def loss(wv, remesh):
+        tr = SurfaceTracker(RigidMotion(blob, wv), method="curvature", fairing_iterations=2, progress=False,
+                            total_weight=0.0, remesh=remesh, remesh_every=1)
+        x = tr.track(v, f, 0.0, 0.2, 2).vertices
+        return (x * x).sum() + x[:, 0].sum()
+
+    g_plain = torch.autograd.grad(loss(w, None), w)[0]
+    tr = SurfaceTracker(RigidMotion(blob, w), method="curvature", fairing_iterations=2, progress=False, total_weight=0.0)
+    x = tr(v, f, 0.0, 0.2, 2)[-1]
+    assert torch.allclose(g_plain, torch.autograd.grad((x * x).sum() + x[:, 0].sum(), w)[0], rtol=0, atol=0)
+    (g,) = torch.autograd.grad(loss(w, subdivide), w)
+    eps = 1e-6
+    with torch.no_grad():
+        e = torch.tensor([0, 0, eps], dtype=F64)
+        fd = (loss(w.detach() + e, subdivide) - loss(w.detach() - e, subdivide)) / (2 * eps)
+    assert torch.isfinite(g).all() and float(g[2]) == pytest.approx(float(fd), rel=1e-5, abs=1e-7)
