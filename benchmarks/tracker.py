@@ -13,8 +13,14 @@ Prints one JSON object.
   peak belongs to it) of one RK4 tracker step on a ~10k-vertex mesh of the rotation scene
   (``from_field`` resolution 80), ``method="curvature"``, with 10 and with 0 fairing passes, without and with
   autograd (gradient of the step w.r.t. the angular velocity, backward included).
+- ``guard``: the speed guard on (``max_displacement=4``) and off, per method (total, curvature,
+  isometric; no fairing, RK4), on the 2D rotating ``blob_cluster(2)`` (one turn per unit time,
+  ``from_field`` resolution 40, 40 steps per turn, one turn) and on the 3D scene where Total Velocity blows
+  up (``random_rigid_motion(blob_cluster(), 0)``, resolution 8, t = 0 → 0.2 in 2 steps): replacements,
+  vertices lost where ∇f = 0, largest and median vertex error. This is what ``SurfaceTracker``'s
+  ``max_displacement="auto"`` default rests on. ``--guard-only`` runs only this part (about 10 s).
 
-    python benchmarks/tracker.py [--quick] [--resolution 80]
+    python benchmarks/tracker.py [--quick] [--resolution 80] [--guard-only]
 """
 from __future__ import annotations
 
@@ -34,7 +40,7 @@ import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
 from torchsurf.fairing import laplacian_fairing  # noqa: E402
 from torchsurf.mesh import field_value_and_grad, from_field, min_triangle_angle  # noqa: E402
-from torchsurf.testing import blob_cluster  # noqa: E402
+from torchsurf.testing import blob_cluster, random_rigid_motion  # noqa: E402
 
 F64 = torch.float64
 
@@ -97,6 +103,33 @@ def accuracy(quick: bool) -> list:
     return rows
 
 
+def speed_guard() -> list:
+    """The speed guard on and off per method on the two scenes of the module docstring."""
+    import warnings
+    rows = []
+    f2 = ts.RigidMotion(blob_cluster(2), torch.tensor(2 * math.pi, dtype=F64))
+    v2, s2 = from_field(f2, 0.0, resolution=40)
+    f3 = random_rigid_motion(blob_cluster(), 0)
+    v3, s3 = from_field(f3, 0.0, resolution=8)
+    for name, field, v, f, t1, steps in (("rotation2d_40_per_turn", f2, v2, s2, 1.0, 40),
+                                         ("blowup3d_dt0.1", f3, v3, s3, 0.2, 2)):
+        exact = field.material_position(v, t1)
+        for method in ("total", "curvature", "isometric"):
+            for md in (None, 4.0):
+                tr = ts.SurfaceTracker(field, method=method, fairing_iterations=0, integrator="rk4", progress=False,
+                                       max_displacement=md)
+                with warnings.catch_warnings(), torch.no_grad():
+                    warnings.simplefilter("ignore")
+                    x = tr(v, f, 0.0, t1, steps)[-1]
+                e = (x - exact).norm(dim=1)
+                rows.append({"scene": name, "vertices": int(v.shape[0]), "steps": steps, "method": method,
+                             "max_displacement": md, "replaced": int(tr.info["fallback"].sum()),
+                             "lost_zero_gradient": int(tr.info["zero_gradient"][-1]),
+                             "err_max": float(e.max()), "err_median": float(e.median())})
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
 def one_step(resolution: int, fairing: int, grad: bool) -> dict:
     """Run in a subprocess: one RK4 step (after building the mesh), its wall time and the process's peak RSS."""
     w = torch.tensor([0.0, 0.0, 2 * math.pi], dtype=F64, requires_grad=grad)
@@ -125,12 +158,16 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=80, help="from_field resolution of the step benchmark")
     ap.add_argument("--no-grad-step", action="store_true", help="skip the autograd step configurations")
     ap.add_argument("--no-step", action="store_true", help="skip the ~10k-vertex step benchmark")
+    ap.add_argument("--guard-only", action="store_true", help="only the speed-guard comparison")
     ap.add_argument("--_step", nargs=3, type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._step:
         print(json.dumps(one_step(*args._step[:2], bool(args._step[2]))))
         return
-    out = {"machine": machine(), "accuracy": accuracy(args.quick), "step": []}
+    if args.guard_only:
+        print(json.dumps({"machine": machine(), "guard": speed_guard()}, indent=1))
+        return
+    out = {"machine": machine(), "accuracy": accuracy(args.quick), "guard": speed_guard(), "step": []}
     res = 30 if args.quick else args.resolution
     for grad in (() if args.no_step else (0,) if args.no_grad_step else (0, 1)):
         for fair in (10, 0):

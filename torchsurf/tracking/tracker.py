@@ -173,7 +173,7 @@ class SurfaceTracker(nn.Module):
 
     The default ``max_displacement="auto"`` is :data:`DEFAULT_MAX_DISPLACEMENT` (4.0) for the per-vertex
     methods and ``None`` (off) for a method solved over the whole mesh (one that needs the mesh's edges,
-    ``"isometric"``). Measured (``fairing_iterations=0``, RK4; the script is in the tracker helper's report):
+    ``"isometric"``). Measured by ``python benchmarks/tracker.py --guard-only`` (``fairing_iterations=0``, RK4):
 
     - where it prevents a blow-up: ``random_rigid_motion(blob_cluster(), 0)``, ``from_field`` resolution 8
       (122 vertices), ``method="total"``, t = 0 → 0.2 in 2 steps (dt = 0.1): unguarded, 4 vertices leave the
