@@ -1,6 +1,7 @@
 """The tracker: integrate the surface velocity, project (eq 11), fair (§3.4), remesh, step after step."""
 from __future__ import annotations
 
+import difflib
 import inspect
 import warnings
 from dataclasses import dataclass, field as dc_field
@@ -337,8 +338,8 @@ class SurfaceTracker(nn.Module):
         bad = [k for k in _TRACKER_SET if k in velocity_options]
         if bad:
             raise TypeError(f"SurfaceTracker sets {bad} itself (from the mesh and the warm start); do not pass them")
-        self.estimator = VelocityEstimator(method=method, **velocity_options)
         self.needs_edges, self.takes_warm_start = self._capabilities(method, velocity_options)
+        self.estimator = VelocityEstimator(method=method, **velocity_options)
         if max_displacement == "auto":
             max_displacement = None if self.needs_edges else DEFAULT_MAX_DISPLACEMENT
         if max_displacement is not None:
@@ -378,14 +379,14 @@ class SurfaceTracker(nn.Module):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
         solver_names = option_names(SOLVERS[solver], skip=2)
-        allowed = set(method_names) | set(solver_names) | {"solver", "backend"}
+        allowed = (set(method_names) | set(solver_names) | {"solver", "backend"}) - set(_TRACKER_SET)
+        own = option_names(SurfaceTracker.__init__, skip=2)  # self, field
         for key in options:
-            if key not in allowed:
-                import difflib
-                close = difflib.get_close_matches(key, sorted(allowed - set(_TRACKER_SET)), n=1)
+            if key not in allowed:  # the hint looks at the tracker's own options too (fairing_iters)
+                close = difflib.get_close_matches(key, sorted(allowed | set(own)), n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise TypeError(f"SurfaceTracker(method={method!r}) got an unknown option {key!r}{hint}; valid: "
-                                f"the tracker's own and the velocity options {sorted(allowed - set(_TRACKER_SET))}")
+                raise TypeError(f"SurfaceTracker(method={method!r}) got an unknown option {key!r}{hint}; its own "
+                                f"options are {sorted(own)}, the velocity options of this method {sorted(allowed)}")
         needs = getattr(rows, "needs_edges", None)
         if needs is None:
             needs = "edges" in solver_names
