@@ -165,17 +165,23 @@ def test_anchor_determined_reduces_fairing_drift(rotating):
     assert errs[1] < errs[0]
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(method="nope"), "method"),
-    (dict(integrator="rk3"), "integrator"),
-    (dict(fairing_iterations=-1), "fairing_iterations"),
-    (dict(projection_iterations=-2), "projection_iterations"),
-    (dict(max_displacement=0.0), "max_displacement"),
-    (dict(max_displacement=float("inf")), "max_displacement"),
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(method="nope"), ValueError, "method"),
+    (dict(integrator="rk3"), ValueError, "integrator"),
+    (dict(fairing_iterations=-1), ValueError, "fairing_iterations"),
+    (dict(projection_iterations=-2), ValueError, "projection_iterations"),
+    (dict(max_displacement=0.0), ValueError, "max_displacement"),
+    (dict(max_displacement=float("inf")), ValueError, "max_displacement"),
+    # unknown velocity options raise at construction, with a hint
+    (dict(fairing_iters=0), TypeError, "did you mean 'fairing_iterations'"),
+    (dict(totl_weight=3.0), TypeError, "did you mean 'total_weight'"),
+    (dict(method="isometric", isometry_wieght=5.0), TypeError, "did you mean 'isometry_weight'"),
+    (dict(method="total", isometry_weight=5.0), TypeError, "isometry_weight"),  # not an option of this method
+    (dict(method="isometric", edges=torch.zeros(1, 2, dtype=torch.long)), TypeError, "edges"),
 ])
-def test_bad_construction(translating, kwargs, match):
+def test_bad_construction(translating, kwargs, error, match):
     field, v, f = translating
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(error, match=match):
         SurfaceTracker(field, **kwargs)
 
 
@@ -705,19 +711,6 @@ def test_bad_inputs_raise_documented_errors(translating):
             SurfaceTracker(field, **kw)
     with pytest.raises(TypeError, match="progress"):
         SurfaceTracker(field, progress="yes")
-
-
-@pytest.mark.parametrize("kwargs, name", [
-    (dict(fairing_iters=0), "fairing_iters"),
-    (dict(totl_weight=3.0), "totl_weight"),
-    (dict(method="isometric", isometry_wieght=5.0), "isometry_wieght"),
-    (dict(method="total", isometry_weight=5.0), "isometry_weight"),  # not an option of this method
-    (dict(method="isometric", edges=torch.zeros(1, 2, dtype=torch.long)), "edges"),
-])
-def test_unknown_velocity_options_raise_at_construction(translating, kwargs, name):
-    field, _, _ = translating
-    with pytest.raises(TypeError, match=name):
-        SurfaceTracker(field, **kwargs)
 
 
 def test_velocity_options_are_checked_and_used(translating):
