@@ -110,8 +110,8 @@ class TrackState:
     """Where a :meth:`SurfaceTracker.track` run stands after ``step`` of ``steps`` steps (time ``t``), enough to
     continue it bit-identically: the mesh (``vertices``, ``faces``), ``attributes``, the fairing's
     ``rest_lengths``, the warm-start ``history`` (``(v, x_at)`` pairs, newest first), the per-step diagnostics
-    so far (``info``: lists), the saved ``frames`` and the run's ``t0``, ``t1``. Every tensor is a detached
-    copy. Save it with ``torch.save(state.as_dict(), path)`` (plain containers: it loads with
+    so far (``info``: lists), the saved ``frames`` and the run's ``t0``, ``t1``. Every tensor is detached;
+    the mesh is a copy, the saved frames are shared with the run (they never change). Save it with ``torch.save(state.as_dict(), path)`` (plain containers: it loads with
     ``torch.load(path, weights_only=True)``) and continue with ``tracker.track(..., state=loaded)``."""
 
     step: int
@@ -761,8 +761,9 @@ class SurfaceTracker(nn.Module):
                     rest_lengths=rest.detach().clone() if rest is not None else None,
                     history=[(v.clone(), xa.clone()) for v, xa in self._history],
                     info={key: list(val) for key, val in lists.items()},
-                    frames=[{"step": fr.step, "t": fr.t, "vertices": fr.vertices.detach().clone(),
-                             "faces": fr.faces.clone(), "attributes": _detached(fr.attributes)} for fr in frames]))
+                    # saved frames never change: shared (detached), not copied, so a state per step stays cheap
+                    frames=[{"step": fr.step, "t": fr.t, "vertices": fr.vertices.detach(), "faces": fr.faces,
+                             "attributes": {a: val.detach() for a, val in fr.attributes.items()}} for fr in frames]))
         info = self._finish_info(lists, rest, x.dtype, x.device)
         info["remesh"] = lists["remesh"]
         self.info = info
