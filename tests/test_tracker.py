@@ -619,6 +619,7 @@ def test_speed_guard_warns_once_with_count_and_fraction(blowup):
         SurfaceTracker(field, method="total", fairing_iterations=0, progress=False).track(v, f, 0.0, 0.002, 1)
 
 
+@pytest.mark.slow
 def test_speed_guard_default_per_method_and_why(rotating_small):
     field, v, f = rotating_small
     assert SurfaceTracker(field, method="isometric").max_displacement is None  # a global, smooth solve
