@@ -133,3 +133,32 @@ def test_docstring_example():
     from torchsurf.tracking import warm_start
     res = doctest.testmod(warm_start, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert res.attempted > 0 and res.failed == 0
+
+
+def test_warm_start_registry_custom_entry_is_called_with_history_and_corners():
+    """WARM_STARTS is a Registry: a user's warm start gets the history (newest first, at most
+    WARM_START_HISTORY pairs, shapes of the mesh) and the frame corners; it changes the cost, not the answer."""
+    from torchsurf._registry import Registry
+    from torchsurf.tracking import WARM_START_HISTORY, WARM_STARTS
+    assert isinstance(WARM_STARTS, Registry)
+    field = ts.RigidMotion(blob_cluster(3), torch.tensor([0.3, -0.2, 0.9], dtype=F64))
+    x, f = ts.from_field(field, 0.0, resolution=6)
+    seen = []
+
+    @WARM_STARTS.register("test_spy")
+    def spy(history, xq, corners):
+        seen.append((len(history), all(v.shape == xq.shape and xa.shape == xq.shape for v, xa in history),
+                     tuple(corners.shape)))
+        return history[0][0]
+
+    try:
+        a = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, warm_start="test_spy")(x, f, 0.0, 0.1, 2)
+    finally:
+        WARM_STARTS._entries.pop("test_spy")  # Registry has no public removal
+    b = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, warm_start="none")(x, f, 0.0, 0.1, 2)
+    assert (a - b).abs().max() < 1e-9
+    assert len(seen) == 2 * 4 - 1  # every RK4 stage but the very first has a history
+    assert all(ok and n <= WARM_START_HISTORY and c == (x.shape[0], 2) for n, ok, c in seen)
+    assert [n for n, _, _ in seen][:2] == [1, 2]
+    with pytest.raises(ValueError, match="warm_start"):
+        SurfaceTracker(field, method="isometric", warm_start="test_spy")

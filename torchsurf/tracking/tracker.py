@@ -95,7 +95,8 @@ class TrackFrame:
 @dataclass
 class TrackResult:
     """What :meth:`SurfaceTracker.track` returns: the final mesh ``vertices`` ``(V', D)`` (differentiable),
-    ``faces``, ``attributes`` (as given: a dict of ``(V', ...)`` tensors, or one tensor), the saved
+    ``faces``, ``attributes`` (as given: a dict of ``(V', ...)`` tensors, empty when none were given, or
+    one tensor), the saved
     ``frames`` (list of :class:`TrackFrame`) and ``info`` (per-step diagnostics, see :class:`SurfaceTracker`)."""
 
     vertices: Tensor
