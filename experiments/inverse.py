@@ -317,8 +317,9 @@ def correction(cfg: DictConfig, out_dir: Path) -> Dict:
 
     e = cfg.experiment
     start = time.perf_counter()
-    model, history = train_correction(list(range(int(e.num_train_seeds))), num_points=int(e.num_points),
-                                      steps=int(e.steps), lr=float(e.lr), hidden=int(e.hidden), torch_seed=int(cfg.seed))
+    train = [_scene(sd, int(e.num_points)) for sd in range(int(e.num_train_seeds))]
+    model, history = train_correction(train, steps=int(e.steps), lr=float(e.lr), hidden=int(e.hidden),
+                                      torch_seed=int(cfg.seed))
     scenes = []
     for sd in list(range(int(e.num_train_seeds))):
         f_, x_, _ = _scene(sd, int(e.num_points))

@@ -16,8 +16,8 @@ import torchsurf as ts
 from torchsurf import scenes
 from torchsurf.linalg import RANK_FACTOR, prioritised_solve_cf, rank_threshold
 from torchsurf.metrics import velocity_error
-from tests import oracle
-from tests.helpers import oracle_jet
+import oracle
+from helpers import oracle_jet
 
 F64 = torch.float64
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -14,13 +14,13 @@ locally spherical points must not reach the MLP), and ``determined``.
 """
 from __future__ import annotations
 
-from typing import Dict, Iterable, List, Sequence, Tuple, Union
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor, nn
 
 from ..metrics import velocity_error
-from ..velocity.estimator import DEFAULT_TOTAL_WEIGHT
+from ..velocity.estimator import surface_velocity
 from ..velocity.solvers import sym_eigvalsh
 from .weighted import curvature_system, weighted_curvature_velocity
 
@@ -36,14 +36,19 @@ def _unit(v: Tensor, eps: float = 1e-300) -> Tuple[Tensor, Tensor]:
 
 
 @torch.no_grad()
-def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight: float = DEFAULT_TOTAL_WEIGHT):
+def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight: Optional[float] = None):
     """``(features (N, F), v (N, 3) of "curvature", basis (N, 3, 2) = [ê₁, ê₂], scale s (N,), valid (N,))``.
-    3D only. No gradient (the features are inputs of the MLP, not functions of learnable fields)."""
+    3D only. No gradient (the features are inputs of the MLP, not functions of learnable fields).
+    ``total_weight``: ``None`` for the default (prioritised) ``"curvature"``, a number for its weighted sum."""
     if x.shape[-1] != 3:
         raise ValueError(f"the learned correction is 3D only, got points of dimension {x.shape[-1]}")
     cs = curvature_system(field, x, t)
-    v, info = weighted_curvature_velocity(None, None, t, torch.tensor(float(total_weight), dtype=x.dtype),
-                                          system=cs, return_info=True)
+    if total_weight is None:
+        v, info = surface_velocity(field, x, t, method="curvature", jet=cs.jet, return_info=True)
+        info["a"] = (cs.frame.tangents.transpose(-1, -2) @ v.unsqueeze(-1)).squeeze(-1)
+    else:
+        v, info = weighted_curvature_velocity(None, None, t, torch.tensor(float(total_weight), dtype=x.dtype),
+                                              system=cs, return_info=True)
     j, fr, s_ = cs.jet, cs.frame, cs.system
     n = fr.normal
     ell = fr.length
@@ -59,8 +64,6 @@ def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight:
     eH, gH_norm = _unit(gH)
     e1 = torch.where((vt_norm > 1e-12 * sc)[:, None], e1, eH)
     e2 = torch.linalg.cross(n, e1, dim=-1)
-    w = torch.ones_like(s_.w)
-    w[s_.groups["total"]] = float(total_weight)
     a = info["a"]
     res = s_.residuals(a)
     res_c = res[:, s_.groups["curvature"]]
@@ -81,7 +84,7 @@ def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight:
 class TangentialCorrection(nn.Module):
     """``v = v_curvature + s·(c₁ ê₁ + c₂ ê₂)``, ``(c₁, c₂) = MLP(features)`` (zero at initialisation)."""
 
-    def __init__(self, hidden: int = 32, layers: int = 2, total_weight: float = DEFAULT_TOTAL_WEIGHT,
+    def __init__(self, hidden: int = 32, layers: int = 2, total_weight: Optional[float] = None,
                  dtype=torch.float64) -> None:
         super().__init__()
         mods: List[nn.Module] = []
@@ -93,7 +96,7 @@ class TangentialCorrection(nn.Module):
         nn.init.zeros_(last.weight)
         nn.init.zeros_(last.bias)
         self.mlp = nn.Sequential(*mods, last)
-        self.total_weight = float(total_weight)
+        self.total_weight = None if total_weight is None else float(total_weight)
 
     def apply_features(self, feats: Tensor, v: Tensor, basis: Tensor, scale: Tensor, valid: Tensor) -> Tensor:
         c = self.mlp(feats)
