@@ -153,8 +153,22 @@ def _closest(p3: Tensor, v3: Tensor, f: Tensor, chunk_size: int) -> Tuple[Tensor
     return _residual(p3, sel), idx
 
 
+def _barycentric_weights(p3: Tensor, v3: Tensor, f: Tensor, idx: Tensor) -> Tensor:
+    """Weights ``(B, N, k)`` of the closest point of face ``idx`` ``(B, N)`` to ``p3`` ``(B, N, D)`` in its
+    corners: ``(1 − v − w, v, w)`` for triangles (the region test's own coefficients), ``(1 − s, s)`` for
+    segments. They sum to one and are non-negative."""
+    tri = v3[:, f]
+    sel = tri.gather(1, idx[:, :, None, None].expand(-1, -1, tri.shape[2], tri.shape[3]))  # (B, N, k, D)
+    a = sel[..., 0, :]
+    if f.shape[1] == 2:
+        s = _segment_coeff(p3 - a, sel[..., 1, :] - a)
+        return torch.stack([1 - s, s], dim=-1)
+    v, w = _triangle_coeffs(p3 - a, sel[..., 1, :] - a, sel[..., 2, :] - a)
+    return torch.stack([1 - v - w, v, w], dim=-1)
+
+
 def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
-                          chunk_size: int = 512) -> Tuple[Tensor, Tensor, Tensor]:
+                          chunk_size: int = 512, return_weights: bool = False):
     r"""Nearest point on a triangle mesh (or polyline) for every point.
 
     Args:
@@ -163,10 +177,13 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
             sharing ``faces``); same dtype and device as ``points``.
         faces: ``(F, 3)`` triangles (D = 3) or ``(F, 2)`` segments; need not be manifold.
         chunk_size: block side of the search (``chunk_size²`` point–face pairs per block).
+        return_weights: also return the barycentric weights of the closest point in its face's corners.
 
     Returns:
         ``(closest, sq_dist, face_index)``: ``(N, D)``, ``(N,)``, ``(N,)`` (batched: leading ``B``).
         ``closest`` and ``sq_dist`` are differentiable with respect to ``points`` and ``vertices``.
+        With ``return_weights``, a fourth output ``(N, k)`` (``k`` = 3 triangles, 2 segments): non-negative
+        weights summing to one, ``closest = Σ_j weights[:, j] · vertices[faces[face_index, j]]``.
 
     Example:
         >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
@@ -178,7 +195,8 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
     chunk_size = check_chunk_size(chunk_size)
     r, idx = _closest(p3, v3, f, chunk_size)
     q, d2 = p3 - r, (r * r).sum(-1)
-    return (q, d2, idx) if bp else (q[0], d2[0], idx[0])
+    out = (q, d2, idx) + ((_barycentric_weights(p3, v3, f, idx),) if return_weights else ())
+    return out if bp else tuple(o[0] for o in out)
 
 
 def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Union[Tensor, Sequence[Tensor]],

@@ -7,7 +7,13 @@ from .io import load_mesh, save_mesh, to_trimesh
 from .projection import field_value_and_grad, project
 from .quality import min_triangle_angle, triangle_angles
 from .topology import MeshTopology, edge_lengths, validate_faces, validate_vertices
+from .topology_change import (AttributeTransfer, TopologyEventDetector, TopologyRepair, TopologyReport,
+                              connected_components, detect_topology_events, euler_characteristic, repair_topology,
+                              transfer_attributes, triangle_distance, triangles_intersect)
 
 __all__ = ["field_bounds", "from_field", "icosphere", "load_mesh", "save_mesh", "to_trimesh",
            "field_value_and_grad", "project", "min_triangle_angle", "triangle_angles", "MeshTopology",
-           "edge_lengths", "validate_faces", "validate_vertices"]
+           "edge_lengths", "validate_faces", "validate_vertices",
+           "AttributeTransfer", "TopologyEventDetector", "TopologyRepair", "TopologyReport", "connected_components",
+           "detect_topology_events", "euler_characteristic", "repair_topology", "transfer_attributes",
+           "triangle_distance", "triangles_intersect"]
