@@ -189,7 +189,7 @@ def test_two_blobs_merge_and_separate_again():
     for step, t in enumerate((0.5, 1.0)):
         ft = field(t)
         # each vertex moves with its blob (the exact material motion), then onto the zero set
-        v = ts.project(ft, v + U_TWO[attrs["label"]] * (t - t_prev), t, iterations=6)
+        v = ts.project(ft, v + U_TWO[attrs["label"]] * (t - t_prev), t, iterations=6, max_step=0.5 * L0)
         r = detect_topology_events(v, f, ft, t)
         assert r.changed and r.events >= 1
         assert (r.mesh_components, r.mesh_euler, r.field_components, r.field_euler) == expect[t]
@@ -217,6 +217,41 @@ def test_two_blobs_merge_and_separate_again():
         v, f, attrs, t_prev = v2, f2, attrs2, t
 
 
+def test_local_repair_keeps_the_vertices_away_from_the_events():
+    field = lambda t: ts.BlobField(_two_blob_centers(t), radii=1.0)  # noqa: E731
+    v, f = ts.from_field(field(0.0), 0.0, resolution=16)
+    L0 = float(edge_lengths(v, f).median())
+    attrs = {"X": v.clone(), "label": torch.cdist(v, _two_blob_centers(0.0)).argmin(1)}
+    repair = TopologyRepair(mode="local")
+    t_prev = 0.0
+    for t, expect in ((0.5, (1, 2)), (1.0, (2, 4))):
+        ft = field(t)
+        v = ts.project(ft, v + U_TWO[attrs["label"]] * (t - t_prev), t, iterations=6, max_step=0.5 * L0)
+        v2, f2, attrs2, events = repair(v, f, ft, t, attrs)
+        assert repair.last_repair == "local" and events >= 1
+        assert (connected_components(f2)[0], euler_characteristic(f2)) == expect
+        validate = ts.mesh.validate_faces(f2, v2.shape[0])  # edge-manifold, no duplicate or degenerate face
+        assert validate.shape == tuple(f2.shape)
+        assert float(implicit_residual(ft, v2, t, normalize=True, reduction="none").max()) < 1e-8
+        # the old vertices that are kept stay exactly where they were, with exactly their attributes
+        same = (v2[:, None, :] == v[None]).all(-1)  # (V', V)
+        kept_new, kept_old = same.any(1), same.any(0)
+        assert float(kept_old.float().mean()) > 0.25
+        j = same.float().argmax(1)[kept_new]
+        assert torch.equal(attrs2["X"][kept_new], attrs["X"][j]) and torch.equal(attrs2["label"][kept_new], attrs["label"][j])
+        # every old vertex away from the overlap (outside the other blob's support by one edge, at every
+        # merged time) is kept
+        lab = attrs["label"]
+        X_exact = v - U_TWO[lab] * t
+        away = torch.ones(v.shape[0], dtype=torch.bool)
+        for tt in (0.5, t):
+            away &= (X_exact + U_TWO[lab] * tt - _two_blob_centers(tt)[1 - lab]).norm(dim=1) > 1.0 + L0
+        assert int(away.sum()) > 0 and bool(kept_old[away].all())
+        v, f, attrs, t_prev = v2, f2, attrs2, t
+    # the global repair of the same state replaces every vertex
+    assert TopologyRepair()(v + 0, f, field(1.0), 1.0, attrs)[3] == 0  # already repaired: no event
+
+
 # ------------------------------------------------------------------------------------ ring pinch
 def test_ring_pinches_into_two():
     N, radius, s = 8, 1.1, 0.3
@@ -233,14 +268,17 @@ def test_ring_pinches_into_two():
     r = detect_topology_events(vt, f, field(1.0), 1.0)
     assert (r.field_components, r.field_euler) == (2, 4)
     assert r.changed and r.events >= 2  # two pinches: χ rises by 4
-    v2, f2, a2, events = TopologyRepair()(vt, f, field(1.0), 1.0, {"side": lab, "X": v})
-    n, comp = connected_components(f2)
-    assert (n, euler_characteristic(f2)) == (2, 4) and events == r.events
-    # each new piece carries one side's label, the one it lies on
-    for k in range(2):
-        labels = a2["side"][comp == k]
-        assert labels.unique().numel() == 1
-        assert int(labels[0]) == int(v2[comp == k, 0].mean() > 0)
+    for mode in ("global", "local"):
+        repair = TopologyRepair(mode=mode)
+        v2, f2, a2, events = repair(vt, f, field(1.0), 1.0, {"side": lab, "X": v})
+        assert repair.last_repair == mode
+        n, comp = connected_components(f2)
+        assert (n, euler_characteristic(f2)) == (2, 4) and events == r.events
+        # each new piece carries one side's label, the one it lies on
+        for k in range(2):
+            labels = a2["side"][comp == k]
+            assert labels.unique().numel() == 1
+            assert int(labels[0]) == int(v2[comp == k, 0].mean() > 0)
 
 
 # ---------------------------------------------------------------------------- attribute transfer
@@ -269,6 +307,23 @@ def test_transfer_linear_attribute_is_exact_to_interpolation_error():
         hs.append(float(edge_lengths(v, f).mean()))
     order = [math.log(errs[k] / errs[k + 1]) / math.log(hs[k] / hs[k + 1]) for k in range(2)]
     assert all(o > 1.8 for o in order), order  # second order in the edge length
+
+
+def test_closest_point_weights():
+    g = torch.Generator().manual_seed(3)
+    v, f = ts.icosphere(1, dtype=F64)
+    x = 1.5 * torch.randn(50, 3, generator=g, dtype=F64)
+    q, d2, idx, w = closest_point_on_mesh(x, v, f, return_weights=True)
+    assert w.shape == (50, 3) and torch.all(w >= 0) and torch.allclose(w.sum(1), torch.ones(50, dtype=F64))
+    assert torch.allclose((w[..., None] * v[f[idx]]).sum(1), q, atol=1e-14)
+    # batched, and polylines
+    qb, _, ib, wb = closest_point_on_mesh(x[None].expand(2, -1, -1), v, f, return_weights=True)
+    assert torch.equal(wb[1], w) and torch.equal(ib[0], idx)
+    s = torch.tensor([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]], dtype=F64)
+    seg = torch.tensor([[0, 1], [1, 2]])
+    q2, _, i2, w2 = closest_point_on_mesh(torch.tensor([[0.5, 1.0], [3.0, 0.5]], dtype=F64), s, seg, return_weights=True)
+    assert torch.allclose(w2, torch.tensor([[0.75, 0.25], [0.5, 0.5]], dtype=F64)) and i2.tolist() == [0, 1]
+    assert len(closest_point_on_mesh(x, v, f)) == 3  # the default output is unchanged
 
 
 def test_transfer_kinds_labels_and_gradients():
@@ -343,6 +398,12 @@ def test_bad_inputs_raise():
         detect_topology_events(v, f, contact_tolerance=-1.0)
     with pytest.raises(ValueError, match="rings"):
         TopologyEventDetector(rings=-1)
+    with pytest.raises(ValueError, match="mode"):
+        TopologyRepair(mode="wojtan")
+    with pytest.raises(ValueError, match="mode"):
+        repair_topology(v, f, field, 0.0, mode="partial")
+    with pytest.raises(ValueError, match="margin"):
+        repair_topology(v, f, field, 0.0, mode="local", margin=0)
     with pytest.raises(ValueError, match="t is required"):
         detect_topology_events(v, f, field)
     with pytest.raises(TypeError, match="field"):

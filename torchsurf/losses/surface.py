@@ -164,7 +164,7 @@ def _barycentric_weights(p3: Tensor, v3: Tensor, f: Tensor, idx: Tensor) -> Tens
         s = _segment_coeff(p3 - a, sel[..., 1, :] - a)
         return torch.stack([1 - s, s], dim=-1)
     v, w = _triangle_coeffs(p3 - a, sel[..., 1, :] - a, sel[..., 2, :] - a)
-    return torch.stack([1 - v - w, v, w], dim=-1)
+    return torch.stack([(1 - v - w).clamp_min(0), v, w], dim=-1)  # clamp: -1e-17 from rounding
 
 
 def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,

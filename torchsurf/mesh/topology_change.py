@@ -26,6 +26,11 @@ handle (the paper's §5 names this as future work). This module
   the stretched triangles of a tearing neck, so repeated repairs keep the resolution) and every attribute
   is transferred;
 
+- or **repairs locally** (``mode="local"``), after Wojtan et al. (2009): only the field-mesh faces in the
+  cells around the events replace the old ones, and each boundary loop left in the old mesh is zipped to the
+  matching loop of the inserted patch, so every vertex away from the events keeps its position and its
+  attributes (the whole mesh is repaired instead where that stitching fails its checks);
+
 - **transfers attributes** (:func:`transfer_attributes`): each new vertex takes the barycentric
   interpolation of the old attributes at its closest point on the old mesh
   (:func:`torchsurf.losses.closest_point_on_mesh` with ``return_weights=True``). A linear attribute
@@ -388,9 +393,9 @@ def _region_bounds(v: Tensor, field: Field, t: Tensor, bounds: Optional[Tensor],
 
 
 def _field_mesh(v: Tensor, f: Tensor, field: Field, t: Tensor, bounds: Optional[Tensor], resolution: Optional[int],
-                max_resolution: int, project_iterations: int) -> Optional[Tuple[Tensor, Tensor]]:
-    """The field's :func:`from_field` mesh of the region at the matching resolution, or ``None`` when the zero
-    set does not cross the box."""
+                max_resolution: int, project_iterations: int) -> Tuple[Optional[Tuple[Tensor, Tensor]], Tensor, float]:
+    """``(mesh, box, cell)``: the field's :func:`from_field` mesh of the cube ``box`` ``(2, 3)`` at the matching
+    resolution (cells of side ``cell``), or ``None`` for the mesh when the zero set does not cross the box."""
     d = field_dim(field)
     if d is not None and d != 3:
         raise ValueError(f"field must be a 3D field for a triangle mesh, got dim={d}")
@@ -398,14 +403,15 @@ def _field_mesh(v: Tensor, f: Tensor, field: Field, t: Tensor, bounds: Optional[
     box = _region_bounds(v, field, t, bounds, h)
     if resolution is None:
         resolution = int(min(max(math.ceil(float(box[1, 0] - box[0, 0]) / h), 4), max_resolution))
+    cell = float(box[1, 0] - box[0, 0]) / resolution
     try:
         nv, nf = from_field(field, t, resolution=resolution, bounds=box, project_iterations=project_iterations,
                             dtype=v.dtype, device=v.device)
     except ValueError as err:
         if "no zero crossing" in str(err):
-            return None
+            return None, box, cell
         raise
-    return nv.detach().to(v.dtype), nf
+    return (nv.detach().to(v.dtype), nf), box, cell
 
 
 def _detect(vertices, faces, field, t, contact_tolerance, rings, opposing_normals, check_field, cluster_radius,
@@ -458,10 +464,10 @@ def _detect(vertices, faces, field, t, contact_tolerance, rings, opposing_normal
         if check_field and field is not None:
             tt = as_time(t, v)
             fmesh = _field_mesh(v, f, field, tt, bounds, resolution, max_resolution, project_iterations)
-            if fmesh is None:
+            if fmesh[0] is None:
                 field_c = field_chi = 0
             else:
-                field_c, field_chi = connected_components(fmesh[1])[0], euler_characteristic(fmesh[1])
+                field_c, field_chi = connected_components(fmesh[0][1])[0], euler_characteristic(fmesh[0][1])
         events = clusters
         if field_c is not None:
             events = max(events, abs(field_c - mesh_c), (abs(field_chi - mesh_chi) + 1) // 2)
@@ -664,12 +670,169 @@ class AttributeTransfer(nn.Module):
 
 
 # -------------------------------------------------------------------------------------------- repair
+REPAIR_MODES = ("global", "local")
+
+
+def _boundary_loops(faces: np.ndarray) -> Optional[list]:
+    """Boundary loops of an oriented triangle mesh, each a vertex sequence along its faces' directed boundary
+    edges; ``None`` when a boundary vertex starts two boundary edges (the loops are ambiguous)."""
+    if faces.shape[0] == 0:
+        return []
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    N = int(faces.max()) + 1
+    b = e[~np.isin(e[:, 1] * N + e[:, 0], e[:, 0] * N + e[:, 1])]
+    if b.shape[0] == 0:
+        return []
+    if np.unique(b[:, 0]).size != b.shape[0]:
+        return None
+    nxt = dict(zip(b[:, 0].tolist(), b[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in b[:, 0].tolist():  # O(boundary length), once per repair
+        if start in seen:
+            continue
+        loop, x = [], start
+        while x not in seen:
+            seen.add(x)
+            loop.append(x)
+            x = nxt.get(x)
+            if x is None:
+                return None
+        if x != start:
+            return None
+        loops.append(np.asarray(loop, dtype=np.int64))
+    return loops
+
+
+def _without_bowties(faces: Tensor, rounds: int = 4) -> Optional[Tensor]:
+    """``faces`` less the faces around vertices where the boundary touches itself (a vertex that starts two
+    boundary edges), repeated until there is none; ``None`` if some remain after ``rounds``."""
+    for _ in range(rounds + 1):
+        if faces.shape[0] == 0:
+            return faces
+        e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        N = int(faces.max()) + 1
+        b = e[~torch.isin(e[:, 1] * N + e[:, 0], e[:, 0] * N + e[:, 1])]
+        starts = torch.bincount(b[:, 0], minlength=N)
+        bad = starts > 1
+        if not bool(bad.any()):
+            return faces
+        faces = faces[~bad[faces].any(1)]
+    return None
+
+
+def _zipper(A: np.ndarray, B: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Triangles ``(m + n, 3)`` bridging loop ``A`` (the kept mesh's boundary, in its faces' direction) and
+    loop ``B`` (the patch's, same direction): ``B`` is walked backwards from its vertex nearest ``A[0]`` and
+    each step adds the triangle whose new edge is shorter, so every bridge edge is used by two faces in
+    opposite directions (a consistently oriented strip)."""
+    m, n = A.shape[0], B.shape[0]
+    k = int(np.argmin(((pos[B] - pos[A[0]]) ** 2).sum(1)))
+    B = B[(k - np.arange(n)) % n]
+    tris, i, j = [], 0, 0
+    while i < m or j < n:  # O(m + n) per loop
+        a0, a1, b0, b1 = A[i % m], A[(i + 1) % m], B[j % n], B[(j + 1) % n]
+        if j == n or (i < m and ((pos[a1] - pos[b0]) ** 2).sum() <= ((pos[a0] - pos[b1]) ** 2).sum()):
+            tris.append((a1, a0, b0))
+            i += 1
+        else:
+            tris.append((b0, b1, a0))
+            j += 1
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def _local_repair(v: Tensor, f: Tensor, attributes: Attributes, report: TopologyReport,
+                  fmesh: Tuple[Tensor, Tensor], box: Tensor, cell: float, margin: int, chunk_size: int):
+    """Replace the mesh only around the events (after Wojtan et al. 2009): ``(vertices, faces, attributes)``,
+    or ``None`` when the events cannot be localised or the stitched mesh fails its checks (then the caller
+    repairs the whole mesh).
+
+    The events are where the two meshes disagree: event faces of the detection (a), and old or field-mesh
+    points (vertices and face centroids) farther than half a cell from the other mesh. Their cells, dilated by
+    ``margin`` cells, are the region. Old faces touching the region are removed; field-mesh faces inside the
+    region eroded by one cell are inserted; faces around a vertex where either boundary touches itself are
+    dropped; each boundary loop of the kept old mesh is zipped to the nearest loop of the inserted patch. The
+    result must be edge-manifold and have the field mesh's components and Euler characteristic; otherwise the
+    region is dilated by one more cell, up to ``margin + 3``. Kept vertices and their attributes are unchanged;
+    the patch's attributes are transferred.
+    """
+    from ..losses.surface import point_to_mesh_distance
+
+    nv_f, nf_f = fmesh
+    vd = v.detach()
+    with torch.no_grad():
+        tau = 0.5 * cell
+        old_pts = torch.cat([vd, vd[f].mean(1)])
+        new_pts = torch.cat([nv_f, nv_f[nf_f].mean(1)])
+        d_old = point_to_mesh_distance(old_pts, nv_f, nf_f, reduction="none", chunk_size=chunk_size)
+        d_new = point_to_mesh_distance(new_pts, vd, f, reduction="none", chunk_size=chunk_size)
+        pts = torch.cat([old_pts[d_old > tau], new_pts[d_new > tau], vd[f[report.event_faces]].reshape(-1, 3)])
+        if pts.shape[0] == 0:
+            return None
+        origin = box[0] - 2 * cell
+        n = int(math.ceil(float(box[1, 0] - box[0, 0]) / cell)) + 5
+
+        def cells(x):
+            i = torch.floor((x - origin) / cell).long()
+            return i, ((i >= 0) & (i < n)).all(1)
+
+        def lookup(x, grid):
+            i, ok = cells(x)
+            out = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+            i = i.clamp(0, n - 1)
+            out[ok] = grid[i[ok, 0], i[ok, 1], i[ok, 2]]
+            return out
+
+        occ = torch.zeros(n, n, n, dtype=vd.dtype, device=vd.device)
+        i, ok = cells(pts)
+        occ[i[ok, 0], i[ok, 1], i[ok, 2]] = 1
+        target = (connected_components(nf_f)[0], euler_characteristic(nf_f))
+        pool = torch.nn.functional.max_pool3d
+        for m in range(margin, margin + 4):  # a wider region where the loops do not pair up
+            region = pool(occ[None, None], 2 * m + 1, stride=1, padding=m)[0, 0] > 0
+            inner = ~(pool((~region).to(vd.dtype)[None, None], 3, stride=1, padding=1)[0, 0] > 0)
+            fo = _without_bowties(f[~lookup(vd, region)[f].any(1)])
+            fp = _without_bowties(nf_f[lookup(nv_f, inner)[nf_f].all(1)])
+            if fo is None or fp is None:
+                continue
+            used_o, fo = torch.unique(fo, return_inverse=True)
+            used_p, fp = torch.unique(fp, return_inverse=True)
+            fp = fp + used_o.numel()
+            pos = torch.cat([vd[used_o], nv_f[used_p]])
+            pos_np = pos.cpu().numpy()
+            lo, lp = _boundary_loops(fo.cpu().numpy()), _boundary_loops(fp.cpu().numpy())
+            if lo is None or lp is None or len(lo) != len(lp):
+                continue
+            strips, taken = [], set()
+            for A in lo:  # pair each kept loop with the patch loop closest to it (one-to-one)
+                dist = [float(np.sqrt(((pos_np[B][:, None] - pos_np[A][None]) ** 2).sum(-1)).min(0).mean()) for B in lp]
+                taken.add(int(np.argmin(dist)))
+                strips.append(_zipper(A, lp[int(np.argmin(dist))], pos_np))
+            if len(taken) != len(lp):
+                continue
+            strip = torch.as_tensor(np.concatenate(strips) if strips else np.zeros((0, 3), np.int64), device=f.device)
+            faces_new = torch.cat([fo, fp, strip])
+            try:
+                validate_faces(faces_new, pos.shape[0], "faces")
+            except ValueError:
+                continue
+            if (connected_components(faces_new)[0], euler_characteristic(faces_new)) == target:
+                break
+        else:
+            return None
+    attrs, kind = _as_dict(attributes, v.shape[0])
+    moved = transfer_attributes(v, f, {k: a for k, a in attrs.items()}, nv_f[used_p], chunk_size) if attrs else {}
+    out = {k: torch.cat([a[used_o.to(a.device)], moved[k]]) for k, a in attrs.items()}
+    vert_new = torch.cat([v[used_o], nv_f[used_p].to(v.dtype)])
+    return vert_new, faces_new, _from_dict(out, kind)
+
+
 def repair_topology(vertices: Tensor, faces: Tensor, field: Field, t: Union[Tensor, float], attributes: Attributes = None,
                     force: bool = False, contact_tolerance: float = 0.25, rings: int = 2, opposing_normals: bool = True,
                     check_field: bool = True, cluster_radius: float = 3.0, bounds: Optional[Tensor] = None,
                     resolution: Optional[int] = None, max_resolution: int = 192, project_iterations: int = 5,
-                    pair_chunk: int = 1 << 16, chunk_size: int = 512):
-    r"""Detect topology events and, where there are any, replace the whole mesh by the field's (Müller 2009).
+                    pair_chunk: int = 1 << 16, chunk_size: int = 512, mode: str = "global", margin: int = 2):
+    r"""Detect topology events and, where there are any, replace the mesh by the field's (Müller 2009), whole
+    or around the events (Wojtan et al. 2009).
 
     When :func:`detect_topology_events` reports an event (or ``force``), the mesh becomes the field's
     :func:`~torchsurf.mesh.from_field` mesh at the resolution matching the current (median) edge length (the
@@ -681,13 +844,19 @@ def repair_topology(vertices: Tensor, faces: Tensor, field: Field, t: Union[Tens
         attributes: ``dict[str, (V, ...)]``, one ``(V, ...)`` tensor, or ``None``.
         force: re-extract even without an event.
         chunk_size: block side of the attribute transfer's closest-point search.
+        mode: ``"global"`` (default): the whole mesh becomes the field's. ``"local"``: only the cells around
+            the events are replaced and stitched to the rest, which keeps every vertex (and its attributes)
+            away from the events; where the events cannot be localised or the stitched mesh is not
+            edge-manifold with the field mesh's components and Euler characteristic, it falls back to
+            ``"global"``. See :func:`_local_repair`.
+        margin: cells added around the event cells in ``"local"`` mode (default 2).
     """ + _DETECT_DOC_ARGS + r"""
 
     Returns:
         ``(vertices, faces, attributes, events)``: ``(V', 3)``, ``(F', 3)`` long, the same kind as the
         input ``attributes`` with first dimension ``V'``, and the ``int`` number of events. Re-extracted
-        vertices carry no gradient; transferred floating attributes are differentiable with respect to the
-        old attributes and vertices.
+        vertices carry no gradient (vertices kept by ``mode="local"`` keep theirs); transferred floating
+        attributes are differentiable with respect to the old attributes and vertices.
 
     Raises:
         ValueError / TypeError: as :func:`detect_topology_events` and :func:`transfer_attributes`; a
@@ -703,27 +872,47 @@ def repair_topology(vertices: Tensor, faces: Tensor, field: Field, t: Union[Tens
         >>> events >= 1, ts.mesh.connected_components(f2)[0], attrs["X"].shape == v2.shape
         (True, 1, True)
     """
+    return _repair(vertices, faces, field, t, attributes, force, contact_tolerance, rings, opposing_normals,
+                   check_field, cluster_radius, bounds, resolution, max_resolution, project_iterations, pair_chunk,
+                   chunk_size, mode, margin)[:4]
+
+
+def _repair(vertices, faces, field, t, attributes, force, contact_tolerance, rings, opposing_normals, check_field,
+            cluster_radius, bounds, resolution, max_resolution, project_iterations, pair_chunk, chunk_size, mode,
+            margin):
+    """:func:`repair_topology` plus the repair done: ``"none"``, ``"global"`` or ``"local"``."""
     if field is None or not callable(field):
         raise TypeError(f"field must be a callable f(x, t), got {type(field).__name__}")
+    if mode not in REPAIR_MODES:
+        raise ValueError(f"mode must be one of {REPAIR_MODES}, got {mode!r}")
+    margin = _check_int(margin, "margin", 1)
     report, fmesh = _detect(vertices, faces, field, t, contact_tolerance, rings, opposing_normals, check_field,
                             cluster_radius, bounds, resolution, max_resolution, project_iterations, pair_chunk)
     _as_dict(attributes, vertices.shape[0])  # check before the expensive part
     if not (report.changed or force):
-        return vertices, faces, attributes, report.events
-    if fmesh is None and not check_field:
+        return vertices, faces, attributes, report.events, "none"
+    if fmesh is None:  # check_field=False: extract now
         fmesh = _field_mesh(vertices.detach(), faces.long(), field, as_time(t, vertices), bounds, resolution,
                             max_resolution, project_iterations)
-    if fmesh is None:
+    if fmesh[0] is None:
         raise ValueError(f"the zero set of the field does not cross the region at t={float(t)}: nothing to "
                          "re-extract (pass bounds holding the zero set)")
-    nv, nf = fmesh
+    if mode == "local":
+        out = _local_repair(vertices, faces.to(vertices.device).long(), attributes, report, *fmesh, margin,
+                            chunk_size)
+        if out is not None:
+            return out + (report.events, "local")
+    nv, nf = fmesh[0]
     new_attrs = transfer_attributes(vertices, faces, attributes, nv, chunk_size)
-    return nv, nf, new_attrs, report.events
+    return nv, nf, new_attrs, report.events, "global"
 
 
 class TopologyRepair(nn.Module):
     r"""Module form of :func:`repair_topology`: ``(vertices, faces, field, t, attributes) -> (vertices, faces,
     attributes, events)``, with the same options.
+
+    After each call, :attr:`last_repair` says what was done: ``"none"`` (no event), ``"global"`` or
+    ``"local"`` (``mode="local"`` falls back to ``"global"`` where the stitching fails its checks).
 
     Example:
         >>> import torch, torchsurf as ts
@@ -737,19 +926,30 @@ class TopologyRepair(nn.Module):
     def __init__(self, force: bool = False, contact_tolerance: float = 0.25, rings: int = 2,
                  opposing_normals: bool = True, check_field: bool = True, cluster_radius: float = 3.0,
                  bounds: Optional[Tensor] = None, resolution: Optional[int] = None, max_resolution: int = 192,
-                 project_iterations: int = 5, pair_chunk: int = 1 << 16, chunk_size: int = 512) -> None:
+                 project_iterations: int = 5, pair_chunk: int = 1 << 16, chunk_size: int = 512,
+                 mode: str = "global", margin: int = 2) -> None:
         super().__init__()
         _check_positive(contact_tolerance, "contact_tolerance", allow_zero=True)
         _check_int(rings, "rings", 0)
+        _check_int(margin, "margin", 1)
+        if mode not in REPAIR_MODES:
+            raise ValueError(f"mode must be one of {REPAIR_MODES}, got {mode!r}")
         self.options = dict(force=bool(force), contact_tolerance=contact_tolerance, rings=rings,
                             opposing_normals=opposing_normals, check_field=check_field,
                             cluster_radius=cluster_radius, bounds=bounds, resolution=resolution,
                             max_resolution=max_resolution, project_iterations=project_iterations,
-                            pair_chunk=pair_chunk, chunk_size=chunk_size)
+                            pair_chunk=pair_chunk, chunk_size=chunk_size, mode=mode, margin=margin)
+        self.last_repair: Optional[str] = None
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Field, t: Union[Tensor, float],
                 attributes: Attributes = None):
-        return repair_topology(vertices, faces, field, t, attributes, **self.options)
+        o = self.options
+        *out, self.last_repair = _repair(vertices, faces, field, t, attributes, o["force"], o["contact_tolerance"],
+                                         o["rings"], o["opposing_normals"], o["check_field"], o["cluster_radius"],
+                                         o["bounds"], o["resolution"], o["max_resolution"],
+                                         o["project_iterations"], o["pair_chunk"], o["chunk_size"], o["mode"],
+                                         o["margin"])
+        return tuple(out)
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.options.items() if k != "bounds")
