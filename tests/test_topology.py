@@ -157,6 +157,26 @@ def test_broad_phase_finds_every_intersecting_pair():
     assert set(map(tuple, r1.intersecting_pairs.tolist())) == brute
 
 
+@pytest.mark.parametrize("stretch", [1.0, 3.0])
+def test_broad_phase_equals_brute_force(stretch):
+    from torchsurf.mesh.topology_change import _near_face_pairs
+
+    v, f = ts.icosphere(2, dtype=F64)
+    v = v.clone()
+    v[:3] *= stretch  # 3.0: a few large faces, which the grid leaves to the direct test
+    delta = 0.05
+    tri = v[f]
+    c = tri.mean(1)
+    R = (tri - c[:, None]).norm(dim=-1).amax(1)
+    F = f.shape[0]
+    i, j = torch.triu_indices(F, F, 1)
+    near = (c[i] - c[j]).norm(dim=1) < R[i] + R[j] + delta
+    brute = set(map(tuple, torch.stack([i[near], j[near]], 1).tolist()))
+    p = _near_face_pairs(v, f, delta)
+    assert set(map(tuple, p.tolist())) == brute and p.shape[0] == len(brute)
+    assert bool((R > 4 * R.median()).any()) == (stretch > 1)
+
+
 def test_two_separate_spheres_that_overlap():
     v, f = ts.icosphere(2, dtype=F64)
     two = torch.cat([v, v + torch.tensor([1.5, 0.0, 0.0], dtype=F64)])

@@ -311,23 +311,43 @@ def triangles_intersect(A: Tensor, B: Tensor, tol: Optional[float] = None) -> Te
 
 
 # ------------------------------------------------------------------------------------ broad phase
-def _near_face_pairs(v: Tensor, f: Tensor, delta: float) -> Tensor:
-    """Pairs ``(M, 2)`` ``i < j`` of faces whose bounding spheres are closer than ``delta``: the uniform grid
-    of :mod:`torchsurf.geometry.neighbors` over face centroids with per-face radius ``R_j + max R + delta``
-    (a superset), then the exact sphere test ``|c_i − c_j| < R_i + R_j + delta``."""
+def _near_face_pairs(v: Tensor, f: Tensor, delta: float, chunk: int = 1 << 22) -> Tensor:
+    """Pairs ``(M, 2)`` ``i < j`` of faces whose bounding spheres are closer than ``delta``.
+
+    Faces of ordinary size (bounding radius ``R <= 4 · median R``) go through the uniform grid of
+    :mod:`torchsurf.geometry.neighbors`, over face centroids with per-face radius ``R_j + max R + delta`` (a
+    superset), then the exact sphere test ``|c_i − c_j| < R_i + R_j + delta``. The few large faces (the
+    stretched triangles of a tearing neck) would make every grid cell as large as they are, so they are tested
+    against every face directly, in blocks of ``chunk`` pairs.
+    """
     from ..geometry.neighbors import UniformGrid
 
     tri = v[f]  # (F, 3, 3)
     c = tri.mean(1)
     R = torch.linalg.vector_norm(tri - c[:, None], dim=-1).amax(1)
-    grid = UniformGrid(c, R + R.max() + delta)
-    idx, mask = grid.query(c)
-    F = f.shape[0]
-    i = torch.arange(F, device=v.device).unsqueeze(1).expand_as(idx)
-    keep = mask & (idx > i)
-    i, j = i[keep], idx[keep]
-    near = torch.linalg.vector_norm(c[i] - c[j], dim=-1) < R[i] + R[j] + delta
-    return torch.stack([i[near], j[near]], 1)
+    F, dev = f.shape[0], v.device
+    large = R > 4 * R.median()
+    small = torch.nonzero(~large).flatten()
+    out = []
+    if small.numel():
+        cs, Rs = c[small], R[small]
+        idx, mask = UniformGrid(cs, Rs + Rs.max() + delta).query(cs)
+        i = torch.arange(small.numel(), device=dev).unsqueeze(1).expand_as(idx)
+        keep = mask & (idx > i)
+        i, j = i[keep], idx[keep]
+        near = torch.linalg.vector_norm(cs[i] - cs[j], dim=-1) < Rs[i] + Rs[j] + delta
+        out.append(torch.stack([small[i[near]], small[j[near]]], 1))
+    big = torch.nonzero(large).flatten()
+    rows = max(1, chunk // max(F, 1))
+    for s in range(0, big.numel(), rows):  # large faces against all faces
+        bi = big[s:s + rows]
+        near = torch.cdist(c[bi], c) < R[bi, None] + R[None, :] + delta  # (b, F)
+        near &= ~(large[None, :] & (torch.arange(F, device=dev)[None, :] <= bi[:, None]))  # large pairs once
+        near[torch.arange(bi.numel(), device=dev), bi] = False
+        ii, jj = torch.nonzero(near, as_tuple=True)
+        p = torch.stack([bi[ii], jj], 1)
+        out.append(torch.stack([p.amin(1), p.amax(1)], 1))
+    return torch.cat(out) if out else torch.zeros(0, 2, dtype=torch.long, device=dev)
 
 
 def _ring_neighbours(f: Tensor, V: int, pairs: Tensor, rings: int) -> Tensor:
@@ -886,9 +906,9 @@ def _repair(vertices, faces, field, t, attributes, force, contact_tolerance, rin
     if mode not in REPAIR_MODES:
         raise ValueError(f"mode must be one of {REPAIR_MODES}, got {mode!r}")
     margin = _check_int(margin, "margin", 1)
+    _as_dict(attributes, validate_vertices(vertices, "vertices").shape[0])  # check before the expensive part
     report, fmesh = _detect(vertices, faces, field, t, contact_tolerance, rings, opposing_normals, check_field,
                             cluster_radius, bounds, resolution, max_resolution, project_iterations, pair_chunk)
-    _as_dict(attributes, vertices.shape[0])  # check before the expensive part
     if not (report.changed or force):
         return vertices, faces, attributes, report.events, "none"
     if fmesh is None:  # check_field=False: extract now
