@@ -7,7 +7,8 @@ handle (the paper's §5 names this as future work). This module
 
   (a) *geometry*: non-neighbouring parts of the mesh that intersect or come closer than
       ``contact_tolerance`` mean edge lengths. Broad phase: every triangle's bounding sphere is hashed into
-      the project's uniform grid (:class:`torchsurf.geometry.neighbors.UniformGrid`); narrow phase:
+      the project's uniform grid (:class:`torchsurf.geometry.neighbors.UniformGrid`; the few faces larger
+      than 4 median sizes, e.g. stretched across a tearing neck, are tested against all faces); narrow phase:
       the exact triangle–triangle distance (6 vertex–triangle and 9 edge–edge distances) and an exact
       intersection test (6 edge–triangle piercings), batched over all candidate pairs. Pairs of faces within
       ``rings`` rings of each other are neighbours, never events; a near contact (not an intersection) must
@@ -35,7 +36,9 @@ handle (the paper's §5 names this as future work). This module
   interpolation of the old attributes at its closest point on the old mesh
   (:func:`torchsurf.losses.closest_point_on_mesh` with ``return_weights=True``). A linear attribute
   (e.g. material coordinates of a rigid motion) is then transferred with the error of the closest point
-  itself, ``O(h² κ)``.
+  itself, ``O(h² κ)``: from icospheres to points on the unit sphere the largest error was 0.19–0.20 ``L²``
+  (``L`` the mean edge length, 80–5120 faces, order 1.97–2.01), between marching-cubes meshes of the blob
+  cluster 1.25–1.52 ``L²`` (12–32 cells onto 40); tests/test_topology.py checks the bound and the order.
 
 Components and clusters are counted with :func:`scipy.sparse.csgraph.connected_components` (the routine
 that ``trimesh.graph`` uses) on the CPU: these are integers reported to the caller, with no gradient.
@@ -868,7 +871,9 @@ def repair_topology(vertices: Tensor, faces: Tensor, field: Field, t: Union[Tens
             the events are replaced and stitched to the rest, which keeps every vertex (and its attributes)
             away from the events; where the events cannot be localised or the stitched mesh is not
             edge-manifold with the field mesh's components and Euler characteristic, it falls back to
-            ``"global"``. See :func:`_local_repair`.
+            ``"global"``. The event region is the cells holding event faces and the points of either mesh
+            farther than half a cell from the other, dilated by ``margin`` cells (up to 3 more where the
+            stitching fails); it costs two exact point-to-mesh distance passes more than ``"global"``.
         margin: cells added around the event cells in ``"local"`` mode (default 2).
     """ + _DETECT_DOC_ARGS + r"""
 
