@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from hypothesis import given, settings, strategies as st
 
 import torchsurf as ts
 from torchsurf.scenes import blob_cluster
@@ -64,6 +65,22 @@ def test_triangle_distance_and_intersection_against_sampling():
     # disjoint triangles have a positive distance, also seen by the samples
     assert torch.all(d[~hit] > 0)
     assert torch.equal(triangle_distance(B, A), d) or torch.allclose(triangle_distance(B, A), d, atol=1e-14)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), shift=st.floats(0.0, 2.0))
+def test_narrow_phase_symmetric_and_rigidly_invariant(seed, shift):
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(16, 3, 3, generator=g, dtype=F64)
+    B = torch.randn(16, 3, 3, generator=g, dtype=F64) + shift * torch.randn(16, 1, 3, generator=g, dtype=F64)
+    d, hit = triangle_distance(A, B), triangles_intersect(A, B)
+    assert torch.allclose(triangle_distance(B, A), d, atol=1e-12) and torch.equal(triangles_intersect(B, A), hit)
+    # corner order (including a flipped orientation) does not matter
+    assert torch.allclose(triangle_distance(A[:, [2, 0, 1]], B[:, [1, 0, 2]]), d, atol=1e-12)
+    Q, _ = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=F64))
+    u = torch.randn(3, generator=g, dtype=F64)
+    assert torch.allclose(triangle_distance(A @ Q.T + u, B @ Q.T + u), d, atol=1e-10)
+    assert torch.equal(triangles_intersect(A @ Q.T + u, B @ Q.T + u), hit)
 
 
 def test_narrow_phase_special_cases():
@@ -344,6 +361,15 @@ def test_closest_point_weights():
     q2, _, i2, w2 = closest_point_on_mesh(torch.tensor([[0.5, 1.0], [3.0, 0.5]], dtype=F64), s, seg, return_weights=True)
     assert torch.allclose(w2, torch.tensor([[0.75, 0.25], [0.5, 0.5]], dtype=F64)) and i2.tolist() == [0, 1]
     assert len(closest_point_on_mesh(x, v, f)) == 3  # the default output is unchanged
+
+
+def test_transfer_float32():
+    v, f = ts.icosphere(2)
+    new = ts.icosphere(3)[0] * 1.01
+    out = transfer_attributes(v, f, {"X": v}, new)["X"]
+    q, _, _ = closest_point_on_mesh(new, v, f)
+    assert out.dtype == torch.float32
+    assert torch.allclose(out, q, atol=8 * torch.finfo(torch.float32).eps, rtol=0)
 
 
 def test_transfer_kinds_labels_and_gradients():
