@@ -6,7 +6,9 @@ import torch
 
 import torchsurf as ts
 from torchsurf.testing import blob_cluster
-from torchsurf.velocity.isometric import _assemble_sparse, _block_csr
+from torchsurf.linalg import AggregationMultigrid, TwoLevel, block_csr, galerkin_start, pcg
+from torchsurf.velocity.isometric import (PRECONDITIONERS, isometric_matvec, isometric_operator,
+                                         register_preconditioner, tangent_plane_modes)
 
 F64 = torch.float64
 
@@ -62,49 +64,25 @@ def test_warm_start_reduces_iterations():
     assert int(warm["cg_iterations"]) < int(info["cg_iterations"]) // 4
 
 
-def test_converged_warm_start_builds_no_preconditioner(monkeypatch):
+def test_converged_warm_start_builds_no_preconditioner():
     """The preconditioner is built on its first use: a warm start that already meets rtol builds none."""
-    import torchsurf.velocity.isometric as iso
     field, x, f = rotation3(3, resolution=16)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     built = []
-    make = iso._make_preconditioner
-    monkeypatch.setattr(iso, "_make_preconditioner", lambda *a, **k: built.append(1) or make(*a, **k))
-    _, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    multigrid = PRECONDITIONERS["multigrid"]
+    register_preconditioner("counting_multigrid", cell=multigrid.default_cell)(
+        lambda *a: built.append(1) or multigrid.build(*a))
+    _, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True,
+                                  preconditioner="counting_multigrid")
     assert len(built) == 1 and int(info["cg_iterations"]) > 0
     _, warm = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True,
-                                  a0=info["tangential"])
+                                  a0=info["tangential"], preconditioner="counting_multigrid")
     assert int(warm["cg_iterations"]) == 0 and len(built) == 1
     assert float(warm["cg_relative_residual"]) <= 1e-10
 
 
-def test_deflated_pcg_solves_along_a_near_null_mode():
-    """pcg with a deflation subspace W: along a mode of eigenvalue 1e-10, which the residual cannot see,
-    plain PCG stops at rtol with that component of the solution wrong; deflated PCG solves it exactly."""
-    from torchsurf.velocity.isometric import pcg
-    g = torch.Generator().manual_seed(3)
-    n = 60
-    Q = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=F64))[0]
-    lam = torch.logspace(-2, 0, n, dtype=F64)
-    lam[0] = 1e-10
-    K = (Q * lam) @ Q.T
-    x_true = torch.randn(n, generator=g, dtype=F64)
-    b = K @ x_true  # consistent data, as the isometric rows are: the null mode's part of b is tiny
-    mv = lambda a: (K @ a.reshape(-1)).reshape(a.shape)  # noqa: E731
-    ident = lambda r: r.clone()  # noqa: E731
-    w = Q[:, :1]
-    deflation = (w.T.reshape(1, 1, n), (K @ w).T.reshape(1, 1, n), torch.linalg.inv(w.T @ K @ w))
-    x, _, res = pcg(mv, b.reshape(1, n), ident, rtol=1e-10, deflation=deflation)
-    assert res <= 1e-10
-    assert (x.reshape(-1) - x_true).norm() < 1e-5 * x_true.norm()
-    x0, _, res0 = pcg(mv, b.reshape(1, n), ident, rtol=1e-10)
-    assert res0 <= 1e-10 and (x0.reshape(-1) - x_true).norm() > 1e-2 * x_true.norm()
-
-
 def test_sparse_operator_is_the_normal_matrix():
     """The assembled sparse K equals the matrix-free operator (which the backward differentiates)."""
-    from torchsurf.velocity.isometric import _matvec
-
     g = torch.Generator().manual_seed(0)
     V, E, k = 7, 12, 2
     B = torch.randn(V, k, k, generator=g, dtype=F64)
@@ -112,10 +90,10 @@ def test_sparse_operator_is_the_normal_matrix():
     edges = torch.randint(0, V, (E, 2), generator=g)
     edges = edges[edges[:, 0] != edges[:, 1]]
     gi, gj = torch.randn(edges.shape[0], k, generator=g, dtype=F64), torch.randn(edges.shape[0], k, generator=g, dtype=F64)
-    K = _assemble_sparse(B, gi, gj, edges, 3.0).to_dense()
+    K = isometric_operator(B, gi, gj, edges, 3.0)[1].to_dense()
     a = torch.randn(V, k, generator=g, dtype=F64)
     # Component-major order: vertex v, component r is row r·V + v.
-    assert torch.allclose((K @ a.T.reshape(-1)).reshape(k, V).T, _matvec(B, gi, gj, edges, 3.0, a), atol=1e-12)
+    assert torch.allclose((K @ a.T.reshape(-1)).reshape(k, V).T, isometric_matvec(B, gi, gj, edges, 3.0, a), atol=1e-12)
     assert torch.allclose(K, K.T)
 
 
@@ -141,27 +119,8 @@ def test_translating_sphere_has_no_spurious_spin(resolution):
         assert (v - vs[0]).norm(dim=-1).max() < 1e-7 * u.norm()
 
 
-def test_block_csr_matches_dense_with_repeated_blocks():
-    """Blocks in any order, repeated positions summed, rectangular blocks (the prolongations)."""
-    g = torch.Generator().manual_seed(1)
-    R, C, p, q, B = 5, 4, 2, 3, 17
-    brow, bcol = torch.randint(0, R, (B,), generator=g), torch.randint(0, C, (B,), generator=g)
-    bval = torch.randn(B, p, q, generator=g, dtype=F64)
-    dense = torch.zeros(R, p, C, q, dtype=F64)
-    for b in range(B):  # the slow obvious reference
-        dense[brow[b], :, bcol[b], :] += bval[b]
-    ref = dense.permute(1, 0, 3, 2).reshape(p * R, q * C)  # component-major rows and columns
-    assert torch.allclose(_block_csr(brow, bcol, bval, R, C).to_dense(), ref, atol=1e-14)
-    x = torch.randn(q * C, generator=g, dtype=F64)
-    assert torch.allclose(torch.mv(_block_csr(brow, bcol, bval, R, C), x), ref @ x, atol=1e-13)
-    order = torch.sort(brow, stable=True).indices  # the same blocks, presorted: no sort inside
-    assert torch.equal(_block_csr(brow[order], bcol[order], bval[order], R, C, rows_sorted=True).to_dense(),
-                       _block_csr(brow, bcol, bval, R, C).to_dense())
-
-
 def _random_operator(x, edges, dim, seed=2):
     """A random SPD operator with this mesh's structure, its diagonal blocks and random unit normals."""
-    from torchsurf.velocity.isometric import _diagonal_blocks
     g = torch.Generator().manual_seed(seed)
     V, k = x.shape[0], dim - 1
     nrm = torch.randn(V, dim, generator=g, dtype=F64)
@@ -169,8 +128,8 @@ def _random_operator(x, edges, dim, seed=2):
     B = torch.randn(V, k, k, generator=g, dtype=F64)
     B = B @ B.transpose(1, 2) + 1e-3 * torch.eye(k, dtype=F64)
     gi, gj = (torch.randn(edges.shape[0], k, generator=g, dtype=F64) for _ in range(2))
-    diag = _diagonal_blocks(B, gi, gj, edges, 2.0)
-    return diag, _assemble_sparse(B, gi, gj, edges, 2.0, diag), nrm
+    diag, K = isometric_operator(B, gi, gj, edges, 2.0)
+    return diag, K, nrm
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -187,11 +146,10 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     assert int(i1["cg_iterations"]) < int(i0["cg_iterations"])
     assert (v1 - v0).norm(dim=-1).max() < 1e-6 * v0.norm(dim=-1).max()
     # The Galerkin property on a random SPD system of this mesh's size and structure.
-    from torchsurf.velocity.isometric import _TwoLevel
     V, k = x.shape[0], dim - 1
     diag, K, nrm = _random_operator(x, edges, dim)
     h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
-    pre = _TwoLevel(diag, K, x, nrm, 5 * h)
+    pre = TwoLevel(diag, K, x, tangent_plane_modes(x, nrm), 5 * h)
     assert pre.coarse is not None
     _, PT, Ainv = pre.coarse
     Pd, Kd = pre.prolongation.to_dense(), K.to_dense()
@@ -217,7 +175,6 @@ def test_multigrid_is_spd_galerkin_and_cuts_iterations(dim):
     """The V-cycle is a symmetric positive definite operator (CG needs it), its levels are Galerkin
     (K_{l+1} = Pᵀ K_l P), there is more than one coarse level on a larger mesh, and it solves the same
     system in fewer iterations than the two-level and block-Jacobi preconditioners."""
-    from torchsurf.velocity.isometric import _Multigrid
     field, x, f = rotation3(dim, resolution=40 if dim == 3 else 1200)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     out = {pre: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner=pre,
@@ -232,7 +189,8 @@ def test_multigrid_is_spd_galerkin_and_cuts_iterations(dim):
     diag, K, nrm = _random_operator(x, edges, dim)
     V, k = x.shape[0], dim - 1
     h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
-    pre = _Multigrid(diag, K, x, nrm, 3 * h, max_coarse=60 if dim == 2 else 600)
+    pre = AggregationMultigrid(diag, K, x, tangent_plane_modes(x, nrm), 3 * h, max_coarse=60 if dim == 2 else 600,
+                               omega=2.0 / 3.0)
     assert len(pre.levels) >= 2
     Kl = K.to_dense()
     for lvl, (Kcsr, S, PT, PKP, n) in enumerate(pre.levels):
@@ -255,12 +213,12 @@ def test_multigrid_is_spd_galerkin_and_cuts_iterations(dim):
 def test_multigrid_on_a_tiny_mesh_is_exact_coarse():
     """Fewer coarse unknowns than max_coarse at the first level: one dense coarse level; a mesh of one
     aggregate still solves."""
-    from torchsurf.velocity.isometric import _Multigrid
     _, field, x, edges = _tiny()
     diag, K, nrm = _random_operator(x, edges, 3)
     h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
-    assert len(_Multigrid(diag, K, x, nrm, 3 * h).levels) == 1
-    assert len(_Multigrid(diag, K, x, nrm, 1e3 * h).levels) == 1  # one aggregate
+    modes = tangent_plane_modes(x, nrm)
+    assert len(AggregationMultigrid(diag, K, x, modes, 3 * h, omega=2.0 / 3.0).levels) == 1
+    assert len(AggregationMultigrid(diag, K, x, modes, 1e3 * h, omega=2.0 / 3.0).levels) == 1  # one aggregate
     v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=1e3)
     ref = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="block_jacobi")
     assert (v - ref).norm(dim=-1).max() < 1e-7 * ref.norm(dim=-1).max()
@@ -296,12 +254,11 @@ def test_gradcheck_field_parameters():
 
 def test_gradcheck_through_a_multilevel_hierarchy():
     """The implicit backward with the default multigrid on a mesh large enough for two coarse levels."""
-    from torchsurf.velocity.isometric import _Multigrid
     field, x, f = rotation3(3, resolution=40)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     diag, K, nrm = _random_operator(x, edges, 3)
     h = float((x[edges[:, 0]] - x[edges[:, 1]]).norm(dim=-1).mean())
-    assert len(_Multigrid(diag, K, x, nrm, 3 * h).levels) >= 2  # this mesh's size does give two levels
+    assert len(AggregationMultigrid(diag, K, x, tangent_plane_modes(x, nrm), 3 * h, omega=2.0 / 3.0).levels) >= 2  # this mesh's size does give two levels
     w0 = field.angular_velocity.clone().requires_grad_(True)
 
     def fn(w):
@@ -336,6 +293,12 @@ def test_bad_input():
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, a0=torch.zeros(2, x.shape[0], 3, dtype=F64))
 
 
+def _projected_start(K, rhs, starts):
+    """torchsurf.linalg.galerkin_start on (V, k) fields, in K's component-major (k, V) layout."""
+    mv = lambda a: torch.mv(K, a.reshape(-1)).reshape(a.shape)  # noqa: E731
+    return galerkin_start(mv, rhs.t(), starts.transpose(-1, -2)).t()
+
+
 def _energy_error(K, a, exact):
     e = (a - exact).t().reshape(-1)
     return float(e @ torch.mv(K, e))
@@ -345,7 +308,6 @@ def test_projected_start_is_the_energy_optimal_combination():
     """The warm start is the candidates' combination closest to the solution in K's energy norm: no worse
     than any candidate or its best multiple; exact when the solution is a combination, also when the
     candidates are nearly parallel (the QR's point); zero candidates give zero."""
-    from torchsurf.velocity.isometric import _projected_start
     field, x, f = rotation3(3, resolution=12)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     diag, K, _ = _random_operator(x, edges, 3)
