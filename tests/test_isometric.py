@@ -1,5 +1,6 @@
 """The global as-isometric-as-possible velocity solve (issue 6, method="isometric")."""
 import math
+import warnings
 
 import pytest
 import torch
@@ -170,6 +171,7 @@ def test_coarse_correction_is_the_galerkin_operator_and_cuts_iterations(dim):
     assert torch.linalg.eigvalsh(0.5 * (M[:, cols] + M[:, cols].T)).min() > 0
 
 
+@pytest.mark.filterwarnings("ignore:pcg. no convergence:RuntimeWarning")  # block Jacobi on the 2D polyline
 @pytest.mark.parametrize("dim", [2, 3])
 def test_multigrid_is_spd_galerkin_and_cuts_iterations(dim):
     """The V-cycle is a symmetric positive definite operator (CG needs it), its levels are Galerkin
@@ -351,3 +353,74 @@ def test_invalid_vertices_get_zero_and_stay_finite():
     v, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
     assert torch.isfinite(v).all() and (v[0] == 0).all()
     assert not info["valid"][0] and not info["determined"][0]
+
+
+# --- float32 (issue 17: tolerances from the dtype) ----------------------------------------------------
+
+def test_options_are_explicit_and_tolerances_follow_the_dtype():
+    """No ``**_`` swallowing options; the default rtol and Tikhonov term derive from the dtype and stay
+    1e-10 in float64."""
+    import inspect
+    from torchsurf.linalg import default_rtol
+    from torchsurf.velocity.isometric import default_tikhonov, isometric_solve
+    kinds = {p.kind for p in inspect.signature(isometric_solve).parameters.values()}
+    assert inspect.Parameter.VAR_KEYWORD not in kinds
+    assert default_rtol(F64) == 1e-10 and default_tikhonov(F64) == 1e-10
+    eps32 = torch.finfo(torch.float32).eps
+    assert default_rtol(torch.float32) == pytest.approx(10 * eps32)
+    assert default_tikhonov(torch.float32) == pytest.approx(eps32 / 100)
+
+
+def _float32(field):
+    import copy
+    return copy.deepcopy(field).float()
+
+
+def test_float32_rotation_converges_in_few_iterations_and_is_accurate():
+    """rotation3 in float32: CG stops at its tolerance or the attainable accuracy in at most twice the
+    float64 iterations (not at max_iter), with the median velocity error of the exact rotation below 1e-5
+    (``benchmarks/isometric.py --dtype float32`` measures the 10.5k-vertex case)."""
+    field, x, f = rotation3(3, resolution=20)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = field.material_velocity(x, 0.0)
+    _, i64 = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no max_iter warning
+        v, info = ts.surface_velocity(_float32(field), x.float(), 0.0, method="isometric", edges=edges,
+                                      return_info=True)
+    assert v.dtype == torch.float32 and torch.isfinite(v).all()
+    assert info["cg_status"] in ("converged", "attainable")
+    assert int(info["cg_iterations"]) <= 2 * int(i64["cg_iterations"])
+    assert rel(v.double(), exact).median() < 1e-5
+
+
+def deforming_blobs(dtype):
+    """Three blobs moving apart and around between keyframes (C¹ Hermite): a deforming, not rigid, surface."""
+    times = torch.tensor([0.0, 0.5, 1.0], dtype=dtype)
+    c0 = torch.tensor([[-0.35, 0.0, 0.0], [0.35, 0.05, 0.0], [0.0, 0.4, 0.1]], dtype=dtype)
+    shift = torch.tensor([[0.15, 0.1, 0.0], [-0.1, 0.15, 0.05], [0.05, -0.2, 0.1]], dtype=dtype)
+    centers = torch.stack([c0, c0 + shift, c0 + 1.5 * shift * torch.tensor([1.0, -1.0, 1.0], dtype=dtype)])
+    return ts.BlobField.from_keyframes(times, centers, radii=torch.tensor([0.6, 0.55, 0.5], dtype=dtype),
+                                       threshold=0.3, learnable=True)
+
+
+def test_float32_tracker_on_a_deforming_scene_and_its_backward():
+    """The isometric tracker on a deforming keyframed field runs in float32, forward and backward (before
+    the PCG guards it died with ZeroDivisionError in ``rz_new / rz``), and follows the float64 run."""
+    out = {}
+    v, f = ts.from_field(deforming_blobs(F64), 0.0, resolution=10)  # one mesh for both precisions
+    for dtype in (torch.float32, F64):
+        field = deforming_blobs(dtype)
+        tracker = ts.SurfaceTracker(field, method="isometric", progress=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # no max_iter warning, forward or backward
+            traj = tracker(v.to(dtype), f, 0.0, 0.4, 4)
+            traj[-1].square().sum().backward()
+        grads = [p.grad for p in field.parameters() if p.grad is not None]
+        assert traj.dtype == dtype and torch.isfinite(traj).all()
+        assert grads and all(g.dtype == dtype and torch.isfinite(g).all() for g in grads)
+        out[dtype] = (traj, field.key_centers.grad)
+    (t32, g32), (t64, g64) = out[torch.float32], out[F64]
+    scale = float((v.max(0).values - v.min(0).values).norm())
+    assert (t32.double() - t64).norm(dim=-1).max() < 1e-4 * scale  # measured 1.5e-6
+    assert (g32.double() - g64).norm() < 1e-3 * g64.norm()  # measured 1.1e-5
