@@ -17,11 +17,19 @@ no fairing, speed guard off: at this resolution a step moves the outer vertices 
 lengths) for ``--tracker-steps`` steps, once per ``warm_start`` (``carried``, ``previous``, ``none``), with the
 CG iterations of every solve, their mean, the wall time and the mean vertex error against the rigid map.
 
+``--dtype float32`` (or ``--dtype float64 float32``) runs the solves in that precision: the mesh is built
+once in float64 and cast, the field's parameters are cast, and the errors are against the exact rotation in
+float64. With several dtypes the JSON has one object per dtype under ``"by_dtype"`` and the ratios of their
+CG iterations to float64's. ``--tikhonov`` overrides the Tikhonov term (default: from the dtype,
+:func:`torchsurf.velocity.isometric.default_tikhonov`); ``cg_status`` says how each solve stopped.
+
     python benchmarks/isometric.py [--resolution 70] [--repeat 10] [--sweep] [--tracker [--tracker-steps 8]]
+                                   [--dtype float64 float32] [--tikhonov EPS]
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -53,24 +61,51 @@ def main() -> None:
     ap.add_argument("--sweep", action="store_true", help="also time the multigrid with coarse_cell in 2.5, 3, 4, 6, 8")
     ap.add_argument("--tracker", action="store_true", help="also run the tracker once per warm_start")
     ap.add_argument("--tracker-steps", type=int, default=8)
+    ap.add_argument("--dtype", nargs="+", default=["float64"], choices=["float64", "float32"])
+    ap.add_argument("--tikhonov", type=float, default=None, help="Tikhonov term (default: from the dtype)")
     args = ap.parse_args()
-    field, x, topo = scene(args.resolution)
+    field64, x64, topo = scene(args.resolution)
+    runs = {}
+    for name in args.dtype:
+        dtype = getattr(torch, name)
+        field = field64 if dtype == torch.float64 else copy.deepcopy(field64).to(dtype)
+        runs[name] = run(field, field64, x64, topo, dtype, args)
+    if len(runs) == 1:
+        out = {"machine": machine(), **next(iter(runs.values()))}
+    else:
+        out = {"machine": machine(), "by_dtype": runs}
+        if "float64" in runs:
+            base = runs["float64"]["cg_iterations"]
+            out["cg_iterations_over_float64"] = {
+                d: {n: (r["cg_iterations"][n] / base[n] if base[n] else None) for n in base}
+                for d, r in runs.items() if d != "float64"}
+    print(json.dumps(out))
+
+
+def run(field, field64, x64, topo, dtype, args):
+    """Every configuration in ``dtype`` (``field`` cast to it); errors against the exact rotation of the
+    float64 mesh (``field64``)."""
+    x = x64.to(dtype)
     edges = topo.edges
-    exact = field.material_velocity(x, 0.0)
-    err = lambda v: float(((v - exact).norm(dim=-1) / exact.norm(dim=-1)).median())  # noqa: E731
-    iso = lambda **kw: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True, **kw)  # noqa: E731
+    exact = field64.material_velocity(x64, 0.0)
+    err = lambda v: float(((v.double() - exact).norm(dim=-1) / exact.norm(dim=-1)).median())  # noqa: E731
+    extra = {} if args.tikhonov is None else {"tikhonov": args.tikhonov}
+    iso = lambda **kw: ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, return_info=True,  # noqa: E731
+                                           **extra, **kw)
     with torch.no_grad():
         v_0, info_0 = iso()
         a0 = info_0["tangential"]
         # The tracker's case: the next step (40 per revolution) warm-started from this step's velocity.
         dt = 1.0 / 40.0
-        x1 = field.material_position(x, dt)
-        exact1 = field.material_velocity(x1, dt)
-        step = lambda: ts.surface_velocity(field, x1, dt, method="isometric", edges=edges, return_info=True, v0=v_0)  # noqa: E731
+        x1_64 = field64.material_position(x64, dt)
+        x1 = x1_64.to(dtype)
+        exact1 = field64.material_velocity(x1_64, dt)
+        step = lambda: ts.surface_velocity(field, x1, dt, method="isometric", edges=edges, return_info=True,  # noqa: E731
+                                           v0=v_0, **extra)
         # What SurfaceTracker passes since it carries the previous velocity with each vertex's frame.
         v_carried = ts.tracking.frame_transport(v_0, x, x1, ts.tracking.vertex_corners(topo))
         step_carried = lambda: ts.surface_velocity(field, x1, dt, method="isometric", edges=edges,  # noqa: E731
-                                                   return_info=True, v0=v_carried)
+                                                   return_info=True, v0=v_carried, **extra)
         runs = {"curvature": lambda: (ts.surface_velocity(field, x, 0.0, method="curvature"), None),
                 "isometric": iso,
                 "isometric_two_level": lambda: iso(preconditioner="two_level"),
@@ -88,20 +123,24 @@ def main() -> None:
                 t0 = time.perf_counter()
                 fn()
                 times[name].append(time.perf_counter() - t0)
-    best = {name: min(t) for name, t in times.items()}
-    med = {name: statistics.median(t) for name, t in times.items()}
-    out = {"machine": machine(), "vertices": int(x.shape[0]), "edges": int(edges.shape[0]),
+    best = {name: min(t) for name, t in times.items()} if args.repeat else {}
+    med = {name: statistics.median(t) for name, t in times.items()} if args.repeat else {}
+    out = {"dtype": str(dtype).replace("torch.", ""), "vertices": int(x.shape[0]), "edges": int(edges.shape[0]),
            "default_preconditioner": ts.velocity.isometric.DEFAULT_PRECONDITIONER, "rounds": args.repeat,
+           "tikhonov": args.tikhonov if args.tikhonov is not None else ts.velocity.isometric.default_tikhonov(dtype),
+           "rtol": ts.linalg.default_rtol(dtype),
            "seconds_best": best, "seconds_median": med,
-           "ratio_over_curvature_best": {n: best[n] / best["curvature"] for n in runs if n != "curvature"},
-           "ratio_over_curvature_median": {n: med[n] / med["curvature"] for n in runs if n != "curvature"},
+           "ratio_over_curvature_best": {n: best[n] / best["curvature"] for n in best if n != "curvature"},
+           "ratio_over_curvature_median": {n: med[n] / med["curvature"] for n in med if n != "curvature"},
            "cg_iterations": {n: int(o[1]["cg_iterations"]) for n, o in outs.items() if o[1] is not None},
+           "cg_status": {n: o[1]["cg_status"] for n, o in outs.items() if o[1] is not None},
            "median_rel_velocity_error": {n: err(o[0]) for n, o in outs.items() if "next_step" not in n}}
     for n in ("isometric_next_step", "isometric_next_step_carried"):
-        out["median_rel_velocity_error"][n] = float(((outs[n][0] - exact1).norm(dim=-1) / exact1.norm(dim=-1)).median())
+        out["median_rel_velocity_error"][n] = float(((outs[n][0].double() - exact1).norm(dim=-1)
+                                                     / exact1.norm(dim=-1)).median())
     if args.tracker:
         out["tracker"] = tracker_runs(field, x, topo, args.tracker_steps)
-    print(json.dumps(out))
+    return out
 
 
 def tracker_runs(field, x, topo, steps: int):

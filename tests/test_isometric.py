@@ -7,7 +7,7 @@ import torch
 
 import torchsurf as ts
 from torchsurf.testing import blob_cluster
-from torchsurf.linalg import AggregationMultigrid, TwoLevel, block_csr, galerkin_start, pcg
+from torchsurf.linalg import AggregationMultigrid, TwoLevel, galerkin_start
 from torchsurf.velocity.isometric import (PRECONDITIONERS, isometric_matvec, isometric_operator,
                                          register_preconditioner, tangent_plane_modes)
 
