@@ -363,8 +363,16 @@ def test_options_are_explicit_and_tolerances_follow_the_dtype():
     import inspect
     from torchsurf.linalg import default_rtol
     from torchsurf.velocity.isometric import default_tikhonov, isometric_solve
+    from torchsurf._registry import Registry
     kinds = {p.kind for p in inspect.signature(isometric_solve).parameters.values()}
     assert inspect.Parameter.VAR_KEYWORD not in kinds
+    assert isinstance(PRECONDITIONERS, Registry) and {"multigrid", "two_level", "block_jacobi"} <= set(PRECONDITIONERS)
+    field, x, f = rotation3(3, resolution=8)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    with pytest.raises(TypeError, match="isometry_wieght"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, isometry_wieght=5.0)
+    with pytest.raises(ValueError, match="did you mean 'multigrid'"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="multigird")
     assert default_rtol(F64) == 1e-10 and default_tikhonov(F64) == 1e-10
     eps32 = torch.finfo(torch.float32).eps
     assert default_rtol(torch.float32) == pytest.approx(10 * eps32)
