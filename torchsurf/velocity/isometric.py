@@ -66,11 +66,11 @@ def default_tikhonov(dtype: torch.dtype) -> float:
     ``max(1e-10, eps / 100)`` with ``eps = torch.finfo(dtype).eps``, i.e. 1e-10 in float64 (unchanged) and
     1.2e-9 in float32.
 
-    ε biases the solution by about ``100 ε`` relative on rotation3 (10.5k vertices, float64: median
-    velocity error 1.1e-8, 1.1e-6 and 1.3e-5 for ε = 1e-10, 1e-8 and 1.2e-7), so it is kept well below the
-    accuracy the dtype attains (float32: 1.9e-6 median, the same with ε = 1e-10): ``eps / 100``. It need
-    not resolve the near-null modes on its own: the global rotations are deflated, and PCG stops instead of
-    dividing by a non-positive curvature (:func:`torchsurf.linalg.pcg`).
+    On rotation3 the bias ε causes grows linearly with ε, about ``100 ε`` in the median relative velocity
+    error (``python benchmarks/isometric.py --tikhonov EPS [--dtype float32]``), so ε is kept well below
+    the accuracy float32 attains there (its median error is the same with ε = 1e-10 as with ``eps / 100``).
+    ε need not resolve the near-null modes on its own: the global rotations are deflated, and PCG stops
+    instead of dividing by a non-positive curvature (:func:`torchsurf.linalg.pcg`).
 
     Example:
         >>> import torch
