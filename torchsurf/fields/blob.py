@@ -41,7 +41,8 @@ class BlobField(ImplicitField):
     r"""Sum of compactly supported blobs (eq 12), optionally with particles in uniform linear motion.
 
     The particle centre at time ``t`` is ``centers + velocities * t`` (static particles when ``velocities``
-    is ``None``). Moving particles give ``f_t`` through the particle velocities.
+    is ``None``). Moving particles give ``f_t`` through the particle velocities. Particles that follow
+    keyframes: ``BlobField.from_keyframes`` (:func:`torchsurf.fields.from_keyframes`).
 
     Args:
         centers: particle centres at ``t = 0``, ``(P, D)``, D = 2 or 3.
@@ -134,14 +135,19 @@ class BlobField(ImplicitField):
         centers, _ = self.particles(t)
         return blob_value(x, centers, self.radii, self.weights, self.threshold)
 
+    def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
+        """The box of the particles' supports at ``t``: ``(lo (D,), hi (D,))`` = min / max of centre ∓ radius
+        (eq 12's kernels vanish outside their radius, so the zero set lies inside). Detached.
+
+        Example:
+            >>> import torch, torchsurf as ts
+            >>> ts.BlobField(torch.tensor([[0.0, 0.0], [1.0, 0.5]]), radii=torch.tensor([1.0, 0.5])).bounds(0.0)
+            (tensor([-1., -1.]), tensor([1.5000, 1.0000]))
+        """
+        with torch.no_grad():
+            c, _ = self.particles(t)
+            r = self.radii.unsqueeze(-1)
+            return (c - r).min(0).values.detach(), (c + r).max(0).values.detach()
+
     def extra_repr(self) -> str:
         return f"num_particles={self.num_particles}, dim={self.dim}, threshold={self.threshold}"
-
-    @classmethod
-    def from_keyframes(cls, times: Tensor, centers: Tensor, velocities: Optional[Tensor] = None, radii=1.0,
-                       weights=None, threshold: float = 0.5, learnable: bool = False) -> "KeyframedBlobField":
-        """Particles that move between keyframes; see :class:`~torchsurf.fields.KeyframedBlobField`."""
-        from .keyframes import KeyframedBlobField
-
-        return KeyframedBlobField(times, centers, velocities=velocities, radii=radii, weights=weights,
-                                  threshold=threshold, learnable=learnable)

@@ -45,6 +45,7 @@ from .._registry import Registry
 from ..linalg import (DEFAULT_MAX_COARSE, DEFAULT_MULTIGRID_RATIO, AggregationMultigrid, BlockJacobi,
                       CoarseSolveError, LazyPreconditioner, TwoLevel, block_csr, default_rtol, deflation,
                       galerkin_start, orthonormalise_groups, pcg)
+from ..linalg.small import fixed_directions_cf, rank_threshold, sym_eigvalsh_cf
 from .frame import tangent_basis
 from .solvers import SolveContext, register_solver, sym_eigvalsh
 from .system import LinearSystem
@@ -368,11 +369,45 @@ def _warm_start_candidates(a0: Optional[Tensor], v0: Optional[Tensor], x: Tensor
     return a0
 
 
+def _per_vertex_blocks(system: LinearSystem, tol: Optional[float]):
+    """The per-vertex part of the global problem: ``(a_fix, P, N, r)``.
+
+    A prioritised system (two levels, :mod:`torchsurf.velocity.system`) fixes, at each vertex, the directions
+    its first level (the curvature rows) determines (:func:`torchsurf.linalg.fixed_directions_cf`, rank rule
+    or an absolute ``tol``): the unknowns become ``z`` with ``a = a_fix + P z``, ``P`` ``(V, k, k)`` the
+    projector on the free directions, and the blocks ``N = P N₂ P + (I − P) s`` (``N₂``, ``r``: the second
+    level's rows on the free directions; ``s`` the mean diagonal, so that the fixed directions solve to
+    ``z = 0`` without spoiling the conditioning). A one-level system gives ``a_fix = P = None`` and its normal
+    equations: every row competes with the edge rows.
+    """
+    levels = system.level_normal_equations_cf()
+    k, V = system.A.shape[-1], system.A.shape[0]
+    if system.levels is None or len(system.levels) < 2 or not levels:
+        Nm, r = system.normal_equations()
+        return None, None, Nm, r
+    (N1, r1) = levels[0]
+    tau = rank_threshold(sym_eigvalsh_cf(N1)[-1].detach()) if tol is None else torch.full_like(r1[0], float(tol))
+    a_fix, P, _ = fixed_directions_cf(N1, r1, tau)
+    if len(levels) > 1:
+        N2, r2 = levels[1]
+        r2 = r2 - (N2 * a_fix[None]).sum(1)
+    else:
+        N2, r2 = torch.zeros_like(N1), torch.zeros_like(r1)
+    mm = lambda A, B: (A[:, :, None] * B[None]).sum(1)  # noqa: E731  (k, k, N) products
+    Nf = mm(P, mm(N2, P))
+    with torch.no_grad():
+        s = float(N1.diagonal(dim1=0, dim2=1).mean()) if N1.numel() else 1.0
+    eye = torch.eye(k, dtype=N1.dtype, device=N1.device)[:, :, None]
+    Nm = Nf + (eye - P) * (s if s > 0 else 1.0)
+    r = (P * r2[None]).sum(1)
+    return a_fix.t(), P.movedim(-1, 0), Nm.movedim(-1, 0), r.t()
+
+
 @register_solver("isometric")
 def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Tensor] = None,
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
                     v0: Optional[Tensor] = None, rtol: Optional[float] = None, max_iter: int = 2000,
-                    tikhonov: Optional[float] = None, tol: float = 1e-6,
+                    tikhonov: Optional[float] = None, tol: Optional[float] = None,
                     preconditioner: str = DEFAULT_PRECONDITIONER, coarse_cell: Optional[float] = None,
                     max_coarse: int = DEFAULT_MAX_COARSE) -> Tuple[Tensor, Dict]:
     """Global solve of the per-vertex rows plus the edge rows (see the module docstring).
@@ -393,8 +428,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         max_iter: most CG iterations (a ``RuntimeWarning`` when reached).
         tikhonov: ``ε`` relative to the mean diagonal (default :func:`default_tikhonov`: 1e-10 in float64,
             1.2e-9 in float32).
-        tol: unused by this solver (the per-vertex methods' rank threshold; accepted because every solver
-            shares the method's options).
+        tol: absolute eigenvalue threshold for the directions the first level of a prioritised system
+            fixes (default None: the rank rule of :func:`torchsurf.linalg.rank_threshold`, from the dtype).
         preconditioner: a name in :data:`PRECONDITIONERS` (default ``"multigrid"``; ``"two_level"``,
             ``"block_jacobi"``).
         coarse_cell: edge of the first aggregation cell in mean edge lengths (default: the
@@ -420,7 +455,7 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     w_edge = float(isometry_weight)
     if not w_edge >= 0:
         raise ValueError(f"isometry_weight must be >= 0, got {isometry_weight!r}")
-    Nm, r = system.normal_equations()  # (V, k, k), (V, k) of the per-vertex rows
+    a_fix, P, Nm, r = _per_vertex_blocks(system, tol)  # (V, k) | None, (V, k, k) | None, (V, k, k), (V, k)
     k = Nm.shape[-1]
     rtol = default_rtol(Nm.dtype) if rtol is None else float(rtol)
     tikhonov = default_tikhonov(Nm.dtype) if tikhonov is None else float(tikhonov)
@@ -435,6 +470,10 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
         edges = edges[fr.valid[edges[:, 0]] & fr.valid[edges[:, 1]]]
     gi, gj, c, length = _edge_rows(x, edges, fr.tangents, fr.normal_velocity)
     i, j = edges[:, 0], edges[:, 1]
+    if a_fix is not None:  # unknowns z with a = a_fix + P z: the edge rows see only the free directions
+        c = c + (gi * a_fix[i]).sum(-1) - (gj * a_fix[j]).sum(-1)
+        gi = (P[i] @ gi.unsqueeze(-1)).squeeze(-1)
+        gj = (P[j] @ gj.unsqueeze(-1)).squeeze(-1)
     # Right-hand side: the per-vertex part plus −w c g of the edge rows at both ends (one scatter).
     rhs = r.index_add(0, torch.cat([i, j]), (-w_edge * c).repeat(2).unsqueeze(-1) * torch.cat([gi, -gj]))
     # Tikhonov ε, relative to the mean diagonal of the full operator (per-vertex plus edge part).
@@ -446,6 +485,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     blocks = torch.where(fr.valid[:, None, None], Nm + eps * eye, eye.expand_as(Nm))
     rhs = torch.where(fr.valid[:, None], rhs, torch.zeros_like(rhs))
     a0 = _warm_start_candidates(a0, v0, x, fr.tangents, rhs)
+    if a0 is not None and a_fix is not None:  # in the unknowns z: the free part of a0 − a_fix
+        a0 = (P.detach() @ (a0 - a_fix.detach()).unsqueeze(-1)).squeeze(-1)
 
     # --- Operator, preconditioner, deflation, warm start (no autograd: the backward is implicit) --------
     stats: Dict[str, object] = {}
@@ -463,6 +504,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
             starts = torch.where(fr.valid[:, None], a0, torch.zeros_like(a0))
             a0 = galerkin_start(mv, rhs.detach().t(), starts.transpose(-1, -2)).t()
     a = _ImplicitSolve.apply(rhs, blocks, gi, gj, edges, w_edge, K, pre, a0, rtol, int(max_iter), stats, defl)
+    if a_fix is not None:  # back to the tangential coordinates: a = a_fix + P z
+        a = a_fix + (P @ a.unsqueeze(-1)).squeeze(-1)
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
             "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0)),
