@@ -363,10 +363,10 @@ def test_options_are_explicit_and_tolerances_follow_the_dtype():
     import inspect
     from torchsurf.linalg import default_rtol
     from torchsurf.velocity.isometric import default_tikhonov, isometric_solve
-    from torchsurf._registry import Registry
     kinds = {p.kind for p in inspect.signature(isometric_solve).parameters.values()}
     assert inspect.Parameter.VAR_KEYWORD not in kinds
-    assert isinstance(PRECONDITIONERS, Registry) and {"multigrid", "two_level", "block_jacobi"} <= set(PRECONDITIONERS)
+    assert type(PRECONDITIONERS) is type(ts.METHODS)  # the one registry type  # noqa: E721
+    assert {"multigrid", "two_level", "block_jacobi"} <= set(PRECONDITIONERS)
     field, x, f = rotation3(3, resolution=8)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
     with pytest.raises(TypeError, match="isometry_wieght"):
