@@ -273,7 +273,8 @@ def galerkin_start(matvec: Operator, rhs: Tensor, starts: Tensor, drop_tol: Opti
     """
     S = starts.unsqueeze(0) if starts.shape == rhs.shape else starts
     if S.shape[1:] != rhs.shape or S.shape[0] < 1:
-        raise ValueError(f"starts must have shape {tuple(rhs.shape)} or (c, *{tuple(rhs.shape)}), got {tuple(starts.shape)}")
+        raise ValueError(f"starts must have shape {tuple(rhs.shape)} or (c, *{tuple(rhs.shape)}), "
+                         f"got {tuple(starts.shape)}")
     if drop_tol is None:
         drop_tol = max(1e-10, 1000.0 * torch.finfo(rhs.dtype).eps)
     with torch.no_grad():

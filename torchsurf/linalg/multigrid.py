@@ -171,7 +171,8 @@ class BlockJacobi:
         n = diag.shape[0]
         ar = torch.arange(n, device=diag.device)
         self.inverse_blocks = _block_inverse(diag)
-        self.inv = block_csr(ar, ar, self.inverse_blocks, n, n, rows_sorted=True)  # a CSR product beats a bmm of tiny blocks
+        # A CSR product beats a bmm of n tiny blocks.
+        self.inv = block_csr(ar, ar, self.inverse_blocks, n, n, rows_sorted=True)
 
     def __call__(self, r: Tensor) -> Tensor:
         """``M⁻¹ r`` for ``r`` ``(k, n)`` (component-major, contiguous)."""

@@ -248,8 +248,8 @@ def _two_level(diag, K, x, normal, tangents, cell, max_coarse):
 @register_preconditioner("multigrid", cell=3.0)
 def _multigrid(diag, K, x, normal, tangents, cell, max_coarse):
     try:
-        # ω = 2/3 on the finest level: K ≤ 2D there (each edge term w (gᵢaᵢ − gⱼaⱼ)² is at most twice its two
-        # diagonal parts), so the damped block Jacobi smoother is SPD-convergent without an estimate.
+        # ω = 2/3 on the finest level: K ≤ 2D there (each edge term w (gᵢaᵢ − gⱼaⱼ)² is at most twice its
+        # two diagonal parts), so the damped block Jacobi smoother is SPD-convergent without an estimate.
         return AggregationMultigrid(diag, K, x, tangent_plane_modes(x, normal, tangents), cell,
                                     max_coarse=max_coarse, omega=2.0 / 3.0)
     except CoarseSolveError:  # numerically singular coarse matrix: block Jacobi alone (slower, same system)
@@ -364,7 +364,8 @@ def _warm_start_candidates(a0: Optional[Tensor], v0: Optional[Tensor], x: Tensor
         a0 = (tangents.transpose(-1, -2) @ v0.detach().to(x).unsqueeze(-1)).squeeze(-1)
     if a0 is not None:
         if a0.shape != like.shape and (a0.dim() != 3 or a0.shape[1:] != like.shape or a0.shape[0] < 1):
-            raise ValueError(f"a0 must have shape {tuple(like.shape)} or (c, *{tuple(like.shape)}), got {tuple(a0.shape)}")
+            raise ValueError(f"a0 must have shape {tuple(like.shape)} or (c, *{tuple(like.shape)}), "
+                             f"got {tuple(a0.shape)}")
         a0 = a0.detach().to(like)
     return a0
 
