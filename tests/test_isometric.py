@@ -412,13 +412,7 @@ def deforming_blobs(dtype):
                                        threshold=0.3, learnable=True)
 
 
-@pytest.mark.parametrize("dtype", [
-    torch.float32,
-    pytest.param(F64, marks=pytest.mark.xfail(strict=True, reason=(
-        "since the prioritised rows (main 405c5cf) the curvature rows fix directions the edge rows cannot "
-        "override; on this deforming scene float64 velocities reach |v| = 10 (1.5 before) and the tracker "
-        "loses 158 vertices to grad f = 0 at step 2. float32's larger rank threshold fixes fewer directions"))),
-])
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
 def test_tracker_on_a_deforming_scene_and_its_backward(dtype):
     """The isometric tracker on a deforming keyframed field runs forward and backward without error or
     warning (float32 used to die with ZeroDivisionError in the PCG's ``rz_new / rz``): finite trajectory

@@ -215,9 +215,28 @@ def test_isometric_keeps_the_determined_directions(dim):
     vc, info = ts.surface_velocity(field, v, 0.0, return_info=True)
     det = info["determined"]
     assert det.double().mean() > 0.5
-    vi = ts.surface_velocity(field, v, 0.0, method="isometric", edges=edges)
-    vw = ts.surface_velocity(field, v, 0.0, method="isometric", edges=edges, prioritised=False)
+    vi = ts.surface_velocity(field, v, 0.0, method="isometric", edges=edges, prioritised=True)
+    vw = ts.surface_velocity(field, v, 0.0, method="isometric", edges=edges)
     e, ew = velocity_error(vi, vt), velocity_error(vw, vt)
     assert (vi[det] - vc[det]).abs().max() < 1e-12
     assert e[det].max() < 1e-8
     assert float(e.median()) <= float(ew.median())
+
+
+def test_isometric_prioritised_on_a_deforming_field():
+    """Why ``prioritised`` is off by default for ``isometric``: three keyframed blobs that deform; the
+    curvature rows are well determined but curvature is not carried by the material, and the fixed directions
+    give velocities several times larger than the weighted global solve's."""
+    times = torch.tensor([0.0, 0.5, 1.0], dtype=F64)
+    c0 = torch.tensor([[0.0, 0.0, 0.0], [0.45, 0.1, 0.0], [0.1, 0.5, 0.2]], dtype=F64)
+    shift = torch.tensor([[0.0, 0.0, 0.0], [0.25, -0.1, 0.05], [-0.1, 0.2, -0.15]], dtype=F64)
+    centers = torch.stack([c0 + s * shift for s in (0.0, 0.5, 1.0)])
+    field = ts.BlobField.from_keyframes(times, centers, radii=torch.tensor([0.6, 0.5, 0.55], dtype=F64),
+                                        weights=torch.tensor([1.0, 0.8, 1.2], dtype=F64), threshold=0.3)
+    v, f = ts.from_field(field, 0.25, resolution=12)
+    edges = ts.MeshTopology(f, num_vertices=v.shape[0]).edges
+    vw = ts.surface_velocity(field, v, 0.25, method="isometric", edges=edges)
+    vp = ts.surface_velocity(field, v, 0.25, method="isometric", edges=edges, prioritised=True)
+    assert torch.isfinite(vw).all() and torch.isfinite(vp).all()
+    ratio = float(vp.norm(dim=-1).max() / vw.norm(dim=-1).max())
+    assert ratio > 2.0, ratio

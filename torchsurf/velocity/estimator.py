@@ -91,11 +91,17 @@ def _paper() -> MethodRows:
 
 
 @register_method("isometric")
-def _isometric(total_weight: float = 0.0, prioritised: bool = True) -> MethodRows:
+def _isometric(total_weight: float = 0.0, prioritised: bool = False) -> MethodRows:
     """Beyond the paper: the curvature rows of every vertex plus the edge rows ``ê·(v_i − v_j) = 0`` (and
     Total Velocity × ``total_weight``, default 0), solved together (:mod:`torchsurf.velocity.isometric`).
-    ``prioritised`` (default): the curvature rows fix the directions they determine at each vertex and the
-    edge (and Total-Velocity) rows decide the rest; ``False``: every row competes in one weighted sum."""
+
+    ``prioritised=True``: the curvature rows fix the directions they determine at each vertex and the edge
+    (and Total-Velocity) rows decide only the rest; under a rigid motion the determined vertices then get the
+    per-vertex curvature velocity exactly instead of to the CG tolerance. Off by default: on deforming
+    fields (keyframed blobs, the SPH fluid) curvature is not carried by the material, well-determined
+    curvature rows give large wrong velocities, and without the edge rows to temper them the tracker loses
+    vertices (``tests/test_prioritised.py::test_isometric_prioritised_on_a_deforming_field``). The default
+    (``False``) lets every row compete in one weighted sum, as before."""
     tw = _check_weight(total_weight)
     levels = ({"curvature": 1.0}, {"total": tw}) if prioritised else ({"curvature": 1.0, "total": tw},)
     return MethodRows(levels, (), solver="isometric", needs_edges=True)
