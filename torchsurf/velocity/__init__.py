@@ -7,7 +7,7 @@ from .normal import level_set_residual, normal_velocity
 from .solvers import SOLVERS, SolveContext, batched_lbfgs, register_solver
 from .system import ROW_GROUPS, LinearSystem, assemble, register_row_group
 from .total_velocity import total_velocity_rows
-from . import finite_step, isometric  # noqa: F401  (register the "finite_step" and "isometric" solvers)
+from . import finite_step, isometric, material  # noqa: F401  (register the "finite_step", "isometric", "material" solvers)
 
 __all__ = ["curvature_rows", "DEFAULT_TOTAL_WEIGHT", "METHODS", "MethodRows", "VelocityEstimator", "register_method",
            "surface_velocity", "SurfaceFrame", "surface_frame", "tangent_basis", "level_set_residual",
