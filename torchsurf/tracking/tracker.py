@@ -310,10 +310,8 @@ class SurfaceTracker(nn.Module):
         super().__init__()
         if not callable(field):
             raise TypeError(f"field must be callable f(x, t), got {type(field).__name__}")
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got {integrator!r}")
+        METHODS.get(method)  # unknown names raise ValueError naming the closest one
+        INTEGRATORS.get(integrator)
         if isinstance(fairing_iterations, bool) or not isinstance(fairing_iterations, int) or fairing_iterations < 0:
             raise ValueError(f"fairing_iterations must be a non-negative int, got {fairing_iterations!r}")
         if isinstance(projection_iterations, bool) or not isinstance(projection_iterations, int) \
@@ -321,8 +319,7 @@ class SurfaceTracker(nn.Module):
             raise ValueError(f"projection_iterations must be a non-negative int, got {projection_iterations!r}")
         if fairing is not None and not callable(fairing):
             raise TypeError(f"fairing must be a callable module, got {type(fairing).__name__}")
-        if warm_start not in WARM_STARTS:
-            raise ValueError(f"warm_start must be one of {sorted(WARM_STARTS)}, got {warm_start!r}")
+        WARM_STARTS.get(warm_start)
         for name, fn in (("callback", callback), ("remesh", remesh), ("topology", topology)):
             if fn is not None and not callable(fn):
                 raise TypeError(f"{name} must be callable or None, got {type(fn).__name__}")
@@ -377,8 +374,7 @@ class SurfaceTracker(nn.Module):
         method_names = option_names(method_fn)
         rows = method_fn(**{k: v for k, v in options.items() if k in method_names})
         solver = options.get("solver") or getattr(rows, "solver", None) or "lstsq"
-        if solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+        SOLVERS.get(solver)
         solver_names = option_names(SOLVERS[solver], skip=2)
         allowed = (set(method_names) | set(solver_names) | {"solver", "backend"}) - set(_TRACKER_SET)
         own = option_names(SurfaceTracker.__init__, skip=2)  # self, field
