@@ -1,0 +1,832 @@
+r"""Isotropic remeshing of triangle meshes (3D) and polylines (2D) that keeps the mesh on a zero set.
+
+One iteration (Botsch & Kobbelt 2004, with guards and batched, conflict-free passes):
+
+1. **split** every edge longer than ``hi · L`` at its midpoint;
+2. **collapse** every edge shorter than ``lo · L`` into its midpoint;
+3. **flip** edges that raise the smallest angle of their two triangles (``flip="delaunay"``, Lawson's
+   max-min-angle form of the Delaunay criterion) or bring valences closer to 6 (``flip="valence"``);
+4. **tangential relaxation** of every vertex towards the area-weighted centroid of its one-ring;
+
+and after every change the moved or new vertices go back onto ``field(·, t) = 0`` by the eq-11 iteration
+(:func:`~torchsurf.mesh.project`) when a field is given. 2D polylines get splits and collapses only.
+
+Every pass picks a *conflict-free* set of operations with tensor ops, no Python loop over edges, vertices
+or faces: candidates are ranked by priority (longest edge first for splits, shortest first for collapses,
+largest gain first for flips), every face (segment) or vertex an operation touches keeps the highest rank
+that claims it (``scatter_reduce(amax)``), and an operation runs only if it holds all its claims. The
+globally best candidate always runs, so each pass makes progress; a few passes per stage run in a Python
+loop. Splits claim their two faces, collapses the faces around both endpoints (so the link condition and
+every guard, evaluated on the current mesh, stay valid while the others run), flips the four vertices of
+their quad.
+
+Guards (a rejected operation is counted in ``info``): a collapse must satisfy the link condition (the two
+endpoints share exactly the two opposite vertices), keep every valence at least 3, not turn a face's
+normal by more than ``max_normal_change`` from the area-weighted normal of the old star, not create a face
+with a smallest angle below ``min(sliver_angle, the old star's smallest angle)``, not create an edge longer
+than ``hi · L`` and not change the enclosed volume (2D: area) by more than ``max_volume_change`` times the
+volume at the start of the call. A flip must not create an existing edge, must keep its endpoints'
+valence at least 3, and passes the same normal, sliver and volume guards. Edges and vertices on a mesh
+boundary (open meshes, the ends of open polylines) are never collapsed, flipped or relaxed; the volume
+guard is only active on closed meshes.
+
+Differentiability: the connectivity decisions are made on detached values; new positions (midpoints, then
+eq-11 projection; relaxation steps) and interpolated attributes are differentiable functions of the old
+positions, the old attributes and the field's parameters.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Dict, NamedTuple, Optional, Tuple
+
+import torch
+from torch import Tensor, nn
+from torch.func import grad, jacfwd, vmap
+
+from .._checks import as_time, check_tensor
+from ..fields.base import Field, check_field_time, field_dim
+from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curvature
+from .projection import project
+from .topology import validate_faces, validate_vertices
+
+__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA"]
+
+#: Flip criteria accepted by ``flip=`` (``None`` disables flips).
+FLIP_CRITERIA = ("delaunay", "valence")
+
+
+class RemeshResult(NamedTuple):
+    """Output of :func:`remesh`.
+
+    Attributes:
+        vertices: ``(V', D)``, dtype and device of the input vertices, differentiable.
+        faces: ``(F', 3)`` long triangles or ``(E', 2)`` long segments, consistently oriented like the input.
+        attributes: ``dict[str, (V', ...)]``, every input attribute interpolated onto the new vertices.
+        info: counts and measures (Python numbers): ``splits``, ``collapses``, ``flips`` (operations done),
+            ``collapses_rejected``, ``flips_rejected`` (guard rejections summed over passes: a candidate
+            rejected in several passes counts each time), ``iterations``, ``vertices_before``,
+            ``vertices_after``, ``faces_before``, ``faces_after``, ``target_length`` (the base ``L``),
+            ``volume_before``, ``volume_after`` (enclosed volume, 2D area; ``nan`` for open meshes) and
+            ``volume_change`` (relative).
+    """
+
+    vertices: Tensor
+    faces: Tensor
+    attributes: Dict[str, Tensor]
+    info: Dict[str, float]
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+def _edge_keys(a: Tensor, b: Tensor, V: int) -> Tensor:
+    return torch.minimum(a, b) * V + torch.maximum(a, b)
+
+
+def _expand(rowptr: Tensor, order: Tensor, rows: Tensor) -> Tuple[Tensor, Tensor]:
+    """CSR expansion: for each ``rows[i]`` every item of that row. Returns ``(i, item)`` pairs."""
+    start = rowptr[rows]
+    count = rowptr[rows + 1] - start
+    i = torch.repeat_interleave(torch.arange(rows.shape[0], device=rows.device), count)
+    offset = torch.arange(i.shape[0], device=rows.device) - torch.repeat_interleave(torch.cumsum(count, 0) - count, count)
+    return i, order[start[i] + offset]
+
+
+def _csr(keys: Tensor, n: int) -> Tuple[Tensor, Tensor]:
+    order = torch.argsort(keys, stable=True)
+    counts = torch.bincount(keys, minlength=n)
+    rowptr = torch.zeros(n + 1, dtype=torch.long, device=keys.device)
+    rowptr[1:] = torch.cumsum(counts, 0)
+    return rowptr, order
+
+
+def _rank(priority: Tensor) -> Tensor:
+    """Unique integer ranks, highest priority → highest rank (ties broken by index, deterministic)."""
+    order = torch.argsort(priority, stable=True)
+    r = torch.empty_like(order)
+    r[order] = torch.arange(order.shape[0], device=order.device)
+    return r
+
+
+def _claim(owner_ids: Tensor, op_ids: Tensor, rank: Tensor, n_owner: int) -> Tensor:
+    """True for the operations that hold every claim ``(op_ids[k] claims owner_ids[k])``."""
+    best = torch.full((n_owner,), -1, dtype=torch.long, device=rank.device)
+    best = best.scatter_reduce(0, owner_ids, rank[op_ids], reduce="amax", include_self=True)
+    lost = best[owner_ids] != rank[op_ids]
+    bad = torch.zeros(rank.shape[0], dtype=torch.bool, device=rank.device)
+    bad = bad.index_put((op_ids,), lost, accumulate=True)
+    return ~bad
+
+
+def _tri_normal(p0: Tensor, p1: Tensor, p2: Tensor) -> Tensor:
+    return torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
+
+
+def _tri_min_angle(p0: Tensor, p1: Tensor, p2: Tensor) -> Tensor:
+    """Smallest interior angle (radians): the one opposite the shortest side ``a``, from the two others
+    ``b, c`` as ``atan2(2·area, (b² + c² − a²)/2)`` (no per-corner trigonometry)."""
+    l = torch.stack([_sq(p1 - p0), _sq(p2 - p1), _sq(p0 - p2)], -1)
+    a2 = l.min(-1).values
+    two_area = torch.linalg.vector_norm(torch.linalg.cross(p1 - p0, p2 - p0, dim=-1), dim=-1)
+    return torch.atan2(two_area, 0.5 * (l.sum(-1) - 2.0 * a2))
+
+
+def _sq(v: Tensor) -> Tensor:
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+
+
+def _dot3(u: Tensor, v: Tensor) -> Tensor:
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
+def _signed_volume(x: Tensor, faces: Tensor, origin: Tensor) -> Tensor:
+    p = x[faces] - origin
+    if faces.shape[1] == 3:
+        return torch.linalg.det(p).sum() / 6.0
+    return 0.5 * (p[:, 0, 0] * p[:, 1, 1] - p[:, 0, 1] * p[:, 1, 0]).sum()
+
+
+def _tet(p0: Tensor, p1: Tensor, p2: Tensor) -> Tensor:
+    return (p0 * torch.linalg.cross(p1, p2, dim=-1)).sum(-1) / 6.0
+
+
+def _cross2(p: Tensor, q: Tensor) -> Tensor:
+    return 0.5 * (p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0])
+
+
+class _HalfEdges:
+    """Half-edges of an oriented triangle mesh: ``h = 3 f + k`` runs ``faces[f, k] → faces[f, k+1]``."""
+
+    def __init__(self, faces: Tensor, V: int) -> None:
+        F = faces.shape[0]
+        self.src = faces.reshape(-1)
+        self.dst = faces[:, [1, 2, 0]].reshape(-1)
+        self.opp = faces[:, [2, 0, 1]].reshape(-1)
+        self.face = torch.arange(F, device=faces.device).repeat_interleave(3)
+        keys = _edge_keys(self.src, self.dst, V)
+        self.keys, self.eid = torch.unique(keys, sorted=True, return_inverse=True)
+        E = self.keys.shape[0]
+        self.edges = torch.stack([self.keys // V, self.keys % V], dim=1)
+        h = torch.arange(3 * F, device=faces.device)
+        fwd = self.src < self.dst
+        self.h0 = torch.full((E,), -1, dtype=torch.long, device=faces.device).index_put((self.eid[fwd],), h[fwd])
+        self.h1 = torch.full((E,), -1, dtype=torch.long, device=faces.device).index_put((self.eid[~fwd],), h[~fwd])
+        self.interior = (self.h0 >= 0) & (self.h1 >= 0)
+        self.boundary_vertex = torch.zeros(V, dtype=torch.bool, device=faces.device)
+        be = self.edges[~self.interior]
+        self.boundary_vertex[be.reshape(-1)] = True
+        self.valence = torch.bincount(self.edges.reshape(-1), minlength=V)
+        self.V = V
+
+    def has_edge(self, a: Tensor, b: Tensor) -> Tensor:
+        k = _edge_keys(a, b, self.V)
+        pos = torch.searchsorted(self.keys, k).clamp(max=self.keys.shape[0] - 1)
+        return self.keys[pos] == k
+
+
+def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tensor]:
+    """``Σ_k w[:, k] · A[idx[:, k]]`` for every attribute: ``idx``, ``w`` ``(N, K)``."""
+    out = {}
+    for name, a in attrs.items():
+        ww = w.to(a.dtype).reshape(w.shape + (1,) * (a.dim() - 1))
+        out[name] = (a[idx] * ww).sum(1)
+    return out
+
+
+def _append(x: Tensor, attrs: Dict[str, Tensor], xn: Tensor, an: Dict[str, Tensor]):
+    return torch.cat([x, xn]), {k: torch.cat([v, an[k]]) for k, v in attrs.items()}
+
+
+def _assign(x: Tensor, attrs: Dict[str, Tensor], idx: Tensor, xn: Tensor, an: Dict[str, Tensor]):
+    return x.index_copy(0, idx, xn), {k: v.index_copy(0, idx, an[k]) for k, v in attrs.items()}
+
+
+def _compact(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], alive: Tensor):
+    new = torch.cumsum(alive.long(), 0) - 1
+    return x[alive], new[faces], {k: v[alive] for k, v in attrs.items()}
+
+
+# ------------------------------------------------------------------------------------------ the context
+class _Ctx:
+    """Options and the field projection shared by the passes of one call."""
+
+    def __init__(self, field, t, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
+                 volume_ref, closed, origin, dtype):
+        self.field, self.t, self.lo, self.hi = field, t, lo, hi
+        self.project_iterations = project_iterations
+        self.sliver = math.radians(sliver_angle)
+        self.cos_normal = math.cos(math.radians(max_normal_change))
+        self.max_dvol = max_volume_change * abs(volume_ref) if (closed and max_volume_change is not None) else math.inf
+        self.origin = origin
+        self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
+        self.tiny = torch.finfo(dtype).tiny ** 0.5
+
+    def project(self, x: Tensor, max_step: Optional[Tensor] = None) -> Tensor:
+        if self.field is None or self.project_iterations == 0 or x.shape[0] == 0:
+            return x
+        return project(self.field, x, self.t, iterations=self.project_iterations, check=False)
+
+
+# --------------------------------------------------------------------------------------------- 3D passes
+def _split3(x, faces, attrs, tgt, ctx):
+    V = x.shape[0]
+    he = _HalfEdges(faces, V)
+    xd = x.detach()
+    a, b = he.edges[:, 0], he.edges[:, 1]
+    length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
+    le = torch.minimum(tgt[a], tgt[b])
+    cand = length > ctx.hi * le
+    if not bool(cand.any()):
+        return x, faces, attrs, tgt, 0
+    rank = torch.full((a.shape[0],), -1, dtype=torch.long, device=x.device)
+    ci = torch.nonzero(cand).squeeze(1)
+    rank[ci] = _rank(length[ci] / le[ci])
+    hc = cand[he.eid]  # half-edges of candidates claim their face
+    ok = _claim(he.face[hc], he.eid[hc], rank, faces.shape[0])
+    sel = cand & ok
+    se = torch.nonzero(sel).squeeze(1)
+    ns = se.shape[0]
+    newid = torch.full_like(rank, -1)
+    newid[se] = V + torch.arange(ns, device=x.device)
+    ea, eb = a[se], b[se]
+    w = torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)
+    idx = torch.stack([ea, eb], 1)
+    xm = ctx.project(0.5 * (x[ea] + x[eb]))
+    am = _interp(attrs, idx, w)
+    tgt = torch.cat([tgt, 0.5 * (tgt[ea] + tgt[eb])])
+    x, attrs = _append(x, attrs, xm, am)
+    # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
+    hs = torch.nonzero(sel[he.eid]).squeeze(1)
+    p, q, r, m = he.src[hs], he.dst[hs], he.opp[hs], newid[he.eid[hs]]
+    faces = faces.index_copy(0, he.face[hs], torch.stack([p, m, r], 1))
+    faces = torch.cat([faces, torch.stack([m, q, r], 1)])
+    return x, faces, attrs, tgt, ns
+
+
+def _collapse3(x, faces, attrs, tgt, ctx):
+    V, F = x.shape[0], faces.shape[0]
+    he = _HalfEdges(faces, V)
+    xd = x.detach()
+    a, b = he.edges[:, 0], he.edges[:, 1]
+    length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
+    le = torch.minimum(tgt[a], tgt[b])
+    cand = (length < ctx.lo * le) & he.interior & ~he.boundary_vertex[a] & ~he.boundary_vertex[b]
+    ci = torch.nonzero(cand).squeeze(1)
+    if ci.numel() == 0:
+        return x, faces, attrs, tgt, 0, 0
+    a, b, le = a[ci], b[ci], le[ci]
+    c, d = he.opp[he.h0[ci]], he.opp[he.h1[ci]]
+    n = ci.shape[0]
+    ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
+    # link condition: the endpoints' one-rings share exactly the two opposite vertices
+    und = he.edges
+    rowptr, order = _csr(torch.cat([und[:, 0], und[:, 1]]), V)
+    nbr = torch.cat([und[:, 1], und[:, 0]])
+    i, item = _expand(rowptr, order, a)
+    common = torch.zeros(n, dtype=torch.long, device=x.device).index_add(0, i, he.has_edge(nbr[item], b[i]).long())
+    ok &= common == 2
+    with torch.no_grad():
+        m = ctx.project(0.5 * (xd[a] + xd[b]))
+    # the star of the edge: faces around a and around b (the two faces on the edge appear twice)
+    frow, forder = _csr(faces.reshape(-1), V)
+    ia, ca = _expand(frow, forder, a)
+    ib, cb = _expand(frow, forder, b)
+    op = torch.cat([ia, ib])
+    fc = torch.cat([ca, cb]) // 3
+    fv = faces[fc]  # (S, 3)
+    on_a, on_b = fv == a[op][:, None], fv == b[op][:, None]
+    removed = on_a.any(1) & on_b.any(1)
+    first = torch.cat([torch.ones_like(ia, dtype=torch.bool), torch.zeros_like(ib, dtype=torch.bool)])
+    # per-face quantities of the current mesh, computed once and gathered per (operation, face) pair
+    o = ctx.origin
+    pf = xd[faces]
+    fn_all = _tri_normal(pf[:, 0], pf[:, 1], pf[:, 2])
+    fang_all = _tri_min_angle(pf[:, 0], pf[:, 1], pf[:, 2])
+    fvol_all = _tet(pf[:, 0] - o, pf[:, 1] - o, pf[:, 2] - o)
+    n_ref = torch.zeros(n, 3, dtype=x.dtype, device=x.device).index_add(0, op, fn_all[fc])
+    n_ref = n_ref / torch.linalg.vector_norm(n_ref, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    old_min = torch.full((n,), math.pi, dtype=x.dtype, device=x.device).scatter_reduce(0, op, fang_all[fc], "amin")
+    # the faces that stay, with a or b moved to m
+    keep = ~removed
+    kop, kfc = op[keep], fc[keep]
+    new = torch.where((on_a | on_b)[keep][..., None], m[kop][:, None, :], pf[kfc])
+    n_new = _tri_normal(new[:, 0], new[:, 1], new[:, 2])
+    nn_ = torch.linalg.vector_norm(n_new, dim=-1)
+    cos = _dot3(n_new, n_ref[kop]) / nn_.clamp_min(ctx.tiny)
+    bad_face = (cos < ctx.cos_normal) | (nn_ <= ctx.tiny)
+    ang_new = _tri_min_angle(new[:, 0], new[:, 1], new[:, 2])
+    new_min = torch.full((n,), math.pi, dtype=x.dtype, device=x.device).scatter_reduce(0, kop, ang_new, "amin")
+    e_new = torch.sqrt(torch.stack([_sq(new[:, 1] - new[:, 0]), _sq(new[:, 2] - new[:, 1]), _sq(new[:, 0] - new[:, 2])], -1).max(-1).values)
+    long_new = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), e_new > ctx.hi * le[kop], accumulate=True)
+    dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_add(
+        0, kop, _tet(new[:, 0] - o, new[:, 1] - o, new[:, 2] - o) - fvol_all[kfc])
+    gone = removed & first
+    dvol = dvol.index_add(0, op[gone], -fvol_all[fc[gone]])
+    badn = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), bad_face, accumulate=True)
+    ok &= ~badn & ~long_new & (new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver)))
+    ok &= dvol.abs() <= ctx.max_dvol
+    rejected = int((~ok).sum())
+    oi = torch.nonzero(ok).squeeze(1)
+    if oi.numel() == 0:
+        return x, faces, attrs, tgt, 0, rejected
+    rank = torch.full((n,), -1, dtype=torch.long, device=x.device)
+    rank[oi] = _rank(-(length[ci][oi] / le[oi]))
+    claim_ops = ok[op]
+    sel_ok = _claim(fc[claim_ops], op[claim_ops], rank, F)
+    sel = torch.nonzero(ok & sel_ok).squeeze(1)
+    sa, sb = a[sel], b[sel]
+    w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
+    xm = ctx.project(0.5 * (x[sa] + x[sb]))
+    am = _interp(attrs, torch.stack([sa, sb], 1), w)
+    x, attrs = _assign(x, attrs, sa, xm, am)
+    tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
+    remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
+    faces = remap[faces]
+    s = torch.sort(faces, dim=1).values
+    faces = faces[(s[:, 1:] != s[:, :-1]).all(1)]
+    alive = torch.ones(V, dtype=torch.bool, device=x.device)
+    alive[sb] = False
+    x, faces, attrs = _compact(x, faces, attrs, alive)
+    tgt = tgt[alive]
+    return x, faces, attrs, tgt, int(sel.shape[0]), rejected
+
+
+def _flip3(x, faces, attrs, tgt, ctx, criterion):
+    V = x.shape[0]
+    he = _HalfEdges(faces, V)
+    xd = x.detach()
+    ii = torch.nonzero(he.interior).squeeze(1)
+    h0, h1 = he.h0[ii], he.h1[ii]
+    a, b, c, d = he.src[h0], he.dst[h0], he.opp[h0], he.opp[h1]
+    ok = (c != d) & (he.valence[a] > 3) & (he.valence[b] > 3) & ~he.has_edge(c, d)
+    pa, pb, pc, pd = xd[a], xd[b], xd[c], xd[d]
+    old_min = torch.minimum(_tri_min_angle(pa, pb, pc), _tri_min_angle(pb, pa, pd))
+    new_min = torch.minimum(_tri_min_angle(pa, pd, pc), _tri_min_angle(pb, pc, pd))
+    if criterion == "delaunay":
+        gain = new_min - old_min
+        want = gain > ctx.angle_tol
+    else:
+        val = he.valence
+        tv = torch.where(he.boundary_vertex, 4, 6)
+        dev = lambda v, s: (val[v] + s - tv[v]).square()  # noqa: E731
+        before = dev(a, 0) + dev(b, 0) + dev(c, 0) + dev(d, 0)
+        after = dev(a, -1) + dev(b, -1) + dev(c, 1) + dev(d, 1)
+        gain = (before - after).to(x.dtype) + 1e-3 * (new_min - old_min)
+        want = before > after
+    want &= ok
+    if not bool(want.any()):
+        return x, faces, attrs, tgt, 0, 0
+    n1, n2 = _tri_normal(pa, pb, pc), _tri_normal(pb, pa, pd)
+    ref = n1 + n2
+    ref = ref / torch.linalg.vector_norm(ref, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    m1, m2 = _tri_normal(pa, pd, pc), _tri_normal(pb, pc, pd)
+    cos1 = (m1 * ref).sum(-1) / torch.linalg.vector_norm(m1, dim=-1).clamp_min(ctx.tiny)
+    cos2 = (m2 * ref).sum(-1) / torch.linalg.vector_norm(m2, dim=-1).clamp_min(ctx.tiny)
+    guard = (cos1 >= ctx.cos_normal) & (cos2 >= ctx.cos_normal)
+    guard &= new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver))
+    o = ctx.origin
+    dvol = _tet(pa - o, pd - o, pc - o) + _tet(pb - o, pc - o, pd - o) - _tet(pa - o, pb - o, pc - o) - _tet(pb - o, pa - o, pd - o)
+    guard &= dvol.abs() <= ctx.max_dvol
+    rejected = int((want & ~guard).sum())
+    go = want & guard
+    gi = torch.nonzero(go).squeeze(1)
+    if gi.numel() == 0:
+        return x, faces, attrs, tgt, 0, rejected
+    n = a.shape[0]
+    rank = torch.full((n,), -1, dtype=torch.long, device=x.device)
+    rank[gi] = _rank(gain[gi])
+    quad = torch.stack([a, b, c, d], 1)[gi]
+    ops = gi.repeat_interleave(4)
+    sel_ok = _claim(quad.reshape(-1), ops, rank, V)
+    sel = torch.nonzero(go & sel_ok).squeeze(1)
+    sa, sb, sc, sd = a[sel], b[sel], c[sel], d[sel]
+    faces = faces.index_copy(0, he.face[h0[sel]], torch.stack([sa, sd, sc], 1))
+    faces = faces.index_copy(0, he.face[h1[sel]], torch.stack([sb, sc, sd], 1))
+    return x, faces, attrs, tgt, int(sel.shape[0]), rejected
+
+
+def _relax3(x, faces, attrs, ctx, weight):
+    V = x.shape[0]
+    he = _HalfEdges(faces, V)
+    p = x[faces]
+    fn = _tri_normal(p[:, 0], p[:, 1], p[:, 2])
+    area = 0.5 * torch.linalg.vector_norm(fn, dim=-1)
+    bary = p.mean(1)
+    corner_v = faces.reshape(-1)
+    corner_f = torch.arange(faces.shape[0], device=x.device).repeat_interleave(3)
+    wsum = torch.zeros(V, dtype=x.dtype, device=x.device).index_add(0, corner_v, area[corner_f])
+    csum = torch.zeros_like(x).index_add(0, corner_v, area[corner_f, None] * bary[corner_f])
+    valid = (wsum > ctx.tiny) & ~he.boundary_vertex
+    centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
+    with torch.no_grad():
+        if ctx.field is not None:
+            g = vmap(grad(lambda xi: ctx.field(xi, ctx.t)))(x.detach())
+        else:
+            g = torch.zeros_like(x).index_add(0, corner_v, fn.detach()[corner_f])
+        nrm = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    step = centroid - x
+    step = step - (step * nrm).sum(-1, keepdim=True) * nrm
+    step = torch.where(valid[:, None], weight * step, torch.zeros_like(step))
+    y = x + step
+    # attributes: barycentric interpolation in the old star face that best contains the moved point
+    if attrs:
+        q = y[corner_v]
+        f = faces[corner_f]
+        p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
+        e0, e1, r = p1 - p0, p2 - p0, q - p0
+        d00, d01, d11 = (e0 * e0).sum(-1), (e0 * e1).sum(-1), (e1 * e1).sum(-1)
+        d20, d21 = (r * e0).sum(-1), (r * e1).sum(-1)
+        den = d00 * d11 - d01 * d01
+        den = torch.where(den.abs() > ctx.tiny, den, torch.ones_like(den))
+        w1 = (d11 * d20 - d01 * d21) / den
+        w2 = (d00 * d21 - d01 * d20) / den
+        w = torch.stack([1 - w1 - w2, w1, w2], 1)
+        score = w.detach().min(1).values
+        score = torch.where(area[corner_f].detach() > ctx.tiny, score, torch.full_like(score, -math.inf))
+        o1 = torch.argsort(score, descending=True, stable=True)
+        o2 = torch.argsort(corner_v[o1], stable=True)
+        order = o1[o2]
+        starts = torch.cumsum(torch.bincount(corner_v, minlength=V), 0) - torch.bincount(corner_v, minlength=V)
+        best = order[starts]  # the best corner of every vertex (every vertex is referenced by a face)
+        wb = w[best].clamp_min(0)
+        wb = wb / wb.sum(1, keepdim=True).clamp_min(ctx.tiny)
+        moved = _interp(attrs, f[best], wb)
+        attrs = {k: torch.where(valid.reshape((-1,) + (1,) * (v.dim() - 1)), moved[k], v) for k, v in attrs.items()}
+    if ctx.field is not None and ctx.project_iterations:
+        vi = torch.nonzero(valid).squeeze(1)
+        y = y.index_copy(0, vi, ctx.project(y[vi]))
+    return y, attrs
+
+
+# --------------------------------------------------------------------------------------------- 2D passes
+def _seg_links(faces: Tensor, V: int):
+    out_seg = torch.full((V,), -1, dtype=torch.long, device=faces.device)
+    in_seg = torch.full((V,), -1, dtype=torch.long, device=faces.device)
+    s = torch.arange(faces.shape[0], device=faces.device)
+    out_seg[faces[:, 0]] = s
+    in_seg[faces[:, 1]] = s
+    return in_seg, out_seg
+
+
+def _split2(x, faces, attrs, tgt, ctx):
+    V = x.shape[0]
+    xd = x.detach()
+    a, b = faces[:, 0], faces[:, 1]
+    length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
+    sel = torch.nonzero(length > ctx.hi * torch.minimum(tgt[a], tgt[b])).squeeze(1)  # segments never conflict
+    ns = sel.shape[0]
+    if ns == 0:
+        return x, faces, attrs, tgt, 0
+    ea, eb = a[sel], b[sel]
+    m = V + torch.arange(ns, device=x.device)
+    xm = ctx.project(0.5 * (x[ea] + x[eb]))
+    am = _interp(attrs, torch.stack([ea, eb], 1), torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device))
+    tgt = torch.cat([tgt, 0.5 * (tgt[ea] + tgt[eb])])
+    x, attrs = _append(x, attrs, xm, am)
+    faces = faces.index_copy(0, sel, torch.stack([ea, m], 1))
+    faces = torch.cat([faces, torch.stack([m, eb], 1)])
+    return x, faces, attrs, tgt, ns
+
+
+def _collapse2(x, faces, attrs, tgt, ctx):
+    V, E = x.shape[0], faces.shape[0]
+    xd = x.detach()
+    in_seg, out_seg = _seg_links(faces, V)
+    a, b = faces[:, 0], faces[:, 1]
+    length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
+    le = torch.minimum(tgt[a], tgt[b])
+    cand = (length < ctx.lo * le) & (in_seg[a] >= 0) & (out_seg[b] >= 0)
+    ci = torch.nonzero(cand).squeeze(1)
+    if ci.numel() == 0:
+        return x, faces, attrs, tgt, 0, 0
+    a, b, le = a[ci], b[ci], le[ci]
+    sp, sq = in_seg[a], out_seg[b]
+    p, q = faces[sp, 0], faces[sq, 1]
+    ok = (p != b) & (q != a) & (p != q)  # loops of 2 or 3 vertices cannot lose one
+    with torch.no_grad():
+        m = ctx.project(0.5 * (xd[a] + xd[b]))
+    xp, xq, xa, xb = xd[p], xd[q], xd[a], xd[b]
+    ok &= ((m - xp) * (xa - xp)).sum(-1) > 0
+    ok &= ((xq - m) * (xq - xb)).sum(-1) > 0
+    ok &= torch.linalg.vector_norm(m - xp, dim=-1) <= ctx.hi * le
+    ok &= torch.linalg.vector_norm(xq - m, dim=-1) <= ctx.hi * le
+    o = ctx.origin
+    dA = (_cross2(xp - o, m - o) + _cross2(m - o, xq - o)
+          - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o))
+    ok &= dA.abs() <= ctx.max_dvol
+    rejected = int((~ok).sum())
+    oi = torch.nonzero(ok).squeeze(1)
+    if oi.numel() == 0:
+        return x, faces, attrs, tgt, 0, rejected
+    n = ci.shape[0]
+    rank = torch.full((n,), -1, dtype=torch.long, device=x.device)
+    rank[oi] = _rank(-(length[ci][oi] / le[oi]))
+    segs = torch.stack([sp, ci, sq], 1)[oi].reshape(-1)
+    sel_ok = _claim(segs, oi.repeat_interleave(3), rank, E)
+    sel = torch.nonzero(ok & sel_ok).squeeze(1)
+    sa, sb = a[sel], b[sel]
+    xm = ctx.project(0.5 * (x[sa] + x[sb]))
+    am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
+    x, attrs = _assign(x, attrs, sa, xm, am)
+    tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
+    faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
+    faces = faces[faces[:, 0] != faces[:, 1]]
+    alive = torch.ones(V, dtype=torch.bool, device=x.device)
+    alive[sb] = False
+    x, faces, attrs = _compact(x, faces, attrs, alive)
+    return x, faces, attrs, tgt[alive], int(sel.shape[0]), rejected
+
+
+# ------------------------------------------------------------------------------------ curvature targets
+def _field_kappa(field, x: Tensor, t: Tensor) -> Tensor:
+    """Largest principal curvature magnitude of the level set through each point ``(V,)``, from the field."""
+    g_fn = grad(lambda xi: field(xi, t))
+    q = vmap(g_fn)(x)
+    h = vmap(jacfwd(g_fn))(x)
+    if x.shape[1] == 2:
+        return curve_curvature(q, h).abs()
+    H, K = mean_curvature(q, h), gaussian_curvature(q, h)
+    return H.abs() + (H * H - K).clamp_min(0).sqrt()
+
+
+def _mesh_kappa(x: Tensor, faces: Tensor) -> Tensor:
+    """Largest principal curvature magnitude estimated on the mesh ``(V,)`` (cotangent Laplacian and angle
+    defect in 3D; turning angle over the mean adjacent length in 2D). Boundary vertices get 0."""
+    V = x.shape[0]
+    tiny = torch.finfo(x.dtype).tiny ** 0.5
+    if faces.shape[1] == 2:
+        in_seg, out_seg = _seg_links(faces, V)
+        ok = (in_seg >= 0) & (out_seg >= 0)
+        ip, iq = faces[in_seg.clamp_min(0), 0], faces[out_seg.clamp_min(0), 1]
+        u, w = x - x[ip], x[iq] - x
+        lu, lw = torch.linalg.vector_norm(u, dim=-1), torch.linalg.vector_norm(w, dim=-1)
+        turn = torch.atan2((u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]).abs(), (u * w).sum(-1))
+        return torch.where(ok, turn / (0.5 * (lu + lw)).clamp_min(tiny), torch.zeros_like(turn))
+    p = x[faces]
+    e = p.roll(-1, dims=1) - p  # e[:, k] = p[k+1] - p[k]
+    ang = torch.atan2(torch.linalg.vector_norm(torch.linalg.cross(e, -e.roll(1, dims=1), dim=-1), dim=-1),
+                      (e * -e.roll(1, dims=1)).sum(-1))  # angle at corner k
+    area = 0.5 * torch.linalg.vector_norm(torch.linalg.cross(e[:, 0], -e[:, 2], dim=-1), dim=-1)
+    cot = torch.cos(ang) / torch.sin(ang).clamp_min(tiny)
+    # corner k is opposite the edge (k+1, k+2): Δx_{k+1} += cot_k (x_{k+2} − x_{k+1}) / 2, and back
+    i1, i2 = faces[:, [1, 2, 0]].reshape(-1), faces[:, [2, 0, 1]].reshape(-1)
+    ck = cot.reshape(-1, 1)
+    d = x[i2] - x[i1]
+    lap = torch.zeros_like(x).index_add(0, i1, 0.5 * ck * d).index_add(0, i2, -0.5 * ck * d)
+    A = torch.zeros(V, dtype=x.dtype, device=x.device).index_add(0, faces.reshape(-1), (area / 3).repeat_interleave(3))
+    angsum = torch.zeros(V, dtype=x.dtype, device=x.device).index_add(0, faces.reshape(-1), ang.reshape(-1))
+    A = A.clamp_min(tiny)
+    H = torch.linalg.vector_norm(lap, dim=-1) / (2 * A)
+    K = (2 * math.pi - angsum) / A
+    he = _HalfEdges(faces, V)
+    kap = H + (H * H - K).clamp_min(0).sqrt()
+    return torch.where(he.boundary_vertex, torch.zeros_like(kap), kap)
+
+
+# ------------------------------------------------------------------------------------------ public API
+def _check_unit(value, name, lo=None, hi=None, allow_none=False):
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    v = float(value)
+    if (lo is not None and not v > lo) or (hi is not None and not v < hi):
+        raise ValueError(f"{name} must be in ({lo}, {hi}), got {value!r}")
+    return v
+
+
+def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
+                   project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes):
+    if target_length is not None:
+        if isinstance(target_length, Tensor):
+            if target_length.numel() != 1:
+                raise ValueError(f"target_length must be a positive number, got a tensor of shape {tuple(target_length.shape)}")
+            target_length = float(target_length)
+        _check_unit(target_length, "target_length", lo=0.0)
+    lo = _check_unit(lo, "lo", 0.0, 1.0)
+    hi = _check_unit(hi, "hi", 1.0, None)
+    for name, val, least in (("iterations", iterations, 0), ("project_iterations", project_iterations, 0),
+                             ("max_passes", max_passes, 1)):
+        if isinstance(val, bool) or not isinstance(val, int) or val < least:
+            raise ValueError(f"{name} must be an int >= {least}, got {val!r}")
+    if not isinstance(adaptive, bool):
+        raise TypeError(f"adaptive must be a bool, got {type(adaptive).__name__}")
+    _check_unit(curvature_factor, "curvature_factor", lo=0.0)
+    _check_unit(min_scale, "min_scale", 0.0, 1.0 + 1e-12)
+    if flip is not None and flip not in FLIP_CRITERIA:
+        raise ValueError(f"flip must be None or one of {FLIP_CRITERIA}, got {flip!r}")
+    _check_unit(relax_weight, "relax_weight", -1e-300, 1.0 + 1e-12)
+    _check_unit(sliver_angle, "sliver_angle", -1e-300, 60.0)
+    _check_unit(max_normal_change, "max_normal_change", 0.0, 180.0 + 1e-12)
+    _check_unit(max_volume_change, "max_volume_change", 0.0, None, allow_none=True)
+    return target_length, lo, hi
+
+
+def _check_mesh(vertices, faces, attributes):
+    x = validate_vertices(vertices)
+    f = check_tensor(faces, "faces")
+    a = validate_faces(f, x.shape[0])
+    D, k = x.shape[1], a.shape[1]
+    if k == 3 and D != 3:
+        raise ValueError(f"triangle faces (F, 3) need vertices of shape (V, 3), got {tuple(x.shape)}")
+    if k == 2 and D != 2:
+        raise ValueError(f"segments (E, 2) need vertices of shape (V, 2), got {tuple(x.shape)}")
+    f = torch.as_tensor(a, dtype=torch.long, device=x.device)
+    # consistent orientation: every directed edge (half-edge) at most once
+    if k == 3:
+        h = torch.stack([f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)], 1)
+    else:
+        h = f
+    hk = h[:, 0] * x.shape[0] + h[:, 1]
+    if torch.unique(hk).shape[0] != hk.shape[0] or (k == 2 and (torch.bincount(f[:, 0]).max() > 1 or torch.bincount(f[:, 1]).max() > 1)):
+        raise ValueError("faces must be consistently oriented (every directed edge used once; for segments every "
+                         "vertex starts and ends at most one segment)")
+    attrs = {}
+    if attributes is not None:
+        if not isinstance(attributes, dict):
+            raise TypeError(f"attributes must be a dict of per-vertex tensors, got {type(attributes).__name__}")
+        for name, val in attributes.items():
+            if not isinstance(name, str):
+                raise TypeError(f"attribute names must be str, got {name!r}")
+            if not isinstance(val, Tensor):
+                raise TypeError(f"attributes[{name!r}] must be a torch.Tensor, got {type(val).__name__}")
+            if val.dim() < 1 or val.shape[0] != x.shape[0]:
+                raise ValueError(f"attributes[{name!r}] must have shape (V, ...) = ({x.shape[0]}, ...), got {tuple(val.shape)}")
+            if not val.is_floating_point():
+                raise TypeError(f"attributes[{name!r}] must be floating point (it is interpolated), got {val.dtype}")
+            if val.device != x.device:
+                raise ValueError(f"attributes[{name!r}] is on {val.device}, the vertices on {x.device}")
+            attrs[name] = val
+    return x, f, attrs
+
+
+def _is_closed(faces: Tensor, V: int) -> bool:
+    if faces.shape[1] == 3:
+        return bool(_HalfEdges(faces, V).interior.all())
+    in_seg, out_seg = _seg_links(faces, V)
+    used = torch.zeros(V, dtype=torch.bool, device=faces.device)
+    used[faces.reshape(-1)] = True
+    return bool(((in_seg >= 0) & (out_seg >= 0))[used].all())
+
+
+def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
+           attributes: Optional[Dict[str, Tensor]] = None, target_length: Optional[float] = None,
+           lo: float = 0.8, hi: float = 4.0 / 3.0, iterations: int = 5, adaptive: bool = False,
+           curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
+           relax_weight: float = 0.5, project_iterations: int = 3, sliver_angle: float = 10.0,
+           max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-4,
+           max_passes: int = 8) -> RemeshResult:
+    r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
+
+    See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
+    passes and the guards. Defaults ``lo = 4/5`` and ``hi = 4/3`` are Botsch & Kobbelt's: with the collapse
+    guard that forbids new edges above ``hi · L`` the split and collapse rules cannot undo each other.
+
+    Args:
+        vertices: ``(V, 3)`` with triangle faces or ``(V, 2)`` with segments; floating, finite.
+        faces: ``(F, 3)`` triangles or ``(E, 2)`` segments (long), manifold and consistently oriented.
+        field: optional field ``f(x, t)``; when given, every new or moved vertex is put back on
+            ``f(·, t) = 0`` by ``project_iterations`` eq-11 steps, relaxation moves vertices in the plane
+            normal to ``∇f``, and ``adaptive`` uses its curvatures.
+        t: time of the field (default 0).
+        attributes: optional ``dict[str, (V, ...)]`` floating per-vertex tensors (colour, texture
+            coordinates, the material start position ``X``), interpolated along the edge (split: midpoint
+            average; collapse: the average at the kept midpoint) or in the old face that holds a relaxed
+            vertex (barycentric).
+        target_length: the target edge length ``L``; default the input mesh's mean edge length.
+        lo, hi: edges below ``lo · L`` are collapsed, above ``hi · L`` split; ``0 < lo < 1 < hi``.
+        iterations: split / collapse / flip / relax rounds (``0`` returns the mesh unchanged).
+        adaptive: scale the target per vertex by ``1 / (1 + curvature_factor · |κ| · L)``, clamped below at
+            ``min_scale``, with ``|κ|`` the largest principal curvature magnitude from the field (``|κ|`` of
+            the curve in 2D) or, without a field, estimated on the mesh; recomputed every iteration.
+            An edge's target is the smaller of its endpoints'.
+        curvature_factor, min_scale: see ``adaptive``.
+        flip: ``"delaunay"`` (flip when the smallest angle of the two triangles grows, Lawson's max-min
+            angle criterion), ``"valence"`` (when the valences get closer to 6, 4 on a boundary) or ``None``.
+        relax_weight: fraction of the tangential step to the area-weighted one-ring centroid, in ``[0, 1]``
+            (``0``: no relaxation).
+        project_iterations: eq-11 steps after each change (only with a field).
+        sliver_angle: degrees; a collapse or flip may not make a face whose smallest angle is below
+            ``min(sliver_angle, smallest angle of the faces it replaces)``.
+        max_normal_change: degrees; a collapse or flip may not turn a face normal further than this from the
+            area-weighted normal of the faces it replaces (an inversion is 180°).
+        max_volume_change: largest change of the enclosed volume (2D: area) one operation may cause, as a
+            fraction of the volume at the start of the call; ``None`` disables it; ignored on open meshes.
+        max_passes: largest number of conflict-free passes per stage and iteration.
+
+    Returns:
+        :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
+
+    Shape:
+        - vertices: ``(V, D)`` → ``(V', D)``; faces ``(F, 3)`` → ``(F', 3)``; attributes ``(V, ...)`` → ``(V', ...)``.
+
+    Raises:
+        TypeError: non-tensor or non-floating inputs, non-floating attributes, ``adaptive`` not a bool.
+        ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
+            number of rows, an option out of range, an unknown ``flip``.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> v, f = ts.icosphere(2, dtype=torch.float64)
+        >>> v = v * torch.tensor([3.0, 1.0, 1.0], dtype=torch.float64)   # stretched: long edges along x
+        >>> out = ts.mesh.remesh(v, f, attributes={"X": v}, iterations=3)
+        >>> out.vertices.shape[0] > v.shape[0], out.attributes["X"].shape == out.vertices.shape
+        (True, True)
+    """
+    target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
+                                           flip, relax_weight, project_iterations, sliver_angle, max_normal_change,
+                                           max_volume_change, max_passes)
+    x, faces, attrs = _check_mesh(vertices, faces, attributes)
+    D = x.shape[1]
+    tt = None
+    if field is not None:
+        d = field_dim(field)
+        if d is not None and d != D:
+            raise ValueError(f"vertices must have shape (V, {d}) for this field, got {tuple(x.shape)}")
+        tt = as_time(0.0 if t is None else t, x)
+        check_field_time(field, tt)
+    V0, F0 = x.shape[0], faces.shape[0]
+    with torch.no_grad():
+        xd = x.detach()
+        e = faces if D == 2 else _HalfEdges(faces, V0).edges
+        L = float(torch.linalg.vector_norm(xd[e[:, 1]] - xd[e[:, 0]], dim=-1).mean()) if target_length is None else target_length
+        if not L > 0:
+            raise ValueError("the input mesh has zero mean edge length: pass target_length")
+        origin = xd[faces.reshape(-1)].mean(0)
+        closed = _is_closed(faces, V0)
+        vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
+    ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
+               vol0 if closed else 0.0, closed, origin, x.dtype)
+    info = {"splits": 0, "collapses": 0, "flips": 0, "collapses_rejected": 0, "flips_rejected": 0,
+            "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
+    tgt = torch.full((V0,), L, dtype=x.dtype, device=x.device)
+    for _ in range(iterations):
+        if adaptive:
+            with torch.no_grad():
+                kap = _field_kappa(field, x.detach(), tt) if field is not None else _mesh_kappa(x.detach(), faces)
+                kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
+                tgt = L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale)
+        for _p in range(max_passes):
+            x, faces, attrs, tgt, ns = (_split3 if D == 3 else _split2)(x, faces, attrs, tgt, ctx)
+            info["splits"] += ns
+            if ns == 0:
+                break
+        for _p in range(max_passes):
+            x, faces, attrs, tgt, nc, rej = (_collapse3 if D == 3 else _collapse2)(x, faces, attrs, tgt, ctx)
+            info["collapses"] += nc
+            info["collapses_rejected"] += rej
+            if nc == 0:
+                break
+        if D == 3 and flip is not None:
+            for _p in range(max_passes):
+                x, faces, attrs, tgt, nf, rej = _flip3(x, faces, attrs, tgt, ctx, flip)
+                info["flips"] += nf
+                info["flips_rejected"] += rej
+                if nf == 0:
+                    break
+        if D == 3 and relax_weight > 0:
+            x, attrs = _relax3(x, faces, attrs, ctx, relax_weight)
+    with torch.no_grad():
+        vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
+    info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
+                volume_after=vol1, volume_change=(vol1 - vol0) / abs(vol0) if closed and vol0 != 0 else math.nan)
+    return RemeshResult(x, faces, attrs, info)
+
+
+class Remesher(nn.Module):
+    r"""Module form of :func:`remesh`: the options are fixed at construction, the mesh is passed to forward.
+
+    Args:
+        field: optional default field (``forward``'s ``field`` overrides it; it is not registered as a
+            submodule, so the remesher holds no parameters of its own).
+        target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
+        project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes: as :func:`remesh`.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> v, f = ts.icosphere(1, dtype=torch.float64)
+        >>> out = ts.mesh.Remesher(target_length=0.3, iterations=2)(v, f)
+        >>> out.faces.shape[1], out.info["splits"] > 0
+        (3, True)
+    """
+
+    def __init__(self, target_length: Optional[float] = None, lo: float = 0.8, hi: float = 4.0 / 3.0,
+                 iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
+                 flip: Optional[str] = "delaunay", relax_weight: float = 0.5, project_iterations: int = 3,
+                 sliver_angle: float = 10.0, max_normal_change: float = 60.0,
+                 max_volume_change: Optional[float] = 1e-4, max_passes: int = 8, field: Optional[Field] = None) -> None:
+        super().__init__()
+        target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
+                                               min_scale, flip, relax_weight, project_iterations, sliver_angle,
+                                               max_normal_change, max_volume_change, max_passes)
+        self.options = dict(target_length=target_length, lo=lo, hi=hi, iterations=iterations, adaptive=adaptive,
+                            curvature_factor=curvature_factor, min_scale=min_scale, flip=flip,
+                            relax_weight=relax_weight, project_iterations=project_iterations,
+                            sliver_angle=sliver_angle, max_normal_change=max_normal_change,
+                            max_volume_change=max_volume_change, max_passes=max_passes)
+        self._field = [field]  # a list, so nn.Module does not register the field as a submodule
+
+    def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
+                attributes: Optional[Dict[str, Tensor]] = None) -> RemeshResult:
+        return remesh(vertices, faces, field if field is not None else self._field[0], t, attributes, **self.options)
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in self.options.items())
