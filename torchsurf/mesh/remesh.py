@@ -26,8 +26,9 @@ normal by more than ``max_normal_change`` from the area-weighted normal of the o
 with a smallest angle below ``min(sliver_angle, the old star's smallest angle)``, not create an edge longer
 than ``hi · L`` and not change the enclosed volume (2D: area) by more than ``max_volume_change`` times the
 volume at the start of the call. A flip must not create an existing edge, must keep its endpoints'
-valence at least 3, and passes the same normal, sliver and volume guards. Edges and vertices on a mesh
-boundary (open meshes, the ends of open polylines) are never collapsed, flipped or relaxed; the volume
+valence at least 3 (2 on a boundary), and passes the same normal, sliver and volume guards. Boundary
+edges (open meshes) are never collapsed or flipped, and boundary vertices (also the ends of open
+polylines) never move: they are not collapsed or relaxed. The volume
 guard is only active on closed meshes.
 
 Differentiability: the connectivity decisions are made on detached values; new positions (midpoints, then
@@ -356,7 +357,8 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     ii = torch.nonzero(he.interior).squeeze(1)
     h0, h1 = he.h0[ii], he.h1[ii]
     a, b, c, d = he.src[h0], he.dst[h0], he.opp[h0], he.opp[h1]
-    ok = (c != d) & (he.valence[a] > 3) & (he.valence[b] > 3) & ~he.has_edge(c, d)
+    least = torch.where(he.boundary_vertex, 2, 3)  # valence after the flip: >= 3 inside, >= 2 on a boundary
+    ok = (c != d) & (he.valence[a] > least[a]) & (he.valence[b] > least[b]) & ~he.has_edge(c, d)
     pa, pb, pc, pd = xd[a], xd[b], xd[c], xd[d]
     old_min = torch.minimum(_tri_min_angle(pa, pb, pc), _tri_min_angle(pb, pa, pd))
     new_min = torch.minimum(_tri_min_angle(pa, pd, pc), _tri_min_angle(pb, pc, pd))
@@ -416,12 +418,12 @@ def _relax3(x, faces, attrs, ctx, weight):
     csum = torch.zeros_like(x).index_add(0, corner_v, area[corner_f, None] * bary[corner_f])
     valid = (wsum > ctx.tiny) & ~he.boundary_vertex
     centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
-    with torch.no_grad():
-        if ctx.field is not None:
-            g = vmap(grad(lambda xi: ctx.field(xi, ctx.t)))(x.detach())
-        else:
-            g = torch.zeros_like(x).index_add(0, corner_v, fn.detach()[corner_f])
-        nrm = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    # the normal (field gradient, else area-weighted face normals) is part of the differentiable step
+    if ctx.field is not None:
+        g = vmap(grad(lambda xi: ctx.field(xi, ctx.t)))(x)
+    else:
+        g = torch.zeros_like(x).index_add(0, corner_v, fn[corner_f])
+    nrm = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)
     step = centroid - x
     step = step - (step * nrm).sum(-1, keepdim=True) * nrm
     step = torch.where(valid[:, None], weight * step, torch.zeros_like(step))
@@ -672,7 +674,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            lo: float = 0.8, hi: float = 4.0 / 3.0, iterations: int = 5, adaptive: bool = False,
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
            relax_weight: float = 0.5, project_iterations: int = 3, sliver_angle: float = 10.0,
-           max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-4,
+           max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
            max_passes: int = 8) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
@@ -728,8 +730,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         >>> v, f = ts.icosphere(2, dtype=torch.float64)
         >>> v = v * torch.tensor([3.0, 1.0, 1.0], dtype=torch.float64)   # stretched: long edges along x
         >>> out = ts.mesh.remesh(v, f, attributes={"X": v}, iterations=3)
-        >>> out.vertices.shape[0] > v.shape[0], out.attributes["X"].shape == out.vertices.shape
-        (True, True)
+        >>> angle = lambda v, f: round(float(ts.mesh.min_triangle_angle(v, f).rad2deg()))
+        >>> angle(v, f), angle(out.vertices, out.faces), out.attributes["X"].shape == out.vertices.shape
+        (20, 39, True)
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
                                            flip, relax_weight, project_iterations, sliver_angle, max_normal_change,
@@ -812,7 +815,7 @@ class Remesher(nn.Module):
                  iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
                  flip: Optional[str] = "delaunay", relax_weight: float = 0.5, project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
-                 max_volume_change: Optional[float] = 1e-4, max_passes: int = 8, field: Optional[Field] = None) -> None:
+                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 8, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, project_iterations, sliver_angle,

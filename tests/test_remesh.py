@@ -1,0 +1,448 @@
+"""Remeshing (torchsurf.mesh.remesh): split / collapse / flip on tiny meshes, quality on stretched and
+marching-cubes meshes, guards, attribute transfer, 2D polylines, gradcheck, dtypes, bad input, module."""
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+
+import torchsurf as ts
+from torchsurf.mesh import Remesher, RemeshResult, remesh, triangle_angles, validate_faces
+from torchsurf.mesh.remesh import _signed_volume
+from torchsurf.scenes import blob_cluster
+
+F64 = torch.float64
+AXES = (3.0, 1.0, 1.0)
+
+
+def ellipsoid(x, t):
+    """``1 − Σ (x_i / a_i)²``, positive inside the ellipsoid with semi-axes (3, 1, 1)."""
+    return 1.0 - ((x / torch.tensor(AXES, dtype=x.dtype, device=x.device)) ** 2).sum(-1)
+
+
+def circle(x, t):
+    return 1.0 - (x * x).sum(-1)
+
+
+def stretched_sphere(subdivisions=3, dtype=F64):
+    v, f = ts.icosphere(subdivisions, dtype=dtype)
+    return v * torch.tensor(AXES, dtype=dtype), f  # on the ellipsoid: long edges along x
+
+
+def edges_of(faces):
+    if faces.shape[1] == 2:
+        return faces
+    e = torch.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), dim=1).values
+    return torch.unique(e, dim=0)
+
+
+def edge_lengths(v, faces):
+    e = edges_of(faces)
+    return (v[e[:, 1]] - v[e[:, 0]]).norm(dim=1)
+
+
+def assert_healthy(v, faces, closed=True):
+    """Manifold, no degenerate or duplicate faces, consistent orientation, every vertex used, finite."""
+    assert torch.isfinite(v).all()
+    validate_faces(faces, v.shape[0])  # raises on degenerate / duplicate faces and non-manifold edges
+    used = torch.zeros(v.shape[0], dtype=torch.bool)
+    used[faces.reshape(-1)] = True
+    assert used.all(), "unreferenced vertex"
+    if faces.shape[1] == 3:
+        h = torch.stack([faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)], 1)
+        keys = h[:, 0] * v.shape[0] + h[:, 1]
+        assert torch.unique(keys).numel() == keys.numel(), "a directed edge used twice: orientation flipped"
+        if closed:
+            rev = h[:, 1] * v.shape[0] + h[:, 0]
+            assert torch.isin(rev, keys).all(), "an edge with a single face on a closed mesh"
+    else:
+        assert (torch.bincount(faces[:, 0], minlength=v.shape[0]) <= 1).all()
+        assert (torch.bincount(faces[:, 1], minlength=v.shape[0]) <= 1).all()
+
+
+def euler(v, faces):
+    return v.shape[0] - edges_of(faces).shape[0] + faces.shape[0]
+
+
+def min_angle_deg(v, f):
+    return math.degrees(float(triangle_angles(v, f).min()))
+
+
+NO_OPS = dict(flip=None, relax_weight=0.0)
+
+
+# ------------------------------------------------------------------------------------------ split
+class TestSplit:
+    def test_single_split_of_a_quad(self):
+        v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=F64)
+        f = torch.tensor([[0, 1, 2], [0, 2, 3]])
+        out = remesh(v, f, target_length=1.0, lo=0.01, hi=1.2, iterations=1, **NO_OPS)
+        assert out.info["splits"] == 1 and out.info["collapses"] == 0
+        assert out.vertices.shape == (5, 3) and out.faces.shape == (4, 3)
+        assert torch.allclose(out.vertices[4], torch.tensor([0.5, 0.5, 0.0], dtype=F64))
+        assert_healthy(out.vertices, out.faces, closed=False)
+        # every new face keeps the +z orientation of the input
+        p = out.vertices[out.faces]
+        n = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], dim=-1)
+        assert (n[:, 2] > 0).all()
+
+    def test_counts_and_lengths_closed(self):
+        v, f = stretched_sphere(1)
+        L = 0.4
+        out = remesh(v, f, target_length=L, lo=1e-3, iterations=1, max_passes=50, **NO_OPS)
+        s = out.info["splits"]
+        assert s > 0 and out.info["collapses"] == 0
+        assert out.vertices.shape[0] == v.shape[0] + s and out.faces.shape[0] == f.shape[0] + 2 * s
+        assert float(edge_lengths(out.vertices, out.faces).max()) <= 4 / 3 * L
+        assert_healthy(out.vertices, out.faces)
+        assert euler(out.vertices, out.faces) == 2
+        # a midpoint split keeps a linear attribute exact and the volume unchanged (the faces stay planar)
+        X = out.attributes
+        assert X == {}
+        out2 = remesh(v, f, target_length=L, lo=1e-3, iterations=1, max_passes=50, attributes={"X": 2 * v + 1}, **NO_OPS)
+        assert torch.allclose(out2.attributes["X"], 2 * out2.vertices + 1, atol=1e-14)
+        assert abs(out2.info["volume_change"]) < 1e-13
+
+    def test_split_projects_onto_field(self):
+        v, f = stretched_sphere(1)
+        out = remesh(v, f, ellipsoid, target_length=0.4, lo=1e-3, iterations=1, max_passes=50, project_iterations=6, **NO_OPS)
+        assert float(ellipsoid(out.vertices, 0.0).abs().max()) < 1e-12
+
+
+# --------------------------------------------------------------------------------------- collapse
+class TestCollapse:
+    def test_single_collapse(self):
+        v, f = ts.icosphere(0, dtype=F64)
+        nb = int(f[(f == 0).any(1)].reshape(-1).unique()[1])  # a neighbour of vertex 0
+        v = v.clone()
+        v[nb] = v[0] + 0.1 * (v[nb] - v[0])
+        a, b = v[0].clone(), v[nb].clone()
+        out = remesh(v, f, target_length=1.05, lo=0.3, hi=10.0, iterations=1, attributes={"c": torch.arange(12.0, dtype=F64)},
+                     max_volume_change=None, sliver_angle=0.0, max_normal_change=180.0, **NO_OPS)
+        assert out.info["collapses"] == 1
+        assert out.vertices.shape == (11, 3) and out.faces.shape == (18, 3)
+        assert_healthy(out.vertices, out.faces)
+        mid = 0.5 * (a + b)
+        k = int((out.vertices - mid).norm(dim=1).argmin())
+        assert torch.allclose(out.vertices[k], mid, atol=1e-15)
+        assert float(out.attributes["c"][k]) == pytest.approx(0.5 * nb)  # average of 0 and nb
+
+    def test_tetrahedron_cannot_collapse(self):
+        v = torch.tensor([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=F64)
+        f = torch.tensor([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
+        f = f if float(_signed_volume(v, f, v.mean(0))) > 0 else f.flip(1)
+        out = remesh(v, f, target_length=10.0, iterations=1, **NO_OPS)
+        assert out.info["collapses"] == 0 and out.info["collapses_rejected"] == 6
+        assert torch.equal(out.faces, f)
+
+    @settings(max_examples=8, deadline=None)
+    @given(st.integers(0, 2 ** 31 - 1), st.floats(1.5, 4.0))
+    def test_aggressive_coarsening_stays_manifold(self, seed, scale):
+        # random jitter, then a target several times the mean edge: many collapses, the genus must stay 0
+        g = torch.Generator().manual_seed(seed)
+        v, f = ts.icosphere(2, dtype=F64)
+        v = v * (1 + 0.1 * torch.rand(v.shape[0], 1, generator=g, dtype=F64))
+        L = scale * float(edge_lengths(v, f).mean())
+        out = remesh(v, f, target_length=L, iterations=3, max_volume_change=None)
+        assert out.info["collapses"] > 0
+        assert_healthy(out.vertices, out.faces)
+        assert euler(out.vertices, out.faces) == 2
+        assert min_angle_deg(out.vertices, out.faces) > 5.0
+
+
+# ------------------------------------------------------------------------------------------- flip
+class TestFlip:
+    def test_flip_of_a_thin_rhombus(self):
+        v = torch.tensor([[-1.0, 0, 0], [1, 0, 0], [0, 0.3, 0], [0, -0.3, 0]], dtype=F64)
+        f = torch.tensor([[0, 1, 2], [1, 0, 3]])
+        before = min_angle_deg(v, f)
+        out = remesh(v, f, target_length=1.0, lo=0.01, hi=10.0, iterations=1, relax_weight=0.0)
+        assert out.info["flips"] == 1
+        assert_healthy(out.vertices, out.faces, closed=False)
+        assert {tuple(sorted(r)) for r in out.faces.tolist()} == {(0, 2, 3), (1, 2, 3)}
+        assert min_angle_deg(out.vertices, out.faces) > before
+        p = out.vertices[out.faces]
+        assert (torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], dim=-1)[:, 2] > 0).all()
+
+    def test_no_flip_when_it_would_not_improve(self):
+        v = torch.tensor([[-0.3, 0, 0], [0.3, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=F64)  # already the short diagonal
+        f = torch.tensor([[0, 1, 2], [1, 0, 3]])
+        out = remesh(v, f, target_length=1.0, lo=0.01, hi=10.0, iterations=1, relax_weight=0.0)
+        assert out.info["flips"] == 0 and torch.equal(out.faces, f)
+
+    @pytest.mark.parametrize("criterion", ["delaunay", "valence"])
+    def test_flips_on_a_closed_mesh(self, criterion):
+        v, f = ts.from_field(blob_cluster(), 0.0, resolution=12)  # irregular valences, thin triangles
+        out = remesh(v, f, target_length=1.0, lo=1e-6, hi=1e3, iterations=2, flip=criterion, relax_weight=0.0)
+        assert out.info["flips"] > 0 and out.info["splits"] == out.info["collapses"] == 0
+        assert out.vertices.shape == v.shape and torch.equal(out.vertices, v)  # flips move nothing
+        assert_healthy(out.vertices, out.faces)
+        assert euler(out.vertices, out.faces) == euler(v, f)
+        if criterion == "delaunay":  # every flip raises the smaller angle of its pair: the global minimum cannot fall
+            assert min_angle_deg(out.vertices, out.faces) >= min_angle_deg(v, f)
+            worst = lambda f_: triangle_angles(v, f_).min(1).values  # noqa: E731
+            assert float(worst(out.faces).mean()) > float(worst(f).mean())
+            assert int((worst(out.faces) < math.radians(20)).sum()) < int((worst(f) < math.radians(20)).sum())
+        else:
+            val = lambda f_: ((torch.bincount(edges_of(f_).reshape(-1), minlength=v.shape[0]) - 6.0) ** 2).sum()  # noqa: E731
+            assert float(val(out.faces)) < 0.8 * float(val(f))
+
+
+# ------------------------------------------------------------------------------------------ quality
+class TestQuality:
+    def test_stretched_sphere_on_ellipsoid(self):
+        v, f = stretched_sphere(3)
+        assert min_angle_deg(v, f) < 20.0
+        L = 0.6 * float(edge_lengths(v, f).mean())
+        out = remesh(v, f, ellipsoid, attributes={"X": v}, target_length=L)
+        assert_healthy(out.vertices, out.faces)
+        assert euler(out.vertices, out.faces) == 2
+        ang = triangle_angles(out.vertices, out.faces).min(1).values
+        assert math.degrees(float(ang.min())) >= 25.0
+        e = edge_lengths(out.vertices, out.faces) / L
+        assert float(((e >= 0.8) & (e <= 4 / 3)).double().mean()) >= 0.95
+        assert float(e.max()) <= 1.5 and float(e.min()) >= 0.6
+        assert float(ellipsoid(out.vertices, 0.0).abs().max()) < 1e-12
+        # vertices on the convex surface: the polyhedron is inside the ellipsoid, within its chord error
+        exact = 4.0 / 3.0 * math.pi * 3.0
+        vol = out.info["volume_after"]
+        assert vol < exact and (exact - vol) / exact < 0.01
+        # X = x is linear: it stays exact up to the chord (projection) distance, O(κ L²)
+        kmax = 3.0  # largest principal curvature of the (3, 1, 1) ellipsoid, at the tips
+        assert float((out.attributes["X"] - out.vertices).norm(dim=1).max()) <= kmax * L * L
+
+    def test_marching_cubes_blobs(self):
+        field = blob_cluster()
+        v, f = ts.from_field(field, 0.0, resolution=16)
+        assert min_angle_deg(v, f) < 5.0
+        out = remesh(v, f, field)
+        assert_healthy(out.vertices, out.faces)
+        assert euler(out.vertices, out.faces) == euler(v, f)
+        assert min_angle_deg(out.vertices, out.faces) >= 25.0
+        assert float(field(out.vertices, 0.0).abs().max()) < 1e-10
+        assert abs(out.info["volume_change"]) < 0.02
+
+    def test_volume_guard_bounds_each_operation(self):
+        # no field: collapses and flips change the volume; splits (planar) and no relaxation do not
+        v, f = ts.icosphere(3, dtype=F64)
+        L = 2.5 * float(edge_lengths(v, f).mean())
+        res = []
+        for bound in (1e-3, 1e-4):
+            out = remesh(v, f, target_length=L, iterations=2, relax_weight=0.0, max_volume_change=bound)
+            ops = out.info["collapses"] + out.info["flips"]
+            assert ops > 0 and abs(out.info["volume_change"]) <= ops * bound
+            res.append(out.info["collapses_rejected"])
+        assert res[1] > res[0]
+
+    def test_adaptive_targets_follow_curvature(self):
+        v, f = stretched_sphere(3)
+        L = float(edge_lengths(v, f).mean())
+        for field in (ellipsoid, None):
+            out = remesh(v, f, field, target_length=L, adaptive=True, curvature_factor=2.0)
+            assert_healthy(out.vertices, out.faces)
+            e = edges_of(out.faces)
+            mid_x = out.vertices[e].mean(1)[:, 0].abs()
+            le = edge_lengths(out.vertices, out.faces)
+            tips, waist = le[mid_x > 2.7].mean(), le[mid_x < 0.5].mean()
+            assert float(waist / tips) > 1.3, (field, float(waist / tips))
+
+    def test_iterations_zero_is_identity(self):
+        v, f = stretched_sphere(1)
+        out = remesh(v, f, iterations=0, attributes={"X": v})
+        assert torch.equal(out.vertices, v) and torch.equal(out.faces, f) and torch.equal(out.attributes["X"], v)
+
+
+# ------------------------------------------------------------------------------------- attributes
+class TestAttributes:
+    def test_affine_attributes_exact_on_a_plane(self):
+        # on a plane every interpolation (edge midpoint, barycentric after relaxation) is exact for an affine map
+        g = torch.Generator().manual_seed(3)
+        n = 9
+        xs = torch.linspace(0, 1, n, dtype=F64)
+        gx, gy = torch.meshgrid(xs, xs * 0.3, indexing="ij")  # anisotropic grid: thin triangles
+        v = torch.stack([gx.reshape(-1), gy.reshape(-1), torch.zeros(n * n, dtype=F64)], 1)
+        inner = (v[:, 0] > 0) & (v[:, 0] < 1) & (v[:, 1] > 0) & (v[:, 1] < 0.3)
+        v[inner, :2] += 0.01 * torch.randn(int(inner.sum()), 2, generator=g, dtype=F64)
+        i = torch.arange(n * n).reshape(n, n)
+        a, b, c, d = i[:-1, :-1].reshape(-1), i[1:, :-1].reshape(-1), i[1:, 1:].reshape(-1), i[:-1, 1:].reshape(-1)
+        f = torch.cat([torch.stack([a, b, c], 1), torch.stack([a, c, d], 1)])
+        A = torch.tensor([[1.0, 2.0, 0.0], [-0.5, 0.3, 0.0]], dtype=F64)
+        colour = v @ A.T + torch.tensor([0.1, 0.2], dtype=F64)
+        out = remesh(v, f, attributes={"colour": colour, "X": v}, target_length=0.08)
+        assert out.info["splits"] > 0 and out.info["flips"] > 0
+        assert_healthy(out.vertices, out.faces, closed=False)
+        assert torch.allclose(out.attributes["X"], out.vertices, atol=1e-13)
+        assert torch.allclose(out.attributes["colour"], out.vertices @ A.T + torch.tensor([0.1, 0.2], dtype=F64), atol=1e-13)
+        # the boundary is kept: its vertices never move
+        assert float(out.vertices[:, 2].abs().max()) == 0.0
+
+    def test_attribute_shapes_kept(self):
+        v, f = stretched_sphere(1)
+        attrs = {"uv": torch.rand(v.shape[0], 2, dtype=F64), "rgb": torch.rand(v.shape[0], 3, 1, dtype=F64),
+                 "s": torch.rand(v.shape[0], dtype=F64)}
+        out = remesh(v, f, ellipsoid, attributes=attrs, target_length=0.3)
+        Vn = out.vertices.shape[0]
+        assert out.attributes["uv"].shape == (Vn, 2) and out.attributes["rgb"].shape == (Vn, 3, 1)
+        assert out.attributes["s"].shape == (Vn,)
+        # interpolation is convex: the values stay in the input's range
+        for k, a in attrs.items():
+            assert float(out.attributes[k].min()) >= float(a.min()) - 1e-12
+            assert float(out.attributes[k].max()) <= float(a.max()) + 1e-12
+
+
+# --------------------------------------------------------------------------------------- polyline
+def uneven_circle(n=40, seed=0, dtype=F64):
+    g = torch.Generator().manual_seed(seed)
+    ang = torch.cumsum(torch.rand(n, generator=g, dtype=dtype) ** 3 + 0.02, 0)
+    ang = 2 * math.pi * ang / ang[-1]
+    v = torch.stack([ang.cos(), ang.sin()], 1)
+    f = torch.stack([torch.arange(n), torch.arange(n).roll(-1)], 1)
+    return v, f
+
+
+class TestPolyline:
+    def test_closed_circle(self):
+        v, f = uneven_circle()
+        L = 0.15
+        le0 = edge_lengths(v, f)
+        lmax = float(le0.max())
+        assert float(le0.max()) > 4 / 3 * L and float(le0.min()) < 0.8 * L
+        out = remesh(v, f, circle, attributes={"X": v}, target_length=L)
+        assert out.info["splits"] > 0 and out.info["collapses"] > 0
+        assert_healthy(out.vertices, out.faces)
+        assert out.faces.shape[0] == out.vertices.shape[0]  # one closed loop
+        e = edge_lengths(out.vertices, out.faces) / L
+        assert float(e.max()) <= 4 / 3 and float(((e >= 0.8) & (e <= 4 / 3)).double().mean()) >= 0.9
+        assert float(circle(out.vertices, 0.0).abs().max()) < 1e-12
+        area = float(_signed_volume(out.vertices, out.faces, torch.zeros(2, dtype=F64)))
+        assert 0 < math.pi - area < math.pi * 0.01  # orientation kept; inscribed polygon, chord error only
+        # X = x is linear: off by the sagittas of the chords it was interpolated on (κ = 1): l²/8 for a
+        # split of an input chord of length l, plus the smaller ones of its halves
+        err = float((out.attributes["X"] - out.vertices).norm(dim=1).max())
+        assert err <= lmax ** 2 / 6
+
+    def test_open_polyline_keeps_its_ends(self):
+        t = torch.linspace(0, 1, 12, dtype=F64) ** 2
+        v = torch.stack([t, 0.1 * t], 1)
+        f = torch.stack([torch.arange(11), torch.arange(1, 12)], 1)
+        out = remesh(v, f, attributes={"X": v}, target_length=0.1)
+        assert_healthy(out.vertices, out.faces, closed=False)
+        assert out.faces.shape[0] == out.vertices.shape[0] - 1
+        ends = out.vertices[[int(out.faces[0, 0]), int(out.faces[-1, 1])]]
+        assert {tuple(r) for r in ends.tolist()} == {(0.0, 0.0), (1.0, 0.1)}
+        assert torch.allclose(out.attributes["X"], out.vertices, atol=1e-15)  # straight: midpoints are exact
+
+    def test_triangle_loop_is_not_collapsed(self):
+        v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=F64)
+        f = torch.tensor([[0, 1], [1, 2], [2, 0]])
+        out = remesh(v, f, target_length=100.0)
+        assert out.info["collapses"] == 0 and out.vertices.shape == (3, 2)
+
+
+# ------------------------------------------------------------------------------- differentiability
+class TestGradients:
+    @staticmethod
+    def generic_mesh():
+        # jittered, stretched icosphere: no symmetric ties, so a 1e-6 perturbation changes no decision
+        g = torch.Generator().manual_seed(0)
+        v, f = ts.icosphere(1, dtype=F64)
+        v = v * torch.tensor([2.0, 1.0, 1.0], dtype=F64) + 0.05 * torch.randn(v.shape, generator=g, dtype=F64)
+        return v, f
+
+    def test_gradcheck_positions_and_attributes(self):
+        v, f = self.generic_mesh()
+        L = 0.8 * float(edge_lengths(v, f).mean())
+        X = torch.randn(v.shape[0], 2, dtype=F64, generator=torch.Generator().manual_seed(1))
+        ref = remesh(v, f, target_length=L, iterations=1, attributes={"X": X})
+        assert min(ref.info["splits"], ref.info["collapses"], ref.info["flips"]) > 0
+
+        def fn(x, a):
+            out = remesh(x, f, target_length=L, iterations=1, attributes={"X": a})
+            assert torch.equal(out.faces, ref.faces)  # the perturbation must not change a decision
+            return out.vertices, out.attributes["X"]
+
+        assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), X.requires_grad_()), fast_mode=True)
+
+    def test_gradcheck_through_projection_and_field_parameters(self):
+        centers = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.05]], dtype=F64)
+        v, f = self.generic_mesh()
+        v = ts.project(ts.BlobField(centers, radii=1.0), 0.4 * v, 0.0, iterations=8)
+        L = 0.8 * float(edge_lengths(v, f).mean())
+        ref = remesh(v, f, ts.BlobField(centers, radii=1.0), 0.0, target_length=L, iterations=1)
+        assert min(ref.info["splits"], ref.info["collapses"], ref.info["flips"]) > 0
+
+        def fn(x, c):
+            out = remesh(x, f, ts.BlobField(c, radii=1.0), 0.0, target_length=L, iterations=1)
+            assert torch.equal(out.faces, ref.faces)
+            return out.vertices
+
+        assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), centers.clone().requires_grad_()),
+                                        fast_mode=True)
+
+
+# -------------------------------------------------------------------------------- dtypes and errors
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_dtypes(dtype):
+    v, f = stretched_sphere(2, dtype)
+    out = remesh(v, f, ellipsoid, attributes={"X": v})
+    assert isinstance(out, RemeshResult)
+    assert out.vertices.dtype == dtype and out.attributes["X"].dtype == dtype and out.faces.dtype == torch.long
+    assert out.vertices.device == v.device
+    assert_healthy(out.vertices, out.faces)
+    assert min_angle_deg(out.vertices, out.faces) > 25.0
+
+
+def test_module_equals_function():
+    v, f = stretched_sphere(2)
+    opts = dict(target_length=0.3, iterations=2, adaptive=True, flip="valence", relax_weight=0.3)
+    a = remesh(v, f, ellipsoid, 0.5, {"X": v}, **opts)
+    m = Remesher(**opts)
+    b = m(v, f, ellipsoid, 0.5, {"X": v})
+    assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces)
+    assert torch.equal(a.attributes["X"], b.attributes["X"]) and a.info == b.info
+    assert len(list(m.parameters())) == 0
+    c = Remesher(field=ellipsoid, **opts)(v, f, t=0.5, attributes={"X": v})
+    assert torch.equal(a.vertices, c.vertices)
+
+
+V3, F3 = ts.icosphere(0, dtype=F64)
+
+
+@pytest.mark.parametrize("args, kwargs, err, match", [
+    ((V3.float().long(), F3), {}, TypeError, "floating"),
+    ((V3[:, :2], F3), {}, ValueError, r"\(V, 3\)"),
+    ((V3, F3.double()), {}, TypeError, "integer"),
+    ((V3, torch.tensor([[0, 1], [1, 2], [2, 0]])), {}, ValueError, r"\(V, 2\)"),
+    ((V3, F3 + 20), {}, ValueError, "out of range"),
+    ((V3, torch.cat([F3, F3[:1]])), {}, ValueError, "duplicate"),
+    ((V3, torch.cat([F3[:1].flip(1), F3[1:]])), {}, ValueError, "oriented"),
+    ((V3, F3), {"attributes": {"X": V3[:5]}}, ValueError, r"attributes\['X'\]"),
+    ((V3, F3), {"attributes": {"X": torch.arange(12)}}, TypeError, "floating"),
+    ((V3, F3), {"attributes": V3}, TypeError, "dict"),
+    ((V3, F3), {"lo": 1.2}, ValueError, "lo"),
+    ((V3, F3), {"hi": 0.9}, ValueError, "hi"),
+    ((V3, F3), {"target_length": -1.0}, ValueError, "target_length"),
+    ((V3, F3), {"iterations": -1}, ValueError, "iterations"),
+    ((V3, F3), {"flip": "edge"}, ValueError, "flip"),
+    ((V3, F3), {"adaptive": 1}, TypeError, "adaptive"),
+    ((V3, F3), {"relax_weight": 1.5}, ValueError, "relax_weight"),
+    ((V3, F3, circle), {}, ValueError, None),
+])
+def test_bad_input(args, kwargs, err, match):
+    if len(args) == 3:  # a 2D field with 3D vertices: the field itself fails, not silently
+        f2 = ts.BlobField(torch.zeros(1, 2, dtype=F64), radii=1.0)
+        with pytest.raises(ValueError, match=r"\(V, 2\)"):
+            remesh(V3, F3, f2)
+        return
+    with pytest.raises(err, match=match):
+        remesh(*args, **kwargs)
+    if not {"attributes"} & set(kwargs) and len(args) == 2 and kwargs:
+        with pytest.raises(err, match=match):
+            Remesher(**kwargs)
+
+
+def test_unknown_option_raises():
+    with pytest.raises(TypeError):
+        Remesher(iteration=3)
+    with pytest.raises(TypeError):
+        remesh(V3, F3, iteration=3)
