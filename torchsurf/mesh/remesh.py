@@ -220,6 +220,18 @@ class _Ctx:
         self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
         self.tiny = torch.finfo(dtype).tiny ** 0.5
 
+    def needs_grad(self, x: Tensor) -> bool:
+        """False when nothing can carry a gradient: then the detached projections of the guards are reused."""
+        if not torch.is_grad_enabled():
+            return False
+        if x.requires_grad:
+            return True
+        if self.field is None:
+            return False
+        if not isinstance(self.field, nn.Module):
+            return True  # a plain callable may close over tensors that require grad
+        return any(p.requires_grad for p in self.field.parameters()) or any(b.requires_grad for b in self.field.buffers())
+
     def project(self, x: Tensor, max_step: Optional[Tensor] = None) -> Tensor:
         if self.field is None or self.project_iterations == 0 or x.shape[0] == 0:
             return x
@@ -335,7 +347,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
     w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
-    xm = ctx.project(0.5 * (x[sa] + x[sb]))
+    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
     am = _interp(attrs, torch.stack([sa, sb], 1), w)
     x, attrs = _assign(x, attrs, sa, xm, am)
     tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
@@ -525,7 +537,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     sel_ok = _claim(segs, oi.repeat_interleave(3), rank, E)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    xm = ctx.project(0.5 * (x[sa] + x[sb]))
+    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
     am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
     x, attrs = _assign(x, attrs, sa, xm, am)
     tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
@@ -675,7 +687,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
            relax_weight: float = 0.5, project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
-           max_passes: int = 8) -> RemeshResult:
+           max_passes: int = 4) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -732,7 +744,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         >>> out = ts.mesh.remesh(v, f, attributes={"X": v}, iterations=3)
         >>> angle = lambda v, f: round(float(ts.mesh.min_triangle_angle(v, f).rad2deg()))
         >>> angle(v, f), angle(out.vertices, out.faces), out.attributes["X"].shape == out.vertices.shape
-        (20, 39, True)
+        (20, 41, True)
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
                                            flip, relax_weight, project_iterations, sliver_angle, max_normal_change,
@@ -815,7 +827,7 @@ class Remesher(nn.Module):
                  iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
                  flip: Optional[str] = "delaunay", relax_weight: float = 0.5, project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
-                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 8, field: Optional[Field] = None) -> None:
+                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, project_iterations, sliver_angle,
