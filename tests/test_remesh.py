@@ -332,6 +332,18 @@ class TestPolyline:
         assert {tuple(r) for r in ends.tolist()} == {(0.0, 0.0), (1.0, 0.1)}
         assert torch.allclose(out.attributes["X"], out.vertices, atol=1e-15)  # straight: midpoints are exact
 
+    @pytest.mark.parametrize("use_field", [True, False])
+    def test_adaptive_ellipse(self, use_field):
+        ang = torch.linspace(0, 2 * math.pi, 201, dtype=F64)[:-1]
+        v = torch.stack([3 * ang.cos(), ang.sin()], 1)
+        f = torch.stack([torch.arange(200), torch.arange(200).roll(-1)], 1)
+        field = (lambda x, t: 1.0 - (x[..., 0] / 3) ** 2 - x[..., 1] ** 2) if use_field else None
+        out = remesh(v, f, field, target_length=0.3, adaptive=True, curvature_factor=2.0)
+        assert_healthy(out.vertices, out.faces)
+        mid = out.vertices[out.faces].mean(1)[:, 0].abs()
+        le = edge_lengths(out.vertices, out.faces)
+        assert float(le[mid < 0.5].mean() / le[mid > 2.9].mean()) > 2.0  # κ = 1/3 at the waist, 3 at the tips
+
     def test_triangle_loop_is_not_collapsed(self):
         v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=F64)
         f = torch.tensor([[0, 1], [1, 2], [2, 0]])
