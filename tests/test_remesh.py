@@ -276,6 +276,24 @@ class TestAttributes:
         # the boundary is kept: its vertices never move
         assert float(out.vertices[:, 2].abs().max()) == 0.0
 
+    def test_relax_touched_keeps_untouched_vertices_exact(self):
+        # only one region needs work: vertices far from it keep their positions and attributes bit for bit
+        v, f = ts.icosphere(3, dtype=F64)
+        v = v * (1 + 3.0 * torch.relu(v[:, :1] - 0.7))  # a bump at x > 0.7: long edges there only
+        X = torch.randn(v.shape[0], 3, dtype=F64, generator=torch.Generator().manual_seed(0))
+        L = float(edge_lengths(ts.icosphere(3, dtype=F64)[0], f).mean())
+        out_all = remesh(v, f, attributes={"X": X}, target_length=L, iterations=2)
+        out = remesh(v, f, attributes={"X": X}, target_length=L, iterations=2, relax="touched")
+        assert out.info["splits"] > 0
+        assert_healthy(out.vertices, out.faces)
+        far = v[:, 0] < -0.5
+        d = torch.cdist(v[far], out.vertices, compute_mode="donot_use_mm_for_euclid_dist")
+        k = d.argmin(1)
+        assert float(d.min(1).values.max()) == 0.0  # still there, unmoved
+        assert torch.equal(out.attributes["X"][k], X[far])
+        d_all = torch.cdist(v[far], out_all.vertices, compute_mode="donot_use_mm_for_euclid_dist").min(1).values
+        assert float(d_all.max()) > 0.0  # relax="all" moves them
+
     def test_attribute_shapes_kept(self):
         v, f = stretched_sphere(1)
         attrs = {"uv": torch.rand(v.shape[0], 2, dtype=F64), "rgb": torch.rand(v.shape[0], 3, 1, dtype=F64),
@@ -438,6 +456,7 @@ V3, F3 = ts.icosphere(0, dtype=F64)
     ((V3, F3), {"flip": "edge"}, ValueError, "flip"),
     ((V3, F3), {"adaptive": 1}, TypeError, "adaptive"),
     ((V3, F3), {"relax_weight": 1.5}, ValueError, "relax_weight"),
+    ((V3, F3), {"relax": "some"}, ValueError, "relax"),
     ((V3, F3, circle), {}, ValueError, None),
 ])
 def test_bad_input(args, kwargs, err, match):

@@ -5,11 +5,11 @@ A mesh is ``vertices`` ``(V, D)`` with ``faces`` ``(F, 3)`` (3D triangles) or ``
 from .extraction import field_bounds, from_field, icosphere
 from .io import load_mesh, save_mesh, to_trimesh
 from .projection import field_value_and_grad, project
-from .remesh import FLIP_CRITERIA, RemeshResult, Remesher, remesh
+from .remesh import FLIP_CRITERIA, RELAX_MODES, RemeshResult, Remesher, remesh
 from .quality import min_triangle_angle, triangle_angles
 from .topology import MeshTopology, edge_lengths, validate_faces, validate_vertices
 
 __all__ = ["field_bounds", "from_field", "icosphere", "load_mesh", "save_mesh", "to_trimesh",
            "field_value_and_grad", "project", "min_triangle_angle", "triangle_angles", "MeshTopology",
            "edge_lengths", "validate_faces", "validate_vertices",
-           "remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA"]
+           "remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES"]

@@ -50,10 +50,13 @@ from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curva
 from .projection import project
 from .topology import validate_faces, validate_vertices
 
-__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA"]
+__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES"]
 
 #: Flip criteria accepted by ``flip=`` (``None`` disables flips).
 FLIP_CRITERIA = ("delaunay", "valence")
+#: Which vertices tangential relaxation moves (``relax=``): every one, those whose star an operation of
+#: this call changed, or those and their one-ring neighbours.
+RELAX_MODES = ("all", "touched", "touched_ring")
 
 
 class RemeshResult(NamedTuple):
@@ -183,6 +186,11 @@ class _HalfEdges:
         return self.keys[pos] == k
 
 
+def _touched(rows: Tensor) -> Tensor:
+    """Internal state rows ``(N, 2)`` (target length, touched flag) of new or merged vertices: touched."""
+    return torch.stack([rows[:, 0], torch.ones_like(rows[:, 0])], 1)
+
+
 def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tensor]:
     """``Σ_k w[:, k] · A[idx[:, k]]`` for every attribute: ``idx``, ``w`` ``(N, K)``."""
     out = {}
@@ -245,7 +253,7 @@ def _split3(x, faces, attrs, tgt, ctx):
     xd = x.detach()
     a, b = he.edges[:, 0], he.edges[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
-    le = torch.minimum(tgt[a], tgt[b])
+    le = torch.minimum(tgt[a, 0], tgt[b, 0])
     cand = length > ctx.hi * le
     if not bool(cand.any()):
         return x, faces, attrs, tgt, 0
@@ -264,7 +272,7 @@ def _split3(x, faces, attrs, tgt, ctx):
     idx = torch.stack([ea, eb], 1)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
     am = _interp(attrs, idx, w)
-    tgt = torch.cat([tgt, 0.5 * (tgt[ea] + tgt[eb])])
+    tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
     hs = torch.nonzero(sel[he.eid]).squeeze(1)
@@ -280,7 +288,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     xd = x.detach()
     a, b = he.edges[:, 0], he.edges[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
-    le = torch.minimum(tgt[a], tgt[b])
+    le = torch.minimum(tgt[a, 0], tgt[b, 0])
     cand = (length < ctx.lo * le) & he.interior & ~he.boundary_vertex[a] & ~he.boundary_vertex[b]
     ci = torch.nonzero(cand).squeeze(1)
     if ci.numel() == 0:
@@ -350,7 +358,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
     am = _interp(attrs, torch.stack([sa, sb], 1), w)
     x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
+    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
     faces = remap[faces]
     s = torch.sort(faces, dim=1).values
@@ -414,10 +422,12 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     sa, sb, sc, sd = a[sel], b[sel], c[sel], d[sel]
     faces = faces.index_copy(0, he.face[h0[sel]], torch.stack([sa, sd, sc], 1))
     faces = faces.index_copy(0, he.face[h1[sel]], torch.stack([sb, sc, sd], 1))
+    tgt = tgt.clone()
+    tgt[torch.cat([sa, sb, sc, sd]), 1] = 1.0
     return x, faces, attrs, tgt, int(sel.shape[0]), rejected
 
 
-def _relax3(x, faces, attrs, ctx, weight):
+def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     V = x.shape[0]
     he = _HalfEdges(faces, V)
     p = x[faces]
@@ -429,6 +439,8 @@ def _relax3(x, faces, attrs, ctx, weight):
     wsum = torch.zeros(V, dtype=x.dtype, device=x.device).index_add(0, corner_v, area[corner_f])
     csum = torch.zeros_like(x).index_add(0, corner_v, area[corner_f, None] * bary[corner_f])
     valid = (wsum > ctx.tiny) & ~he.boundary_vertex
+    if movable is not None:
+        valid &= movable
     centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
     # the normal (field gradient, else area-weighted face normals) is part of the differentiable step
     if ctx.field is not None:
@@ -485,7 +497,7 @@ def _split2(x, faces, attrs, tgt, ctx):
     xd = x.detach()
     a, b = faces[:, 0], faces[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
-    sel = torch.nonzero(length > ctx.hi * torch.minimum(tgt[a], tgt[b])).squeeze(1)  # segments never conflict
+    sel = torch.nonzero(length > ctx.hi * torch.minimum(tgt[a, 0], tgt[b, 0])).squeeze(1)  # segments never conflict
     ns = sel.shape[0]
     if ns == 0:
         return x, faces, attrs, tgt, 0
@@ -493,7 +505,7 @@ def _split2(x, faces, attrs, tgt, ctx):
     m = V + torch.arange(ns, device=x.device)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
     am = _interp(attrs, torch.stack([ea, eb], 1), torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device))
-    tgt = torch.cat([tgt, 0.5 * (tgt[ea] + tgt[eb])])
+    tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     faces = faces.index_copy(0, sel, torch.stack([ea, m], 1))
     faces = torch.cat([faces, torch.stack([m, eb], 1)])
@@ -506,7 +518,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     in_seg, out_seg = _seg_links(faces, V)
     a, b = faces[:, 0], faces[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
-    le = torch.minimum(tgt[a], tgt[b])
+    le = torch.minimum(tgt[a, 0], tgt[b, 0])
     cand = (length < ctx.lo * le) & (in_seg[a] >= 0) & (out_seg[b] >= 0)
     ci = torch.nonzero(cand).squeeze(1)
     if ci.numel() == 0:
@@ -540,7 +552,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
     am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
     x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, 0.5 * (tgt[sa] + tgt[sb]))
+    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
     faces = faces[faces[:, 0] != faces[:, 1]]
     alive = torch.ones(V, dtype=torch.bool, device=x.device)
@@ -608,7 +620,7 @@ def _check_unit(value, name, lo=None, hi=None, allow_none=False):
 
 
 def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
-                   project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes):
+                   relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes):
     if target_length is not None:
         if isinstance(target_length, Tensor):
             if target_length.numel() != 1:
@@ -628,6 +640,8 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
     if flip is not None and flip not in FLIP_CRITERIA:
         raise ValueError(f"flip must be None or one of {FLIP_CRITERIA}, got {flip!r}")
     _check_unit(relax_weight, "relax_weight", -1e-300, 1.0 + 1e-12)
+    if relax not in RELAX_MODES:
+        raise ValueError(f"relax must be one of {RELAX_MODES}, got {relax!r}")
     _check_unit(sliver_angle, "sliver_angle", -1e-300, 60.0)
     _check_unit(max_normal_change, "max_normal_change", 0.0, 180.0 + 1e-12)
     _check_unit(max_volume_change, "max_volume_change", 0.0, None, allow_none=True)
@@ -685,7 +699,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            attributes: Optional[Dict[str, Tensor]] = None, target_length: Optional[float] = None,
            lo: float = 0.8, hi: float = 4.0 / 3.0, iterations: int = 5, adaptive: bool = False,
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
-           relax_weight: float = 0.5, project_iterations: int = 3, sliver_angle: float = 10.0,
+           relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
            max_passes: int = 4) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
@@ -717,6 +731,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             angle criterion), ``"valence"`` (when the valences get closer to 6, 4 on a boundary) or ``None``.
         relax_weight: fraction of the tangential step to the area-weighted one-ring centroid, in ``[0, 1]``
             (``0``: no relaxation).
+        relax: which vertices relaxation moves (:data:`RELAX_MODES`): ``"all"``, ``"touched"`` (those whose
+            star a split, collapse or flip of this call changed) or ``"touched_ring"`` (those and their
+            neighbours). Every relaxation re-interpolates the moved vertices' attributes, which on a curved
+            surface costs up to the chord error each time: for attributes carried over many remeshes (the
+            material position ``X``), ``"touched"`` leaves the untouched vertices and their values exact.
         project_iterations: eq-11 steps after each change (only with a field).
         sliver_angle: degrees; a collapse or flip may not make a face whose smallest angle is below
             ``min(sliver_angle, smallest angle of the faces it replaces)``.
@@ -747,8 +766,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         (20, 41, True)
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
-                                           flip, relax_weight, project_iterations, sliver_angle, max_normal_change,
-                                           max_volume_change, max_passes)
+                                           flip, relax_weight, relax, project_iterations, sliver_angle,
+                                           max_normal_change, max_volume_change, max_passes)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     tt = None
@@ -772,13 +791,15 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                vol0 if closed else 0.0, closed, origin, x.dtype)
     info = {"splits": 0, "collapses": 0, "flips": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
-    tgt = torch.full((V0,), L, dtype=x.dtype, device=x.device)
+    # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
+    # the vertex's star in this call; with relax='touched' only those vertices are relaxed)
+    tgt = torch.stack([torch.full((V0,), L, dtype=x.dtype, device=x.device), torch.zeros(V0, dtype=x.dtype, device=x.device)], 1)
     for _ in range(iterations):
         if adaptive:
             with torch.no_grad():
                 kap = _field_kappa(field, x.detach(), tt) if field is not None else _mesh_kappa(x.detach(), faces)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
-                tgt = L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale)
+                tgt = torch.stack([L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale), tgt[:, 1]], 1)
         for _p in range(max_passes):
             x, faces, attrs, tgt, ns = (_split3 if D == 3 else _split2)(x, faces, attrs, tgt, ctx)
             info["splits"] += ns
@@ -798,7 +819,16 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                 if nf == 0:
                     break
         if D == 3 and relax_weight > 0:
-            x, attrs = _relax3(x, faces, attrs, ctx, relax_weight)
+            movable = None
+            if relax != "all":
+                movable = tgt[:, 1] > 0
+                if relax == "touched_ring":
+                    e = _HalfEdges(faces, x.shape[0]).edges
+                    ring = torch.zeros_like(movable)
+                    ring[e[:, 0][movable[e[:, 1]]]] = True
+                    ring[e[:, 1][movable[e[:, 0]]]] = True
+                    movable = movable | ring
+            x, attrs = _relax3(x, faces, attrs, ctx, relax_weight, movable)
     with torch.no_grad():
         vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
     info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
@@ -812,7 +842,7 @@ class Remesher(nn.Module):
     Args:
         field: optional default field (``forward``'s ``field`` overrides it; it is not registered as a
             submodule, so the remesher holds no parameters of its own).
-        target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
+        target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes: as :func:`remesh`.
 
     Example:
@@ -825,16 +855,16 @@ class Remesher(nn.Module):
 
     def __init__(self, target_length: Optional[float] = None, lo: float = 0.8, hi: float = 4.0 / 3.0,
                  iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
-                 flip: Optional[str] = "delaunay", relax_weight: float = 0.5, project_iterations: int = 3,
+                 flip: Optional[str] = "delaunay", relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
                  max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
-                                               min_scale, flip, relax_weight, project_iterations, sliver_angle,
+                                               min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
                                                max_normal_change, max_volume_change, max_passes)
         self.options = dict(target_length=target_length, lo=lo, hi=hi, iterations=iterations, adaptive=adaptive,
                             curvature_factor=curvature_factor, min_scale=min_scale, flip=flip,
-                            relax_weight=relax_weight, project_iterations=project_iterations,
+                            relax_weight=relax_weight, relax=relax, project_iterations=project_iterations,
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
                             max_volume_change=max_volume_change, max_passes=max_passes)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
