@@ -38,7 +38,7 @@ positions, the old attributes and the field's parameters.
 from __future__ import annotations
 
 import math
-from typing import Callable, Dict, NamedTuple, Optional, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -240,7 +240,7 @@ class _Ctx:
             return True  # a plain callable may close over tensors that require grad
         return any(p.requires_grad for p in self.field.parameters()) or any(b.requires_grad for b in self.field.buffers())
 
-    def project(self, x: Tensor, max_step: Optional[Tensor] = None) -> Tensor:
+    def project(self, x: Tensor) -> Tensor:
         if self.field is None or self.project_iterations == 0 or x.shape[0] == 0:
             return x
         return project(self.field, x, self.t, iterations=self.project_iterations, check=False)
@@ -335,7 +335,8 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     bad_face = (cos < ctx.cos_normal) | (nn_ <= ctx.tiny)
     ang_new = _tri_min_angle(new[:, 0], new[:, 1], new[:, 2])
     new_min = torch.full((n,), math.pi, dtype=x.dtype, device=x.device).scatter_reduce(0, kop, ang_new, "amin")
-    e_new = torch.sqrt(torch.stack([_sq(new[:, 1] - new[:, 0]), _sq(new[:, 2] - new[:, 1]), _sq(new[:, 0] - new[:, 2])], -1).max(-1).values)
+    e_new = torch.stack([_sq(new[:, 1] - new[:, 0]), _sq(new[:, 2] - new[:, 1]), _sq(new[:, 0] - new[:, 2])], -1)
+    e_new = e_new.max(-1).values.sqrt()
     long_new = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), e_new > ctx.hi * le[kop], accumulate=True)
     dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_add(
         0, kop, _tet(new[:, 0] - o, new[:, 1] - o, new[:, 2] - o) - fvol_all[kfc])
@@ -405,7 +406,8 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     guard = (cos1 >= ctx.cos_normal) & (cos2 >= ctx.cos_normal)
     guard &= new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver))
     o = ctx.origin
-    dvol = _tet(pa - o, pd - o, pc - o) + _tet(pb - o, pc - o, pd - o) - _tet(pa - o, pb - o, pc - o) - _tet(pb - o, pa - o, pd - o)
+    qa, qb, qc, qd = pa - o, pb - o, pc - o, pd - o
+    dvol = _tet(qa, qd, qc) + _tet(qb, qc, qd) - _tet(qa, qb, qc) - _tet(qb, qa, qd)
     guard &= dvol.abs() <= ctx.max_dvol
     rejected = int((want & ~guard).sum())
     go = want & guard
@@ -664,7 +666,8 @@ def _check_mesh(vertices, faces, attributes):
     else:
         h = f
     hk = h[:, 0] * x.shape[0] + h[:, 1]
-    if torch.unique(hk).shape[0] != hk.shape[0] or (k == 2 and (torch.bincount(f[:, 0]).max() > 1 or torch.bincount(f[:, 1]).max() > 1)):
+    twice = k == 2 and bool(torch.bincount(f[:, 0]).max() > 1 or torch.bincount(f[:, 1]).max() > 1)
+    if torch.unique(hk).shape[0] != hk.shape[0] or twice:
         raise ValueError("faces must be consistently oriented (every directed edge used once; for segments every "
                          "vertex starts and ends at most one segment)")
     attrs = {}
