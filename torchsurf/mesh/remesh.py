@@ -57,6 +57,7 @@ FLIP_CRITERIA = ("delaunay", "valence")
 #: Which vertices tangential relaxation moves (``relax=``): every one, those whose star an operation of
 #: this call changed, or those and their one-ring neighbours.
 RELAX_MODES = ("all", "touched", "touched_ring")
+_RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
 class RemeshResult(NamedTuple):
@@ -735,8 +736,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         relax_weight: fraction of the tangential step to the area-weighted one-ring centroid, in ``[0, 1]``
             (``0``: no relaxation).
         relax: which vertices relaxation moves (:data:`RELAX_MODES`): ``"all"``, ``"touched"`` (those whose
-            star a split, collapse or flip of this call changed) or ``"touched_ring"`` (those and their
-            neighbours). Every relaxation re-interpolates the moved vertices' attributes, which on a curved
+            star a split, collapse or flip of this call changed, and the corners of triangles with an angle
+            below 30°) or ``"touched_ring"`` (those and their neighbours). Every relaxation re-interpolates the moved vertices' attributes, which on a curved
             surface costs up to the chord error each time: for attributes carried over many remeshes (the
             material position ``X``), ``"touched"`` leaves the untouched vertices and their values exact.
         project_iterations: eq-11 steps after each change (only with a field).
@@ -825,6 +826,10 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             movable = None
             if relax != "all":
                 movable = tgt[:, 1] > 0
+                with torch.no_grad():  # and the corners of poor triangles, which only relaxation repairs
+                    pf = x.detach()[faces]
+                    poor = _tri_min_angle(pf[:, 0], pf[:, 1], pf[:, 2]) < _RELAX_ANGLE
+                movable = movable.index_put((faces[poor].reshape(-1),), torch.ones((), dtype=torch.bool, device=x.device))
                 if relax == "touched_ring":
                     e = _HalfEdges(faces, x.shape[0]).edges
                     ring = torch.zeros_like(movable)
