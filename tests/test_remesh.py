@@ -211,11 +211,12 @@ class TestQuality:
         kmax = 3.0  # largest principal curvature of the (3, 1, 1) ellipsoid, at the tips
         assert float((out.attributes["X"] - out.vertices).norm(dim=1).max()) <= kmax * L * L
 
-    def test_marching_cubes_blobs(self):
+    @pytest.mark.parametrize("relax", ["all", "touched"])
+    def test_marching_cubes_blobs(self, relax):
         field = blob_cluster()
         v, f = ts.from_field(field, 0.0, resolution=16)
         assert min_angle_deg(v, f) < 5.0
-        out = remesh(v, f, field)
+        out = remesh(v, f, field, relax=relax)
         assert_healthy(out.vertices, out.faces)
         assert euler(out.vertices, out.faces) == euler(v, f)
         assert min_angle_deg(out.vertices, out.faces) >= 25.0
