@@ -363,6 +363,23 @@ class TestPolyline:
         le = edge_lengths(out.vertices, out.faces)
         assert float(le[mid < 0.5].mean() / le[mid > 2.9].mean()) > 2.0  # κ = 1/3 at the waist, 3 at the tips
 
+    @settings(max_examples=15, deadline=None)
+    @given(st.integers(5, 60), st.integers(0, 2 ** 31 - 1), st.floats(0.05, 2.0), st.booleans())
+    def test_random_loops_stay_one_loop(self, n, seed, target, use_field):
+        v, f = uneven_circle(n, seed)
+        out = remesh(v, f, circle if use_field else None, target_length=target)
+        assert_healthy(out.vertices, out.faces)
+        assert out.faces.shape[0] == out.vertices.shape[0] >= 3
+        # one cycle: following the segments from vertex 0 visits every vertex
+        nxt = torch.empty(out.vertices.shape[0], dtype=torch.long)
+        nxt[out.faces[:, 0]] = out.faces[:, 1]
+        seen, k = {0}, int(nxt[0])
+        while k != 0:
+            seen.add(k)
+            k = int(nxt[k])
+        assert len(seen) == out.vertices.shape[0]
+        assert float(_signed_volume(out.vertices, out.faces, torch.zeros(2, dtype=F64))) > 0  # orientation kept
+
     def test_triangle_loop_is_not_collapsed(self):
         v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=F64)
         f = torch.tensor([[0, 1], [1, 2], [2, 0]])
