@@ -380,6 +380,29 @@ class TestPolyline:
         assert len(seen) == out.vertices.shape[0]
         assert float(_signed_volume(out.vertices, out.faces, torch.zeros(2, dtype=F64))) > 0  # orientation kept
 
+    def test_split_guard_rejects_a_chord_across_the_circle(self):
+        # a chord spanning 196° of arc: its midpoint projects onto the wrong arc, which would fold the loop
+        ang = torch.tensor([-2.8487, -2.1267, -0.5834, -0.4444, 0.0], dtype=F64)
+        v = torch.stack([ang.cos(), ang.sin()], 1)
+        f = torch.stack([torch.arange(5), torch.arange(5).roll(-1)], 1)
+        out = remesh(v, f, circle, target_length=1.0)
+        assert out.info["splits_rejected"] >= 1
+        area = float(_signed_volume(out.vertices, out.faces, torch.zeros(2, dtype=F64)))
+        assert area >= float(_signed_volume(v, f, torch.zeros(2, dtype=F64)))  # still counter-clockwise, no fold
+
+    @pytest.mark.parametrize("dim", [2, 3])
+    def test_inward_orientation_works_too(self, dim):
+        if dim == 3:
+            v, f = stretched_sphere(2)
+            field = ellipsoid
+        else:
+            v, f = uneven_circle(40)
+            field = circle
+        a = remesh(v, f, field, target_length=0.3, relax_weight=0.0)
+        b = remesh(v, f.flip(1), field, target_length=0.3, relax_weight=0.0)
+        assert a.info["splits"] > 0 and b.info["splits_rejected"] == a.info["splits_rejected"] == 0
+        assert b.info["volume_after"] == pytest.approx(-a.info["volume_after"], rel=0.02)
+
     def test_triangle_loop_is_not_collapsed(self):
         v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=F64)
         f = torch.tensor([[0, 1], [1, 2], [2, 0]])

@@ -20,7 +20,10 @@ loop. Splits claim their two faces, collapses the faces around both endpoints (s
 every guard, evaluated on the current mesh, stay valid while the others run), flips the four vertices of
 their quad.
 
-Guards (a rejected operation is counted in ``info``): a collapse must satisfy the link condition (the two
+Guards (a rejected operation is counted in ``info``): with a field, a split is rejected when the projected
+midpoint's outward normal ``−∇f`` disagrees with a face (segment) on the edge, i.e. the chord is long enough
+to be projected onto another part of the surface (the mesh's orientation relative to ``f`` is read once per
+call from the vertex normals). A collapse must satisfy the link condition (the two
 endpoints share exactly the two opposite vertices), keep every valence at least 3, not turn a face's
 normal by more than ``max_normal_change`` from the area-weighted normal of the old star, not create a face
 with a smallest angle below ``min(sliver_angle, the old star's smallest angle)``, not create an edge longer
@@ -68,7 +71,7 @@ class RemeshResult(NamedTuple):
         faces: ``(F', 3)`` long triangles or ``(E', 2)`` long segments, consistently oriented like the input.
         attributes: ``dict[str, (V', ...)]``, every input attribute interpolated onto the new vertices.
         info: counts and measures (Python numbers): ``splits``, ``collapses``, ``flips`` (operations done),
-            ``collapses_rejected``, ``flips_rejected`` (guard rejections summed over passes: a candidate
+            ``splits_rejected``, ``collapses_rejected``, ``flips_rejected`` (guard rejections summed over passes: a candidate
             rejected in several passes counts each time), ``iterations``, ``vertices_before``,
             ``vertices_after``, ``faces_before``, ``faces_after``, ``target_length`` (the base ``L``),
             ``volume_before``, ``volume_after`` (enclosed volume, 2D area; ``nan`` for open meshes) and
@@ -140,6 +143,16 @@ def _sq(v: Tensor) -> Tensor:
 
 def _dot3(u: Tensor, v: Tensor) -> Tensor:
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
+def _seg_normal(a: Tensor, b: Tensor) -> Tensor:
+    """Normal of segments ``a → b`` ``(N, 2)``: the direction turned clockwise (the right-hand side)."""
+    d = b - a
+    return torch.stack([d[:, 1], -d[:, 0]], 1)
+
+
+def _dot2(u: Tensor, v: Tensor) -> Tensor:
+    return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
 
 
 def _signed_volume(x: Tensor, faces: Tensor, origin: Tensor) -> Tensor:
@@ -229,6 +242,29 @@ class _Ctx:
         self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
         self.tiny = torch.finfo(dtype).tiny ** 0.5
 
+    def outward(self, x: Tensor) -> Tensor:
+        """``−∇f`` at ``x`` ``(N, D)``, times the mesh's orientation sign: the side the faces' normals
+        (segments: their right-hand normals) point to. No gradient."""
+        with torch.no_grad():
+            g = vmap(grad(lambda xi: self.field(xi, self.t)))(x.detach())
+        return -self.sign * g
+
+    def orient(self, x: Tensor, faces: Tensor) -> None:
+        """Set :attr:`sign`: +1 if the face normals mostly point where ``f`` decreases (out of the positive
+        inside), −1 if the mesh is oriented the other way."""
+        self.sign = 1.0
+        if self.field is None:
+            return
+        with torch.no_grad():
+            xd = x.detach()
+            if faces.shape[1] == 3:
+                n = _tri_normal(xd[faces[:, 0]], xd[faces[:, 1]], xd[faces[:, 2]])
+            else:
+                n = _seg_normal(xd[faces[:, 0]], xd[faces[:, 1]])
+            nv = torch.zeros_like(xd).index_add(0, faces.reshape(-1), n.repeat_interleave(faces.shape[1], 0))
+            s = float((nv * self.outward(xd)).sum())
+        self.sign = -1.0 if s < 0 else 1.0
+
     def needs_grad(self, x: Tensor) -> bool:
         """False when nothing can carry a gradient: then the detached projections of the guards are reused."""
         if not torch.is_grad_enabled():
@@ -257,13 +293,28 @@ def _split3(x, faces, attrs, tgt, ctx):
     le = torch.minimum(tgt[a, 0], tgt[b, 0])
     cand = length > ctx.hi * le
     if not bool(cand.any()):
-        return x, faces, attrs, tgt, 0
+        return x, faces, attrs, tgt, 0, 0
     rank = torch.full((a.shape[0],), -1, dtype=torch.long, device=x.device)
     ci = torch.nonzero(cand).squeeze(1)
     rank[ci] = _rank(length[ci] / le[ci])
     hc = cand[he.eid]  # half-edges of candidates claim their face
     ok = _claim(he.face[hc], he.eid[hc], rank, faces.shape[0])
     sel = cand & ok
+    rejected = 0
+    if ctx.field is not None:
+        # guard: the projected midpoint's outward normal must agree with both faces of the edge (a chord
+        # longer than the local feature size could otherwise be projected onto the far side of the surface)
+        se = torch.nonzero(sel).squeeze(1)
+        slot = torch.full_like(rank, -1)
+        slot[se] = torch.arange(se.shape[0], device=x.device)
+        with torch.no_grad():
+            g = ctx.outward(ctx.project(0.5 * (xd[a[se]] + xd[b[se]])))
+            hs = torch.nonzero(sel[he.eid]).squeeze(1)
+            n = _tri_normal(xd[he.src[hs]], xd[he.dst[hs]], xd[he.opp[hs]])
+            wrong = _dot3(n, g[slot[he.eid[hs]]]) <= 0
+        bad = torch.zeros_like(sel).index_put((he.eid[hs],), wrong, accumulate=True)
+        rejected = int((sel & bad).sum())
+        sel = sel & ~bad
     se = torch.nonzero(sel).squeeze(1)
     ns = se.shape[0]
     newid = torch.full_like(rank, -1)
@@ -280,7 +331,8 @@ def _split3(x, faces, attrs, tgt, ctx):
     p, q, r, m = he.src[hs], he.dst[hs], he.opp[hs], newid[he.eid[hs]]
     faces = faces.index_copy(0, he.face[hs], torch.stack([p, m, r], 1))
     faces = torch.cat([faces, torch.stack([m, q, r], 1)])
-    return x, faces, attrs, tgt, ns
+    tgt[torch.cat([p, q, r]), 1] = 1.0  # their stars changed
+    return x, faces, attrs, tgt, ns, rejected
 
 
 def _collapse3(x, faces, attrs, tgt, ctx):
@@ -365,6 +417,9 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     faces = remap[faces]
     s = torch.sort(faces, dim=1).values
     faces = faces[(s[:, 1:] != s[:, :-1]).all(1)]
+    merged = torch.zeros(V, dtype=torch.bool, device=x.device)
+    merged[sa] = True
+    tgt[faces[merged[faces].any(1)].reshape(-1), 1] = 1.0  # the one-ring of a merged vertex: its star changed
     alive = torch.ones(V, dtype=torch.bool, device=x.device)
     alive[sb] = False
     x, faces, attrs = _compact(x, faces, attrs, alive)
@@ -478,10 +533,27 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         wb = w[best].clamp_min(0)
         wb = wb / wb.sum(1, keepdim=True).clamp_min(ctx.tiny)
         moved = _interp(attrs, f[best], wb)
-        attrs = {k: torch.where(valid.reshape((-1,) + (1,) * (v.dim() - 1)), moved[k], v) for k, v in attrs.items()}
     if ctx.field is not None and ctx.project_iterations:
         vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
+    # guard: a vertex does not move where that would invert a face or make it a sliver (two rounds, since
+    # keeping one vertex in place changes its neighbours' faces)
+    with torch.no_grad():
+        old_ang = _tri_min_angle(p[:, 0], p[:, 1], p[:, 2]).detach()
+        floor = torch.minimum(old_ang, torch.full_like(old_ang, ctx.sliver))
+        fn_old = fn.detach()
+        for _ in range(2):
+            yy = torch.where(valid[:, None], y, x).detach()[faces]
+            n_new = _tri_normal(yy[:, 0], yy[:, 1], yy[:, 2])
+            bad = (_tri_min_angle(yy[:, 0], yy[:, 1], yy[:, 2]) < floor) | (_dot3(n_new, fn_old) <= 0)
+            if not bool(bad.any()):
+                break
+            hold = torch.zeros(V, dtype=torch.bool, device=x.device)
+            hold[faces[bad].reshape(-1)] = True
+            valid = valid & ~hold
+    y = torch.where(valid[:, None], y, x)
+    if attrs:
+        attrs = {k: torch.where(valid.reshape((-1,) + (1,) * (v.dim() - 1)), moved[k], v) for k, v in attrs.items()}
     return y, attrs
 
 
@@ -501,9 +573,16 @@ def _split2(x, faces, attrs, tgt, ctx):
     a, b = faces[:, 0], faces[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
     sel = torch.nonzero(length > ctx.hi * torch.minimum(tgt[a, 0], tgt[b, 0])).squeeze(1)  # segments never conflict
+    rejected = 0
+    if ctx.field is not None and sel.numel():
+        with torch.no_grad():  # the guard of _split3, with the segment's normal
+            g = ctx.outward(ctx.project(0.5 * (xd[a[sel]] + xd[b[sel]])))
+            keep = _dot2(_seg_normal(xd[a[sel]], xd[b[sel]]), g) > 0
+        rejected = int((~keep).sum())
+        sel = sel[keep]
     ns = sel.shape[0]
     if ns == 0:
-        return x, faces, attrs, tgt, 0
+        return x, faces, attrs, tgt, 0, rejected
     ea, eb = a[sel], b[sel]
     m = V + torch.arange(ns, device=x.device)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
@@ -512,7 +591,7 @@ def _split2(x, faces, attrs, tgt, ctx):
     x, attrs = _append(x, attrs, xm, am)
     faces = faces.index_copy(0, sel, torch.stack([ea, m], 1))
     faces = torch.cat([faces, torch.stack([m, eb], 1)])
-    return x, faces, attrs, tgt, ns
+    return x, faces, attrs, tgt, ns, rejected
 
 
 def _collapse2(x, faces, attrs, tgt, ctx):
@@ -793,7 +872,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
-    info = {"splits": 0, "collapses": 0, "flips": 0, "collapses_rejected": 0, "flips_rejected": 0,
+    ctx.orient(x, faces)
+    info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
     # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
     # the vertex's star in this call; with relax='touched' only those vertices are relaxed)
@@ -805,8 +885,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
                 tgt = torch.stack([L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale), tgt[:, 1]], 1)
         for _p in range(max_passes):
-            x, faces, attrs, tgt, ns = (_split3 if D == 3 else _split2)(x, faces, attrs, tgt, ctx)
+            x, faces, attrs, tgt, ns, rej = (_split3 if D == 3 else _split2)(x, faces, attrs, tgt, ctx)
             info["splits"] += ns
+            info["splits_rejected"] += rej
             if ns == 0:
                 break
         for _p in range(max_passes):
