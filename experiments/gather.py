@@ -1,8 +1,10 @@
 """Fig 5 from a fairing sweep: ``python -m experiments.gather SWEEP_DIR`` (or automatically, as a Hydra
-callback at the end of ``python -m experiments.run -m experiment=fairing_sweep``).
+callback at the end of ``python -m experiments.run -m experiment=fairing_sweep``, under any launcher:
+basic, ``sweep=local`` (joblib) or ``sweep=slurm`` (submitit)).
 
-Reads every ``SWEEP_DIR/*/metrics.json``, writes ``SWEEP_DIR/fairing_sweep.json`` (per method: fairing
-iterations and the mean / max / relative vertex errors) and ``SWEEP_DIR/fig5_fairing_sweep.png``.
+Reads every ``SWEEP_DIR/<job>/metrics.json``, writes ``SWEEP_DIR/fairing_sweep.json`` (per method: the swept
+value and the mean / max / relative vertex errors; runs that did not complete are listed under
+``incomplete`` and left out) and ``SWEEP_DIR/fig5_fairing_sweep.png``.
 """
 from __future__ import annotations
 
@@ -13,68 +15,73 @@ from typing import Any, Dict
 
 from hydra.experimental.callback import Callback
 
+from .render import plot_lines
+
 __all__ = ["gather", "GatherCallback"]
 
+KEYS = ("mean_vertex_error", "max_vertex_error", "mean_vertex_error_rel", "time_mean_vertex_error", "wall_seconds")
 
-def gather(sweep_dir, x_key: str = "iterations") -> Dict:
+
+def _get(cfg: Dict, dotted: str):
+    for part in dotted.split("."):
+        cfg = cfg[part]
+    return cfg
+
+
+def gather(sweep_dir, x_key: str = "fairing.iterations") -> Dict:
+    """Gather the runs under ``sweep_dir`` by the config value ``x_key`` (dotted); see the module notes."""
     sweep_dir = Path(sweep_dir)
-    runs = []
+    runs, incomplete = [], []
     for p in sorted(sweep_dir.glob("*/metrics.json")):
         m = json.loads(p.read_text())
-        runs.append((int(m["config"]["fairing"][x_key]), m))
+        if not m.get("complete", True):
+            incomplete.append({"dir": p.parent.name, "stopped_at": m.get("stopped_at")})
+            continue
+        runs.append((_get(m["config"], x_key), m))
     if not runs:
-        raise FileNotFoundError(f"no */metrics.json under {sweep_dir}")
+        raise FileNotFoundError(f"no complete */metrics.json under {sweep_dir}")
     runs.sort(key=lambda r: r[0])
-    out: Dict[str, Any] = {"x": "fairing_iterations", "methods": {}}
-    for it, m in runs:
+    x_name = x_key.replace(".", "_")
+    out: Dict[str, Any] = {"x": x_name, "x_key": x_key, "runs": len(runs), "incomplete": incomplete, "methods": {}}
+    for x, m in runs:
         for name, mm in m["methods"].items():
-            d = out["methods"].setdefault(name, {"fairing_iterations": [], "mean_vertex_error": [],
-                                                 "max_vertex_error": [], "mean_vertex_error_rel": [],
-                                                 "time_mean_vertex_error": [], "wall_seconds": []})
-            d["fairing_iterations"].append(it)
-            for k in ("mean_vertex_error", "max_vertex_error", "mean_vertex_error_rel", "time_mean_vertex_error",
-                      "wall_seconds"):
+            d = out["methods"].setdefault(name, {x_name: [], **{k: [] for k in KEYS}})
+            d[x_name].append(x)
+            for k in KEYS:
                 d[k].append(mm.get(k))
     (sweep_dir / "fairing_sweep.json").write_text(json.dumps(out, indent=2))
-    _plot(sweep_dir / "fig5_fairing_sweep.png", out)
+    series = {n: (d[x_name], [float("nan") if e is None else e for e in d["mean_vertex_error"]])
+              for n, d in out["methods"].items()}
+    plot_lines(sweep_dir / "fig5_fairing_sweep.png", series, x_key.replace("fairing.iterations", "fairing iterations"),
+               "mean vertex error |x − x*| after the run\n(length units, log scale)",
+               "Fig 5: fairing iterations vs vertex error")
     return out
 
 
-def _plot(path: Path, out: Dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for name, d in out["methods"].items():
-        ax.plot(d["fairing_iterations"], d["mean_vertex_error"], marker="o", label=name)
-    ax.set_xlabel("fairing iterations")
-    ax.set_ylabel("mean vertex error after the revolutions")
-    ax.set_title("Fig 5: fairing iterations vs vertex error")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 class GatherCallback(Callback):
-    """Hydra callback: gather the runs of a multirun into Fig 5 when it ends."""
+    """Hydra callback: gather the runs of a multirun into Fig 5 when it ends.
+
+    ``on_multirun_end`` runs in the launching process after the launcher has returned every job's result,
+    for the basic, joblib and submitit launchers alike, so it sees every job's ``metrics.json``."""
+
+    def __init__(self, x_key: str = "fairing.iterations") -> None:
+        self.x_key = x_key
 
     def on_multirun_end(self, config, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
-            out = gather(sweep_dir)
+            out = gather(sweep_dir, self.x_key)
         except FileNotFoundError as exc:  # e.g. every job failed
             print(f"[gather] {exc}", file=sys.stderr)
             return
-        print(f"[gather] {sweep_dir / 'fig5_fairing_sweep.png'}: " + "; ".join(
-            f"{n}: " + ", ".join(f"{i}→{e:.4g}" for i, e in zip(d['fairing_iterations'], d['mean_vertex_error']))
-            for n, d in out["methods"].items()))
+        x = out["x"]
+        print(f"[gather] {sweep_dir / 'fairing_sweep.json'}, {sweep_dir / 'fig5_fairing_sweep.png'}: " + "; ".join(
+            f"{n}: " + ", ".join(f"{i}→{e:.4g}" for i, e in zip(d[x], d['mean_vertex_error']))
+            for n, d in out["methods"].items())
+            + (f" ({len(out['incomplete'])} incomplete runs left out)" if out["incomplete"] else ""))
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
-        sys.exit("usage: python -m experiments.gather SWEEP_DIR")
-    gather(sys.argv[1])
+    if len(sys.argv) not in (2, 3):
+        sys.exit("usage: python -m experiments.gather SWEEP_DIR [X_KEY (default fairing.iterations)]")
+    gather(*sys.argv[1:])

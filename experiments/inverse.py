@@ -40,13 +40,14 @@ import torchsurf as ts
 from torchsurf.losses import chamfer_distance, implicit_residual, point_to_mesh_distance
 from torchsurf.testing import blob_cluster, cluster_inside, random_rigid_motion, zero_set_points
 
-from .common import dtype_of, write_metrics
+from .config import device_of, dtype_of
+from .output import write_metrics
 from .orbit30 import make_field as orbit30_field
 from .rotation3 import make_field as rotation3_field
 
 
-def _vec(x, dtype) -> torch.Tensor:
-    return torch.as_tensor(list(x), dtype=dtype)
+def _vec(x, dtype, device=None) -> torch.Tensor:
+    return torch.as_tensor(list(x), dtype=dtype, device=device)
 
 
 def plot_curve(path: Path, curves: Dict[str, List[float]], title: str, xlabel: str = "loss evaluation") -> None:
@@ -106,20 +107,20 @@ def face_points(v: torch.Tensor, f: torch.Tensor, n: int) -> torch.Tensor:
 
 
 def rigid(cfg: DictConfig, out_dir: Path) -> Dict:
-    e, dtype = cfg.experiment, dtype_of(cfg)
+    e, dtype, dev = cfg.experiment, dtype_of(cfg), device_of(cfg)
     blob = rotation3_field(cfg).field  # the rotation3 particles (BlobField)
-    w_true, p_true = _vec(e.true_angular_velocity, dtype), _vec(e.true_pivot, dtype)
+    w_true, p_true = _vec(e.true_angular_velocity, dtype, dev), _vec(e.true_pivot, dtype, dev)
     t1, steps = float(e.t1), int(e.steps)
     true_field = ts.RigidMotion(blob, w_true, 0.0, p_true)
     start = time.perf_counter()
     v0, f0 = ts.from_field(true_field, 0.0, resolution=int(cfg.mesh.resolution),
-                           project_iterations=int(cfg.mesh.project_iterations), dtype=dtype)  # t=0: no ω, p
+                           project_iterations=int(cfg.mesh.project_iterations), dtype=dtype, device=dev)  # t=0: no ω, p
     target, target_f = ts.from_field(true_field, t1, resolution=int(e.target_resolution),
-                                     project_iterations=int(cfg.mesh.project_iterations), dtype=dtype)
-    w = (w_true + _vec(e.init_offset_angular_velocity, dtype)).requires_grad_(True)
+                                     project_iterations=int(cfg.mesh.project_iterations), dtype=dtype, device=dev)
+    w = (w_true + _vec(e.init_offset_angular_velocity, dtype, dev)).requires_grad_(True)
     params = [w]
     if bool(e.learn_pivot):
-        p = (p_true + _vec(e.init_offset_pivot, dtype)).requires_grad_(True)
+        p = (p_true + _vec(e.init_offset_pivot, dtype, dev)).requires_grad_(True)
         params.append(p)
     else:
         p = p_true
@@ -196,22 +197,22 @@ def _keyframe_field(times, learned, fixed, e):
 
 
 def particles(cfg: DictConfig, out_dir: Path) -> Dict:
-    e, dtype = cfg.experiment, dtype_of(cfg)
-    times = torch.linspace(0.0, float(e.t1), int(e.keyframes), dtype=dtype)
-    true_path = torch.as_tensor([list(c) for c in e.true_centers], dtype=dtype)  # (K, 3) particle 0
-    fixed_path = torch.as_tensor([list(c) for c in e.other_centers], dtype=dtype)  # (K, 3) particle 1, known
+    e, dtype, dev = cfg.experiment, dtype_of(cfg), device_of(cfg)
+    times = torch.linspace(0.0, float(e.t1), int(e.keyframes), dtype=dtype, device=dev)
+    true_path = torch.as_tensor([list(c) for c in e.true_centers], dtype=dtype, device=dev)  # (K, 3) particle 0
+    fixed_path = torch.as_tensor([list(c) for c in e.other_centers], dtype=dtype, device=dev)  # (K, 3) particle 1
     if true_path.shape != (times.shape[0], 3) or fixed_path.shape != true_path.shape:
         raise ValueError(f"true_centers and other_centers must be ({times.shape[0]}, 3) lists")
     start = time.perf_counter()
     true_field = _keyframe_field(times, true_path, fixed_path, e)
-    frames = torch.linspace(0.0, float(e.t1), int(e.frames), dtype=dtype)
+    frames = torch.linspace(0.0, float(e.t1), int(e.frames), dtype=dtype, device=dev)
     targets = []
     for tj in frames.tolist():
         y, _ = ts.from_field(true_field, tj, resolution=int(e.target_resolution),
-                             project_iterations=int(cfg.mesh.project_iterations), dtype=dtype)
+                             project_iterations=int(cfg.mesh.project_iterations), dtype=dtype, device=dev)
         targets.append(y)
     g = torch.Generator().manual_seed(int(cfg.seed))
-    offset = float(e.init_offset) * torch.randn(true_path.shape, generator=g, dtype=dtype)
+    offset = float(e.init_offset) * torch.randn(true_path.shape, generator=g, dtype=dtype).to(dev)  # CPU RNG: same draw on any device
     c = (true_path + offset).requires_grad_(True)
     init = c.detach().clone()
 
@@ -225,7 +226,7 @@ def particles(cfg: DictConfig, out_dir: Path) -> Dict:
     def errors(q):
         err = (q - true_path).norm(dim=-1)
         # the trajectory between keyframes too (Hermite interpolation), at 41 times
-        ts_ = torch.linspace(0.0, float(e.t1), 41, dtype=dtype)
+        ts_ = torch.linspace(0.0, float(e.t1), 41, dtype=dtype, device=dev)
         with torch.no_grad():
             a, b = _keyframe_field(times, q, fixed_path, e), true_field
             traj_err = torch.stack([(a.particles(t)[0][0] - b.particles(t)[0][0]).norm() for t in ts_])
@@ -330,7 +331,8 @@ def correction(cfg: DictConfig, out_dir: Path) -> Dict:
     scenes.append(("rotation3_mesh", rot, xr))
     # orbit30's lump at its start, from that experiment's own config
     ocfg = OmegaConf.load(Path(__file__).resolve().parents[1] / "configs" / "experiment" / "orbit30.yaml")
-    orb = orbit30_field(OmegaConf.create({"dtype": cfg.dtype, "experiment": ocfg.experiment}))
+    orb = orbit30_field(OmegaConf.create({"dtype": cfg.dtype, "device": cfg.get("device", "cpu"),
+                                         "experiment": ocfg.experiment}))
     xo, _ = ts.from_field(orb, 0.0, resolution=int(cfg.mesh.resolution), dtype=dtype_of(cfg))
     scenes.append(("orbit30_mesh", orb, xo))
     res = evaluate_correction(model, scenes)

@@ -4,40 +4,29 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict
 
-import torch
 from omegaconf import DictConfig
 
 import torchsurf as ts
 
-from .common import dtype_of, revolution_schedule, rigid_experiment
+from .config import revolution_schedule, tensor
+from .render import plot_lines
+from .rigid import rigid_experiment
 
 
 def make_field(cfg: DictConfig) -> ts.RigidMotion:
-    e, dtype = cfg.experiment, dtype_of(cfg)
-    lump = torch.tensor([list(r) for r in e.lump], dtype=dtype)
-    centers = lump[:, :3] + torch.tensor([float(e.orbit_radius), 0.0, 0.0], dtype=dtype)
+    e = cfg.experiment
+    lump = tensor(cfg, e.lump)
+    centers = lump[:, :3] + tensor(cfg, [float(e.orbit_radius), 0.0, 0.0])
     blob = ts.BlobField(centers, radii=lump[:, 3], weights=float(e.weight), threshold=float(e.threshold))
-    return ts.RigidMotion(blob, torch.tensor([0.0, 0.0, float(e.angular_velocity)], dtype=dtype))
+    return ts.RigidMotion(blob, tensor(cfg, [0.0, 0.0, float(e.angular_velocity)]))
 
 
 def plot_per_revolution(path: Path, metrics: Dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for name, m in metrics["methods"].items():
-        per = m["per_revolution_mean_error"]
-        ax.plot(range(1, len(per) + 1), per, marker="o", ms=3, label=name)
-    ax.set_xlabel("revolutions")
-    ax.set_ylabel("mean vertex error")
-    ax.set_title("Fig 8: error after every revolution (no fairing)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """Fig 8: the mean vertex error after every revolution, per method (log scale)."""
+    series = {n: (list(range(1, len(m["per_revolution_mean_error"]) + 1)), m["per_revolution_mean_error"])
+              for n, m in metrics["methods"].items() if "per_revolution_mean_error" in m}
+    plot_lines(path, series, "revolutions", "mean vertex error |x − x*| (length units)",
+               "Fig 8: error after every revolution (no fairing)")
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:

@@ -10,17 +10,19 @@ from omegaconf import DictConfig
 
 import torchsurf as ts
 
-from .common import dtype_of, revolution_schedule, rigid_experiment
+from .config import device_of, dtype_of, revolution_schedule, tensor
+from .rigid import rigid_experiment
 
 
 def make_field(cfg: DictConfig) -> ts.RigidMotion:
     e = cfg.experiment
-    p, dtype = e.particles, dtype_of(cfg)
+    p = e.particles
     n = int(p.count)
-    ang = torch.arange(n, dtype=dtype) * (2.0 * math.pi / n)
-    centers = torch.stack([p.ring_radius * torch.cos(ang), p.ring_radius * torch.sin(ang), torch.zeros(n, dtype=dtype)], 1)
+    ang = torch.arange(n, dtype=dtype_of(cfg), device=device_of(cfg)) * (2.0 * math.pi / n)
+    r = float(p.ring_radius)
+    centers = torch.stack([r * torch.cos(ang), r * torch.sin(ang), torch.zeros_like(ang)], 1)
     blob = ts.BlobField(centers, radii=float(p.radius), weights=float(p.weight), threshold=float(e.threshold))
-    return ts.RigidMotion(blob, torch.tensor([0.0, 0.0, float(e.angular_velocity)], dtype=dtype))
+    return ts.RigidMotion(blob, tensor(cfg, [0.0, 0.0, float(e.angular_velocity)]))
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:

@@ -1,34 +1,53 @@
 """Entry point: ``python -m experiments.run experiment=NAME [method=...] [fairing.iterations=...] ...``.
 
 Writes metrics.json, PNG figures and PLY meshes into the Hydra run directory (``outputs/NAME/<date>``;
-multirun: ``multirun/NAME/<date>/<job>``).  :func:`run_experiment` is the same run for a composed config
-and any output directory (tests use it through Hydra's compose API).
+multirun: ``multirun/NAME/<date>/<job>``), and its progress lines into the console and ``run.log`` there,
+as the run goes. :func:`run_experiment` is the same run for a composed config and any output directory
+(tests use it through Hydra's compose API).
+
+Ctrl-C stops a run cleanly: the metrics reached so far are written with ``"complete": false`` and
+``"stopped_at"``, one line says where it stopped and how to run it again, and the exit status is 130
+(no traceback). A run that finishes writes ``"complete": true``. Runs do not resume: a re-run starts over.
 """
 from __future__ import annotations
 
 import importlib
 import logging
+import shlex
+import sys
 from pathlib import Path
-from typing import Dict
+from typing import Dict, Sequence
 
 import hydra
 from omegaconf import DictConfig
 
-from .common import setup
+from .config import setup
+from .output import RunInterrupted, RunOutput
 
 EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs")  # modules; fairing_sweep runs rotation3
-log = logging.getLogger(__name__)
+#: Exit status of an interrupted run (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+log = logging.getLogger("experiments")
 
 
 def run_experiment(cfg: DictConfig, out_dir) -> Dict:
+    """Run ``cfg.experiment`` into ``out_dir``; returns the metrics written to ``out_dir/metrics.json``.
+
+    Raises:
+        RunInterrupted: on Ctrl-C (``KeyboardInterrupt``), after the partial metrics were written.
+    """
     module = str(cfg.experiment.module)
     if module not in EXPERIMENTS:
         raise ValueError(f"experiment.module must be one of {EXPERIMENTS}, got {module!r}")
     setup(cfg)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    metrics = importlib.import_module(f"experiments.{module}").run(cfg, out_dir)
-    return metrics
+    out = RunOutput(out_dir, cfg)
+    out.metrics["experiment"] = str(cfg.experiment.name)
+    with out.active():
+        try:
+            return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
+        except KeyboardInterrupt:
+            out.write(complete=False)
+            raise RunInterrupted(out.where, out.out_dir) from None
 
 
 def summary(metrics: Dict) -> str:
@@ -42,12 +61,24 @@ def summary(metrics: Dict) -> str:
     return "\n".join(lines)
 
 
+def interrupted_line(exc: RunInterrupted, overrides: Sequence[str]) -> str:
+    """The one line printed on Ctrl-C: where the run stopped, where its partial metrics are, how to re-run."""
+    cmd = " ".join(["python -m experiments.run"] + [shlex.quote(o) for o in overrides])
+    return (f"interrupted at {exc.where}; partial metrics (\"complete\": false) in {exc.out_dir / 'metrics.json'}; "
+            f"runs do not resume, re-run from the start with: {cmd}")
+
+
 @hydra.main(version_base="1.3", config_path="../configs", config_name="config")
 def main(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
 
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    metrics = run_experiment(cfg, out_dir)
+    hc = HydraConfig.get()
+    out_dir = Path(hc.runtime.output_dir)
+    try:
+        metrics = run_experiment(cfg, out_dir)
+    except RunInterrupted as exc:
+        print(interrupted_line(exc, list(hc.overrides.task)), file=sys.stderr, flush=True)
+        sys.exit(EXIT_INTERRUPTED)  # SystemExit passes Hydra's error report: no traceback
     log.info("%s → %s\n%s", cfg.experiment.name, out_dir, summary(metrics))
     methods = metrics.get("methods", {})
     last = methods.get("curvature") or (next(iter(methods.values())) if methods else {})

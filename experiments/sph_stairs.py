@@ -36,8 +36,12 @@ from torchsurf.mesh.projection import field_value_and_grad
 from torchsurf.sim import ParticleKeyframes, simulate, write_stairs_scene
 from torchsurf.sim.splishsplash import PIN
 
-from .common import (_ax3d, bbox_diagonal, checker_colors, dtype_of, fairing_iterations, make_tracker, method_iter,
-                     method_names, render_meshes, save_ply, write_metrics)
+from torchsurf.metrics import bbox_diagonal
+
+from .config import device_of, dtype_of, fairing_iterations, make_tracker, method_names
+from .output import current_run, log, save_ply
+from .render import ax3d, checker_colors, method_label, render_meshes, robust_limits
+from .rigid import method_iter
 
 SCENE_KEYS = ("viscosity", "particle_radius", "num_steps", "step_width", "step_height", "depth", "fluid_size",
               "initial_velocity", "map_resolution", "floor")
@@ -87,8 +91,8 @@ def frame_metrics(field, v: torch.Tensor, f: torch.Tensor, t: float) -> Dict[str
     ang = ts.mesh.triangle_angles(v, f).min(-1).values
     ang = ang[torch.isfinite(ang)]
     with torch.no_grad():
-        val, g = field_value_and_grad(field, v[good], torch.as_tensor(t, dtype=v.dtype))
-        dist = val.abs() / torch.linalg.vector_norm(g, dim=-1).clamp_min(1e-300)
+        val, g = field_value_and_grad(field, v[good], torch.as_tensor(t, dtype=v.dtype, device=v.device))
+        dist = val.abs() / torch.linalg.vector_norm(g, dim=-1).clamp_min(torch.finfo(v.dtype).tiny)
     return {"t": t, "nan_vertices": nan,
             "min_angle_deg": math.degrees(float(ang.min())) if ang.numel() else float("nan"),
             "fraction_under_10deg": float((ang < math.radians(10.0)).double().mean()) if ang.numel() else float("nan"),
@@ -107,7 +111,7 @@ def render_frame(path: Path, panels: Sequence[Dict], view, lim, suptitle: str = 
 
     fig = plt.figure(figsize=(3.0 * len(panels), 3.2))
     for i, p in enumerate(panels):
-        ax = _ax3d(fig, (1, len(panels), i + 1), p["title"], view, lim)
+        ax = ax3d(fig, (1, len(panels), i + 1), p["title"], view, lim)
         v, f = p["v"].cpu().numpy(), p["f"].cpu().numpy()
         fc = p["colors"].cpu().numpy()[f].mean(1)
         ax.add_collection3d(Poly3DCollection(v[f], facecolors=fc, edgecolors=(0, 0, 0, 0.15), linewidths=0.2))
@@ -118,10 +122,10 @@ def render_frame(path: Path, panels: Sequence[Dict], view, lim, suptitle: str = 
     plt.close(fig)
 
 
-def axis_limits(vs: Sequence[torch.Tensor]) -> List:
-    allv = torch.cat([v[torch.isfinite(v).all(-1)] for v in vs]).cpu().numpy()
-    c, r = (allv.max(0) + allv.min(0)) / 2, (allv.max(0) - allv.min(0)).max() / 2 * 1.05
-    return [(c[i] - r, c[i] + r) for i in range(3)]
+def axis_limits(vs: Sequence[torch.Tensor], ref: Sequence[torch.Tensor] = ()) -> List:
+    """Fixed axes for every frame: the reference meshes ``ref`` (the start) whole, the tracked vertices
+    ``vs`` up to their 1 %…99 % quantiles (:func:`experiments.render.robust_limits`)."""
+    return robust_limits(list(ref) or list(vs), list(vs))
 
 
 def write_gif(path: Path, pngs: Sequence[Path], fps: float) -> None:
@@ -131,13 +135,14 @@ def write_gif(path: Path, pngs: Sequence[Path], fps: float) -> None:
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    e, dtype = cfg.experiment, dtype_of(cfg)
+    out = current_run(out_dir, cfg)
+    out_dir = out.out_dir
+    e, dtype, device = cfg.experiment, dtype_of(cfg), device_of(cfg)
     t_sim = time.perf_counter()
+    out.at("sph_stairs: simulation (or its cache)")
     kf = keyframes_for(cfg, out_dir)
     sim_wall = time.perf_counter() - t_sim
-    field = kf.to_field(radius_factor=float(e.radius_factor), dtype=dtype)
+    field = kf.to_field(radius_factor=float(e.radius_factor), dtype=dtype, device=device)
     n_track = min(int(e.track_frames), kf.times.shape[0] - 1)
     if n_track < 1:
         raise ValueError(f"experiment.track_frames must be >= 1, got {int(e.track_frames)}")
@@ -146,19 +151,21 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     t0, t1 = times[0], times[-1]
     frame_t = [t0 + k * (t1 - t0) / n_track for k in range(n_track + 1)]
     res, pit = int(cfg.mesh.resolution), int(cfg.mesh.project_iterations)
-    v0, f = ts.from_field(field, t0, resolution=res, project_iterations=pit, dtype=dtype)
+    v0, f = ts.from_field(field, t0, resolution=res, project_iterations=pit, dtype=dtype, device=device)
     diag = bbox_diagonal(v0)
     colors = checker_colors(v0, diag / 8.0)
     steps = n_track * sub
     # The zero set re-meshed at every frame: its volume is the reference of the tracked meshes' volume.
-    ref_volume = [signed_volume(*ts.from_field(field, t, resolution=res, project_iterations=pit, dtype=dtype))
-                  for t in frame_t]
-    metrics: Dict = {"experiment": str(e.name), "num_particles": kf.num_particles,
+    out.at("sph_stairs: the zero set re-meshed at every frame")
+    ref_volume = [signed_volume(*ts.from_field(field, t, resolution=res, project_iterations=pit, dtype=dtype,
+                                               device=device)) for t in frame_t]
+    metrics = out.metrics
+    metrics.update({"experiment": str(e.name), "dtype": str(dtype).replace("torch.", ""), "device": str(device), "num_particles": kf.num_particles,
                      "particle_radius": kf.particle_radius, "radius_factor": float(e.radius_factor),
                      "threshold": field.threshold, "num_vertices": int(v0.shape[0]), "num_faces": int(f.shape[0]),
                      "keyframe_times": times, "frame_times": frame_t, "tracker_steps": steps,
                      "zero_set_volume": ref_volume, "simulation": kf.meta, "simulation_or_cache_seconds": sim_wall,
-                     "methods": {}}
+                     "methods": {}})
     start = frame_metrics(field, v0, f, t0)
     metrics["start"] = start
     mesh_dir = out_dir / "meshes"
@@ -167,7 +174,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         save_ply(out_dir / "start.ply", v0, f, colors)
     trajs: Dict[str, torch.Tensor] = {}
     for name in method_iter(method_names(cfg), cfg):
-        tracker = make_tracker(cfg, field, name)
+        out.at(f"sph_stairs: {name}, tracking {steps} steps")
+        tracker = make_tracker(cfg, field, name, callback=out.step_callback(f"sph_stairs: {name}", steps, every=1))
         t_start = time.perf_counter()
         with torch.no_grad():
             traj = tracker(v0, f, t0, t1, steps).detach()
@@ -197,6 +205,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
              "suspect_vertices": [int(x) for x in tracker.info["suspect"].tolist()],
              "suspect_vertices_total": int(tracker.info["suspect"].sum())}
         metrics["methods"][name] = m
+        log.info("sph_stairs: %s done in %.1f s: min angle %.3g°, volume error vs zero set %.3g, NaN vertices %d",
+                 name, wall, m["min_angle_deg"], m["volume_error_rel_vs_zero_set"], m["nan_vertices"])
         trajs[name] = frames
         if cfg.save_meshes:
             for k in range(n_track + 1):
@@ -205,22 +215,25 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                 save_ply(mesh_dir / f"{name}_frame{k:03d}.ply", frames[k], f, colors, velocity=vel)
     if cfg.render and trajs:
         view = e.view
-        lim = axis_limits([v0] + [tr.reshape(-1, 3) for tr in trajs.values()])
+        out.at("sph_stairs: rendering")
+        lim = axis_limits([tr.reshape(-1, 3) for tr in trajs.values()], ref=[v0])
         frame_dir = out_dir / "frames"
         frame_dir.mkdir(exist_ok=True)
         pngs = []
         for k in range(n_track + 1):
             panels = [{"v": trajs[n][k], "f": f, "colors": colors,
-                       "title": f"{n} (min ∠ {metrics['methods'][n]['frames'][k]['min_angle_deg']:.1f}°)"}
+                       "title": f"{method_label(n)}\n(min ∠ {metrics['methods'][n]['frames'][k]['min_angle_deg']:.1f}°)"}
                       for n in trajs]
             pngs.append(frame_dir / f"frame_{k:03d}.png")
             render_frame(pngs[-1], panels, view, lim, suptitle=f"SPH staircase, frame {k}, t = {frame_t[k]:.3f} s")
         metrics["frames_png"] = [str(p.relative_to(out_dir)) for p in pngs]
         write_gif(out_dir / "fig9_stairs.gif", pngs, fps=float(e.get("gif_fps", 4.0)))
         panels = [{"v": v0, "f": f, "colors": colors, "title": f"start t={t0:.3g}"}]
-        panels += [{"v": trajs[n][-1], "f": f, "colors": colors, "title": f"{n}: t={t1:.3g}"} for n in trajs]
-        render_meshes(out_dir / "fig9_stairs.png", panels, view, ncols=len(panels), suptitle="SPH staircase")
-    return write_metrics(out_dir, cfg, metrics)
+        panels += [{"v": trajs[n][-1], "f": f, "colors": colors, "title": f"{method_label(n)}: t={t1:.3g}"}
+                   for n in trajs]
+        render_meshes(out_dir / "fig9_stairs.png", panels, view, ncols=len(panels), lim=lim,
+                      suptitle="SPH staircase (checker texture of the start positions, carried by the vertices)")
+    return out.write()
 
 
 def _tiny_cfg(out: Path) -> DictConfig:
@@ -237,7 +250,7 @@ def _tiny_cfg(out: Path) -> DictConfig:
 if __name__ == "__main__":
     import argparse
 
-    from .common import setup
+    from .config import setup
 
     parser = argparse.ArgumentParser(description="tiny sph_stairs run without experiments.run")
     parser.add_argument("--out", default="outputs/sph_stairs_tiny")

@@ -4,19 +4,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict
 
-import torch
 from omegaconf import DictConfig
 
 import torchsurf as ts
 
-from .common import dtype_of, rigid_experiment
+from .config import tensor
+from .rigid import rigid_experiment
 
 
 def make_field(cfg: DictConfig) -> ts.RigidMotion:
-    e, dtype = cfg.experiment, dtype_of(cfg)
-    blob = ts.BlobField(torch.tensor([list(e.start)], dtype=dtype), radii=float(e.radius), weights=float(e.weight),
+    e = cfg.experiment
+    blob = ts.BlobField(tensor(cfg, [list(e.start)]), radii=float(e.radius), weights=float(e.weight),
                         threshold=float(e.threshold))
-    return ts.RigidMotion(blob, torch.zeros(3, dtype=dtype), linear_velocity=torch.tensor(list(e.velocity), dtype=dtype))
+    return ts.RigidMotion(blob, tensor(cfg, [0.0, 0.0, 0.0]), linear_velocity=tensor(cfg, e.velocity))
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:

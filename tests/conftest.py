@@ -9,6 +9,11 @@ import torch
 from helpers import DTYPE, float64_default, random_blob_cluster, zero_set_points
 
 
+def pytest_configure(config):
+    # until setup.cfg's [tool:pytest] registers it (a duplicate registration is harmless)
+    config.addinivalue_line("markers", "slow: dominates the run time (deselect with -m 'not slow')")
+
+
 @pytest.fixture
 def float64():
     """Run the test with ``torch.get_default_dtype() == float64`` (restored afterwards)."""

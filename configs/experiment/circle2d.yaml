@@ -3,7 +3,7 @@
 # same on a rotating shape, per method; the exact material velocity is drawn in green.
 defaults:
   - override /fairing: none
-  - override /method: all
+  - override /method: all   # the paper's three methods and isometric (beyond the paper)
 
 experiment:
   name: circle2d

@@ -4,7 +4,7 @@
 # returns to its start.
 defaults:
   - override /fairing: spring
-  - override /method: all
+  - override /method: all   # the paper's three methods and isometric (beyond the paper)
 
 experiment:
   name: rotation3

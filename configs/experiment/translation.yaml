@@ -4,7 +4,7 @@
 # perpendicular to the motion (they stay on the sphere but slide on it).
 defaults:
   - override /fairing: none
-  - override /method: all
+  - override /method: all   # the paper's three methods and isometric (beyond the paper)
 
 experiment:
   name: translation

@@ -1,4 +1,5 @@
-# The paper's three velocity models plus the global as-isometric-as-possible solve (beyond the paper).
+# The same as `method=all` (kept for older commands): the paper's three velocity models plus the global
+# as-isometric-as-possible solve (beyond the paper).
 names: [normal, total, curvature, isometric]
 total_weight: 1.0e-4  # used by "curvature" only (see all.yaml)
 isometry_weight: 10.0  # used by "isometric" only: weight of the edge rows e·(v_i − v_j) = 0
