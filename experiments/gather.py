@@ -52,9 +52,10 @@ def gather(sweep_dir, x_key: str = "fairing.iterations") -> Dict:
     (sweep_dir / "fairing_sweep.json").write_text(json.dumps(out, indent=2))
     series = {n: (d[x_name], [float("nan") if e is None else e for e in d["mean_vertex_error"]])
               for n, d in out["methods"].items()}
-    plot_lines(sweep_dir / "fig5_fairing_sweep.png", series, x_key.replace("fairing.iterations", "fairing iterations"),
+    xlabel = "fairing iterations" if x_key == "fairing.iterations" else x_key
+    plot_lines(sweep_dir / "fig5_fairing_sweep.png", series, xlabel,
                "mean vertex error |x − x*| after the run\n(length units, log scale)",
-               "Fig 5: fairing iterations vs vertex error")
+               f"{'Fig 5: ' if x_key == 'fairing.iterations' else ''}{xlabel} vs vertex error")
     return out
 
 

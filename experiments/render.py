@@ -81,11 +81,14 @@ def robust_limits(reference: Sequence[Tensor], tracked: Sequence[Tensor] = (), q
 
 
 def panel_limits(panels: Sequence[Dict], q: float = CLIP_QUANTILE, pad: float = 0.05) -> List[List[Tuple[float, float]]]:
-    """Limits per panel, all of one size (so the panels share a scale), each centred on its own mesh: the
-    size holds every reference panel (``"reference": True``) whole and the others' ``1 − q … q`` quantiles."""
+    """Limits per panel, all of one size (so the panels share a scale): the size holds every reference panel
+    (``"reference": True``) whole and the others' ``1 − q … q`` quantiles; each panel is centred on the box
+    of its ``"center_on"`` vertices (e.g. the exact end of a tracked mesh; default its own quantile box)."""
     boxes = [_box(p["v"], None if p.get("reference") else q) for p in panels]
     r = max(float((hi - lo).max()) for lo, hi in boxes) / 2 * (1.0 + pad)
-    return [[(float(c) - r, float(c) + r) for c in ((lo + hi) / 2).tolist()] for lo, hi in boxes]
+    centers = [((lo + hi) / 2) if p.get("center_on") is None else sum(_box(p["center_on"], None)) / 2
+               for p, (lo, hi) in zip(panels, boxes)]
+    return [[(float(c) - r, float(c) + r) for c in ctr.tolist()] for ctr in centers]
 
 
 def error_colors(err: Tensor, vmax: float, cmap: str = "viridis") -> Tensor:
@@ -118,7 +121,8 @@ def render_meshes(path: Path, panels: Sequence[Dict], view, ncols: int, suptitle
     """Render triangle meshes with per-vertex colours (face colour = mean of its vertices) into one PNG.
 
     Args:
-        panels: dicts with ``v (V, 3)``, ``f (F, 3)``, ``colors (V, 3)``, ``title``.
+        panels: dicts with ``v (V, 3)``, ``f (F, 3)``, ``colors (V, 3)``, ``title`` and optionally
+            ``reference`` / ``center_on`` (:func:`panel_limits`).
         lim: axis limits shared by every panel (default: :func:`panel_limits`, one size, each panel
             centred on its mesh). Faces with a vertex outside are not drawn; the panel's title says how many.
         colorbar: ``{"label", "vmax", "clipped", "cmap"}`` for one shared colour bar ``0 … vmax`` (its arrow

@@ -161,12 +161,13 @@ def render_rigid(out_dir: Path, figure: str, field, v0: Tensor, f: Tensor, color
     exact = field.material_position(v0, t1)
     legend = "paper's methods: normal, total, curvature; beyond the paper: isometric"
     panels = [{"v": v0, "f": f, "colors": colors, "title": "start", "reference": True}]
-    panels += [{"v": ends[n], "f": f, "colors": colors, "title": f"{method_label(n)}: end"} for n in ends]
+    panels += [{"v": ends[n], "f": f, "colors": colors, "title": f"{method_label(n)}: end", "center_on": exact}
+               for n in ends]
     render_meshes(Path(out_dir) / f"{figure}_texture.png", panels, view, ncols=len(panels),
                   suptitle=f"{title}\nchecker texture carried by the vertices ({legend})")
     vmax, clipped = robust_max(list(errs.values()))
     panels = [{"v": exact, "f": f, "colors": colors, "title": "exact end", "reference": True}]
-    panels += [{"v": ends[n], "f": f, "colors": error_colors(errs[n], vmax),
+    panels += [{"v": ends[n], "f": f, "colors": error_colors(errs[n], vmax), "center_on": exact,
                 "title": f"{method_label(n)}\nmean err / diag {float(errs[n].mean()) / diag:.3g}"} for n in ends]
     render_meshes(Path(out_dir) / f"{figure}_error.png", panels, view, ncols=len(panels),
                   suptitle=f"{title}\ncolour: vertex error at the end ({legend})",

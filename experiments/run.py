@@ -11,10 +11,13 @@ Ctrl-C stops a run cleanly: the metrics reached so far are written with ``"compl
 """
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Dict, Sequence
 
@@ -46,8 +49,21 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
         try:
             return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
         except KeyboardInterrupt:
-            out.write(complete=False)
+            with _sigint_ignored():  # a second Ctrl-C must not leave a half-written metrics.json
+                out.write(complete=False)
             raise RunInterrupted(out.where, out.out_dir) from None
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():  # signal handlers: main thread only
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def summary(metrics: Dict) -> str:

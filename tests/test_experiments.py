@@ -112,6 +112,8 @@ def test_robust_scales_clip_outliers_and_say_so():
     lims = panel_limits([{"v": ref, "reference": True}, {"v": tracked + 5.0}])
     assert all(abs((hi - lo) - 2.1) < 1e-9 for lim in lims for lo, hi in lim)  # one size, own centres
     assert abs(sum(lims[1][0]) / 2 - 5.0) < 1e-9
+    lims = panel_limits([{"v": ref, "reference": True}, {"v": tracked + 5.0, "center_on": ref}])
+    assert abs(sum(lims[1][0]) / 2) < 1e-9  # centred on the given mesh
 
 
 def test_translation_documented_result(tmp_path):

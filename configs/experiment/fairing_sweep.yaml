@@ -22,3 +22,4 @@ hydra:
   callbacks:
     gather:
       _target_: experiments.gather.GatherCallback
+      x_key: fairing.iterations   # the swept config value on the plot's x axis (e.g. mesh.resolution)
