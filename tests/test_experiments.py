@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -222,14 +223,16 @@ def test_fairing_sweep_and_gather(tmp_path):
     assert all(c < t for c, t in zip(cu["mean_vertex_error"], tv["mean_vertex_error"]))
 
 
-def _orbit(tmp_path):
-    return run(tmp_path, ["experiment=orbit30", "experiment.revolutions=3", "time.steps_per_revolution=16",
-                          "mesh.resolution=8"])
+@pytest.fixture(scope="module")
+def orbit(tmp_path_factory):
+    """One tiny orbit30 run (3 of the 30 revolutions) shared by the orbit tests."""
+    return run(tmp_path_factory.mktemp("orbit"), ["experiment=orbit30", "experiment.revolutions=3",
+                                                  "time.steps_per_revolution=16", "mesh.resolution=8"])
 
 
-def test_orbit30(tmp_path):
+def test_orbit30(orbit):
     """Figs 6-8 (3 of the 30 revolutions, no fairing): the Total-Velocity error grows with every revolution."""
-    out, m = _orbit(tmp_path)
+    out, m = orbit
     check_rigid_outputs(out, m, "fig7_orbit30")
     assert (out / "fig8_per_revolution.png").stat().st_size > 0
     tv = m["methods"]["total"]["per_revolution_mean_error"]
@@ -239,8 +242,8 @@ def test_orbit30(tmp_path):
 
 @pytest.mark.xfail(strict=False, reason="paper (Fig 8): curvature error flat and below TV; measured here without "
                    "fairing the curvature method loses its undetermined vertices in the first revolution")
-def test_orbit30_curvature_below_total(tmp_path):
-    _, m = _orbit(tmp_path)
+def test_orbit30_curvature_below_total(orbit):
+    _, m = orbit
     tv = m["methods"]["total"]["per_revolution_mean_error"]
     cu = m["methods"]["curvature"]["per_revolution_mean_error"]
     assert all(c < t for c, t in zip(cu, tv))
@@ -266,6 +269,7 @@ def test_circle2d(tmp_path):
     assert x["curvature"]["median_velocity_error_rel"] == rot["curvature"]["median_velocity_error_rel"]
 
 
+@pytest.mark.slow
 def test_orbit30_isometric_stays_flat(tmp_path):
     """Issue 6 on the orbit: the isometric error per revolution stays far below Total Velocity's."""
     _, m = run(tmp_path, ["experiment=orbit30", "method=total_isometric", "experiment.revolutions=3",
@@ -319,7 +323,7 @@ def test_cli_sigint_stops_cleanly(tmp_path):
     log = tmp_path / "run.log"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if log.exists() and "step" in log.read_text():
+        if log.exists() and re.search(r"step \d+/", log.read_text()):
             break
         time.sleep(0.2)
     assert proc.poll() is None, proc.communicate()
