@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Dict, Sequence
 
 import hydra
+import torch
 from omegaconf import DictConfig
 
 from .config import setup
@@ -45,6 +46,7 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
     setup(cfg)
     out = RunOutput(out_dir, cfg)
     out.metrics["experiment"] = str(cfg.experiment.name)
+    out.metrics["torch_threads"] = torch.get_num_threads()  # what this process ran with (``threads``)
     with out.active():
         try:
             return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)

@@ -365,7 +365,8 @@ def test_cli_multirun_gathers_under_basic_and_joblib_launchers(tmp_path):
     for out, d in ((basic, tmp_path / "basic"), (joblib, tmp_path / "joblib")):
         assert out["methods"]["curvature"]["fairing_iterations"] == [0, 1] and out["runs"] == 2
         assert (d / "fig5_fairing_sweep.png").stat().st_size > 0
-        assert all(json.loads(p.read_text())["config"]["threads"] == 1 for p in d.glob("*/metrics.json"))
+        runs = [json.loads(p.read_text()) for p in d.glob("*/metrics.json")]
+        assert len(runs) == 2 and all(r["config"]["threads"] == 1 and r["torch_threads"] == 1 for r in runs)
     assert _without_wall(joblib) == _without_wall(basic)  # bit-identical for the same thread count
 
 
