@@ -208,8 +208,9 @@ def test_fairing_sweep_and_gather(tmp_path):
     """Fig 5: one rotation3 run per fairing count (what the multirun does), gathered into one plot; an
     incomplete run is left out and listed."""
     for it in (0, 10):
-        run(tmp_path, ["experiment=fairing_sweep", f"fairing.iterations={it}", "save_meshes=false",
-                       "render=false"] + TINY_ROTATION, name=f"{it}_fairing.iterations={it}")
+        run(tmp_path, ["experiment=fairing_sweep", f"fairing.iterations={it}", "save_meshes=false", "render=false",
+                       "mesh.resolution=8", "time.steps_per_revolution=6", "experiment.revolutions=1"],
+            name=f"{it}_fairing.iterations={it}")
     stale = tmp_path / "2_fairing.iterations=5"
     stale.mkdir()
     (stale / "metrics.json").write_text(json.dumps({"complete": False, "stopped_at": "somewhere", "methods": {}}))
