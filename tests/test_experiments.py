@@ -153,9 +153,8 @@ def test_scenes_run_in_both_dtypes(tmp_path, dtype):
     assert all(np.isfinite(x["rotate"]["mean_vertex_error"]) for x in m["methods"].values())
 
 
-@pytest.mark.xfail(raises=ZeroDivisionError, strict=False,
-                   reason="issue 17: the isometric PCG breaks down in float32 (rz = 0); the linalg work fixes it")
 def test_isometric_runs_in_float32(tmp_path):
+    """The isometric experiments in float32 (the PCG used to break down there with rz = 0)."""
     over = ["render=false", "save_meshes=false", "dtype=float32", "method=isometric"]
     _, m = run(tmp_path, ["experiment=translation", "mesh.resolution=8", "time.steps=4"] + over, "tr")
     assert m["dtype"] == "float32" and np.isfinite(m["methods"]["isometric"]["mean_vertex_error"])

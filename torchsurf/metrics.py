@@ -55,7 +55,8 @@ def vertex_error(tracked: Tensor, exact: Tensor) -> Tensor:
 
 def error_summary(err: Tensor, prefix: str = "", scale: float = 1.0) -> Dict[str, float]:
     """Mean, median, 90th percentile and maximum of ``err`` ``(N,)`` (NaN entries left out), each divided by
-    ``scale``, as floats keyed ``{prefix}mean`` … ``{prefix}max``; NaN where no entry is finite.
+    ``scale``, as floats keyed ``{prefix}mean`` … ``{prefix}max``; NaN where no entry is finite. The median
+    and percentile interpolate linearly between order statistics (``torch.quantile``).
 
     Example:
         >>> import torch
@@ -70,7 +71,7 @@ def error_summary(err: Tensor, prefix: str = "", scale: float = 1.0) -> Dict[str
         return {f"{prefix}mean": nan, f"{prefix}median": nan, f"{prefix}p90": nan, f"{prefix}max": nan}
     q = torch.quantile(e, torch.tensor([0.5, 0.9], dtype=e.dtype, device=e.device))
     vals = [float(e.mean()), float(q[0]), float(q[1]), float(e.max())]
-    return {f"{prefix}{k}": round(val / scale, 15) for k, val in zip(("mean", "median", "p90", "max"), vals)}
+    return {f"{prefix}{k}": val / scale for k, val in zip(("mean", "median", "p90", "max"), vals)}
 
 
 def bbox_diagonal(vertices: Tensor) -> float:
