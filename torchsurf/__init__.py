@@ -4,7 +4,8 @@ The pipeline, one subpackage per stage: :mod:`~torchsurf.fields` → :mod:`~torc
 :mod:`~torchsurf.velocity` (estimators) → :mod:`~torchsurf.mesh` (extraction, projection) and
 :mod:`~torchsurf.fairing` → :mod:`~torchsurf.tracking` (integrators, tracker).
 """
-from .fields import BlobField, Field, ImplicitField, KeyframedBlobField, RigidMotion
+from .fields import BlobField, Field, FlowMapField, ImplicitField, KeyframedBlobField, RigidMotion
+from . import fields  # noqa: F401  (ts.fields.enright, ts.fields.single_vortex, ...)
 from .geometry import SurfaceJet, jet
 from .velocity import METHODS, SOLVERS, VelocityEstimator, surface_velocity
 from .mesh import MeshTopology, from_field, icosphere, load_mesh, project, save_mesh
@@ -14,7 +15,7 @@ from . import losses  # noqa: F401  (torchsurf.losses: Chamfer, point-to-mesh, i
 
 __version__ = "0.1.0"
 
-__all__ = ["BlobField", "Field", "ImplicitField", "KeyframedBlobField", "RigidMotion", "SurfaceJet", "jet",
+__all__ = ["BlobField", "Field", "FlowMapField", "ImplicitField", "KeyframedBlobField", "RigidMotion", "SurfaceJet", "jet",
            "METHODS", "SOLVERS", "VelocityEstimator", "surface_velocity",
            "MeshTopology", "from_field", "icosphere", "load_mesh", "project", "save_mesh",
            "LaplacianFairing", "SpringFairing", "laplacian_fairing", "spring_fairing",

@@ -1,0 +1,237 @@
+r"""Reference deformation tests: LeVeque's 3D deformation field (the Enright test) and the 2D single vortex.
+
+Both velocities are ``u_a(x, t) = g(t) c_a Π_c φ_ac(x_c)`` with each ``φ`` either ``sin²(πs)`` or
+``sin(2πs)``, so every spatial derivative is a product of 1D derivatives (:class:`SeparableVelocity`
+gives them in closed form, for the ``"flow_map"`` jet backend). The time profile ``g`` reverses the flow:
+
+- ``"cos"`` (default, the one used here): ``g(t) = cos(πt/T)`` (LeVeque 1996; Enright et al. 2002).
+- ``"sin"``: ``g(t) = sin(2πt/T)`` (El Topo's Enright driver).
+
+Because ``u = g(t) U(x)``, the flow map from 0 to t only depends on ``∫₀ᵗ g``; both profiles give ``T/π``
+at ``T/2`` and ``0`` at ``T``, so the shapes at ``T/2`` (most stretched) and at ``T`` (back to the start)
+are the same for both.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Optional, Sequence, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from .._checks import as_time, check_tensor
+from .base import ImplicitField
+from .flow_map import FlowMapField
+
+__all__ = ["SphereField", "SeparableVelocity", "enright", "single_vortex"]
+
+
+class SphereField(ImplicitField):
+    r"""A sphere (3D) or disc (2D) as a signed distance, positive inside: ``f(x) = r − |x − c|``.
+
+    Args:
+        center: ``(D,)``, D = 2 or 3.
+        radius: positive float.
+
+    Shape:
+        - x: ``(..., D)``; output ``(...)``. The field does not depend on ``t``.
+
+    :meth:`spatial_jet` gives its spatial derivatives in closed form (used by the ``"flow_map"`` jet backend
+    for an advected sphere); they are not finite at the centre.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> ball = ts.fields.SphereField(torch.tensor([0.35, 0.35, 0.35]), 0.15)
+        >>> ball(torch.tensor([[0.35, 0.35, 0.5]]), 0.0)
+        tensor([0.])
+    """
+
+    def __init__(self, center: Tensor, radius: float) -> None:
+        super().__init__()
+        center = check_tensor(center, "center")
+        if center.dim() != 1 or center.shape[0] not in (2, 3) or not center.is_floating_point():
+            raise ValueError(f"center must be a floating tensor of shape (D,) with D in (2, 3), got {tuple(center.shape)} {center.dtype}")
+        if not isinstance(radius, (int, float)) or not (radius > 0 and math.isfinite(radius)):
+            raise ValueError(f"radius must be a positive float, got {radius!r}")
+        self.center = center
+        self.radius = float(radius)
+        self.dim = int(center.shape[0])
+
+    def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
+        c = self.center.to(dtype=x.dtype, device=x.device)
+        return self.radius - torch.linalg.vector_norm(x - c, dim=-1)
+
+    def spatial_jet(self, x: Tensor, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+        r"""``f (N,)``, ``∇f (N, D)``, ``∇²f (N, D, D)``, ``∇³f (N, D, D, D)`` at ``x (N, D)``.
+
+        With ``ρ = |x − c|``, ``n = (x − c)/ρ`` and ``P = I − n nᵀ``: ``∇f = −n``, ``∇²f = −P/ρ``,
+        ``∇³f_ijk = (P_ij n_k + P_ik n_j + P_jk n_i)/ρ²``.
+        """
+        d = x - self.center.to(dtype=x.dtype, device=x.device)
+        rho = torch.linalg.vector_norm(d, dim=-1)
+        n = d / rho[:, None]
+        eye = torch.eye(self.dim, dtype=x.dtype, device=x.device)
+        P = eye - n[:, :, None] * n[:, None, :]
+        Pn = P[:, :, :, None] * n[:, None, None, :]  # P_ij n_k
+        third = (Pn + Pn.transpose(-1, -2) + Pn.permute(0, 3, 2, 1)) / (rho * rho)[:, None, None, None]
+        return self.radius - rho, -n, -P / rho[:, None, None], third
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, radius={self.radius}"
+
+
+_PROFILES = ("cos", "sin")
+
+
+class SeparableVelocity(nn.Module):
+    r"""``u_a(x, t) = g(t) c_a Π_c φ_ac(x_c)``, ``φ`` ∈ {``"sq"``: ``sin²(πs)``, ``"s"``: ``sin(2πs)``}.
+
+    Args:
+        kinds: ``D × D`` nested sequence of ``"sq"`` / ``"s"``: ``kinds[a][c]`` is ``φ_ac``.
+        coefs: ``(D,)`` floats ``c_a``.
+        period: T of the time profile.
+        profile: ``"cos"`` (``g = cos(πt/T)``) or ``"sin"`` (``g = sin(2πt/T)``).
+
+    Calling it gives ``u (..., D)``; :meth:`jet` gives ``u`` and its spatial derivatives in closed form
+    (a :data:`~torchsurf.fields.flow_map.VelocityJet`).
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> u = ts.fields.SeparableVelocity([["sq", "s"], ["s", "sq"]], [-1.0, 1.0], period=8.0)
+        >>> [round(float(v), 4) for v in u(torch.tensor([[0.5, 0.125]], dtype=torch.float64), 0.0)[0]]
+        [-0.7071, 0.0]
+    """
+
+    def __init__(self, kinds: Sequence[Sequence[str]], coefs: Sequence[float], period: float, profile: str = "cos") -> None:
+        super().__init__()
+        D = len(kinds)
+        if D not in (2, 3) or any(len(k) != D for k in kinds) or any(k not in ("sq", "s") for r in kinds for k in r):
+            raise ValueError(f"kinds must be a D x D table (D in 2, 3) of 'sq'/'s', got {kinds!r}")
+        if len(coefs) != D:
+            raise ValueError(f"coefs must have {D} entries, got {len(coefs)}")
+        if profile not in _PROFILES:
+            raise ValueError(f"profile must be one of {_PROFILES}, got {profile!r}")
+        if not isinstance(period, (int, float)) or not (period > 0 and math.isfinite(period)):
+            raise ValueError(f"period must be a positive float, got {period!r}")
+        self.dim = D
+        self.kinds = [list(k) for k in kinds]
+        self.coefs = [float(c) for c in coefs]
+        self.period = float(period)
+        self.profile = profile
+        # For each derivative order m, the count of each coordinate in every multi-index (b_1 … b_m), (D^m, D).
+        self._counts = [torch.tensor([[idx.count(c) for c in range(D)] for idx in itertools.product(range(D), repeat=m)],
+                                     dtype=torch.long).reshape(-1, D) for m in range(4)]
+        self._sq = torch.tensor([[k == "sq" for k in r] for r in self.kinds])  # (A, C)
+
+    def g(self, t: Tensor) -> Tensor:
+        """The time profile ``g(t)``."""
+        if self.profile == "cos":
+            return torch.cos(math.pi / self.period * t)
+        return torch.sin(2.0 * math.pi / self.period * t)
+
+    def _factors(self, x: Tensor, order: int, scale: Tensor) -> Tensor:
+        """``Φ[a, c, k, ...] = (scale c_a)^{[c=0]} φ_ac^{(k)}(x_c)``, ``(A, C, order + 1, ...)``: the
+        coefficient and ``g(t)`` go into the first coordinate's factor only."""
+        w = 2.0 * math.pi * x.movedim(-1, 0)  # (C, ...)
+        S, C = torch.sin(w), torch.cos(w)
+        pi = math.pi
+        sq = [(1.0 - C) * 0.5, pi * S, 2 * pi ** 2 * C, -4 * pi ** 3 * S][: order + 1]  # d^k sin²(πs)
+        s = [S, 2 * pi * C, -4 * pi ** 2 * S, -8 * pi ** 3 * C][: order + 1]  # d^k sin(2πs)
+        sq, s = torch.stack(sq, 1), torch.stack(s, 1)  # (C, K, ...)
+        mask = self._sq.to(x.device).reshape(self.dim, self.dim, 1, *([1] * (x.dim() - 1)))
+        phi = torch.where(mask, sq[None], s[None])  # (A, C, K, ...)
+        coef = torch.tensor(self.coefs, dtype=x.dtype, device=x.device).reshape(-1, *([1] * (phi.dim() - 1))) * scale
+        return torch.cat([phi[:, :1] * coef, phi[:, 1:]], 1)
+
+    def forward(self, x: Tensor, t: Tensor | float) -> Tensor:
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
+        t = as_time(t, x, check=False)
+        phi = self._factors(x, 0, self.g(t))[:, :, 0]  # (A, C, ...)
+        return phi.prod(1).movedim(0, -1)
+
+    def jet(self, x: Tensor, t: Tensor | float, order: int = 3) -> Tuple[Tensor, ...]:
+        """``(u (N, D), Du (N, D, D), D²u (N, D, D, D), D³u (N, D, D, D, D))[:order + 1]`` at ``x (N, D)``,
+        ``Du[n, a, b] = ∂u_a/∂x_b``."""
+        if not 0 <= order <= 3:
+            raise ValueError(f"order must be 0..3, got {order!r}")
+        t = as_time(t, x, check=False)
+        N, D = x.shape
+        phi = self._factors(x, order, self.g(t))  # (A, C, K, N)
+        out = []
+        for m in range(order + 1):
+            cnt = self._counts[m].to(x.device)  # (M, C)
+            prod = None
+            for c in range(D):
+                term = phi[:, c, cnt[:, c]]  # (A, M, N)
+                prod = term if prod is None else prod * term
+            out.append(prod.permute(2, 0, 1).reshape(N, *([D] * (m + 1))))
+        return tuple(out)
+
+
+def _unit_box(dim: int, dtype, device):
+    return torch.zeros(dim, dtype=dtype, device=device), torch.ones(dim, dtype=dtype, device=device)
+
+
+def enright(radius: float = 0.15, center: Sequence[float] = (0.35, 0.35, 0.35), period: float = 3.0,
+            profile: str = "cos", max_step: Optional[float] = 0.02, substeps: Optional[int] = None,
+            dtype: torch.dtype = torch.float64, device=None) -> FlowMapField:
+    r"""LeVeque's 3D deformation test on the unit cube, as used by Enright et al. 2002.
+
+    A sphere of radius 0.15 at (0.35, 0.35, 0.35) advected by ``u = 2 sin²(πx) sin(2πy) sin(2πz) g(t)``,
+    ``v = −sin(2πx) sin²(πy) sin(2πz) g(t)``, ``w = −sin(2πx) sin(2πy) sin²(πz) g(t)``, ``T = 3``. The
+    default profile is ``g(t) = cos(πt/T)``; ``profile="sin"`` gives El Topo's ``sin(2πt/T)`` (same shape at
+    ``T/2`` and ``T``; see the module notes). At ``t = T`` the flow map is the identity.
+
+    Args:
+        radius, center: the initial sphere.
+        period: T.
+        profile: ``"cos"`` or ``"sin"``.
+        max_step, substeps: RK4 step rule of :class:`~torchsurf.fields.FlowMapField`.
+        dtype, device: of the sphere centre (the field computes in the dtype of its inputs).
+
+    Returns:
+        :class:`~torchsurf.fields.FlowMapField` with closed-form velocity derivatives and
+        ``bounds(t)`` the unit cube.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> field = ts.fields.enright()
+        >>> X = torch.tensor([[0.35, 0.35, 0.5]], dtype=torch.float64)   # on the sphere at t = 0
+        >>> x = field.material_position(X, 1.5)    # forward RK4; the field integrates backward
+        >>> abs(float(field(x, 1.5)[0])) < 1e-6       # so x is on its zero set up to the RK4 error
+        True
+    """
+    vel = SeparableVelocity([["sq", "s", "s"], ["s", "sq", "s"], ["s", "s", "sq"]], [2.0, -1.0, -1.0],
+                            period=period, profile=profile)
+    ball = SphereField(torch.tensor(list(center), dtype=dtype, device=device), radius)
+    return FlowMapField(ball, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet,
+                        bounds=_unit_box(3, dtype, device))
+
+
+def single_vortex(radius: float = 0.15, center: Sequence[float] = (0.5, 0.75), period: float = 8.0,
+                  profile: str = "cos", max_step: Optional[float] = 0.02, substeps: Optional[int] = None,
+                  dtype: torch.dtype = torch.float64, device=None) -> FlowMapField:
+    r"""The 2D single-vortex deformation on the unit square (LeVeque 1996; Rider & Kothe 1998).
+
+    A disc of radius 0.15 at (0.5, 0.75) advected by ``u = −sin²(πx) sin(2πy) g(t)``,
+    ``v = sin(2πx) sin²(πy) g(t)``, ``g(t) = cos(πt/T)`` (default ``T = 8``; ``profile="sin"`` gives
+    ``sin(2πt/T)``). The disc is wound into a spiral up to ``T/2`` and unwound back by ``T``.
+
+    Args and Returns: as :func:`enright`, for D = 2 (``bounds(t)`` the unit square).
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> field = ts.fields.single_vortex(period=2.0)
+        >>> X = torch.tensor([[0.5, 0.9]], dtype=torch.float64)   # on the disc at t = 0
+        >>> x = field.material_position(X, 1.0)
+        >>> abs(float(field(x, 1.0)[0])) < 1e-6       # on the zero set up to the RK4 error
+        True
+    """
+    vel = SeparableVelocity([["sq", "s"], ["s", "sq"]], [-1.0, 1.0], period=period, profile=profile)
+    disc = SphereField(torch.tensor(list(center), dtype=dtype, device=device), radius)
+    return FlowMapField(disc, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet,
+                        bounds=_unit_box(2, dtype, device))

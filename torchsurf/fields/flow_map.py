@@ -1,0 +1,242 @@
+r"""A field advected by a given velocity: ``f(x, t) = f₀(Φ(x; t → t₀))``, exact material motion included.
+
+``Φ(x; t → t₀)`` is the flow map of a velocity field ``u(x, t)``: the position at ``t₀`` of the material
+point that is at ``x`` at time ``t``, integrated backward with classical RK4. The zero set of ``f`` is the
+material image of the zero set of ``f₀``, so the exact material velocity of every surface point is
+``u(x, t)`` and a material point's path is the forward flow (:meth:`FlowMapField.material_position`).
+
+The jet of this field has a dedicated backend, ``"flow_map"`` (:mod:`torchsurf.geometry.flow_map_jet`),
+that carries the derivatives of ``Φ`` along the characteristics instead of differentiating through the
+integrator; ``jet(..., backend="autodiff")`` still works (torch.func through the RK4 steps).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional, Sequence, Tuple, Union
+
+import torch
+from torch import Tensor, nn
+from torch.func import jacfwd, vmap
+
+from .._checks import as_time, check_tensor
+from .base import Field, ImplicitField, field_dim
+
+__all__ = ["FlowMapField", "flow_map", "velocity_jet_autodiff", "rk4_steps"]
+
+Velocity = Callable[[Tensor, Tensor], Tensor]
+#: ``velocity_jet(x (N, D), t (), order) -> (u (N, D), Du (N, D, D), D²u (N, D, D, D), D³u (N, D, D, D, D))``
+#: truncated to ``order + 1`` entries, with ``Du[n, a, b] = ∂u_a/∂x_b`` and so on.
+VelocityJet = Callable[[Tensor, Tensor, int], Tuple[Tensor, ...]]
+
+
+def rk4_steps(t_from: Tensor, t_to: Tensor, substeps: Optional[int], max_step: Optional[float]) -> int:
+    """Number of RK4 steps from ``t_from`` to ``t_to``: ``substeps`` if given, else ``ceil(|Δt| / max_step)``
+    (at least 1, so that ``t`` stays differentiable at ``t = t₀``)."""
+    if substeps is not None:
+        return int(substeps)
+    span = abs(float(t_to.detach()) - float(t_from.detach()))
+    # The small relative slack keeps a span that is a whole number of max_steps (up to rounding) at that number.
+    return max(1, math.ceil(span / max_step * (1.0 - 1e-12)))
+
+
+def flow_map(velocity: Velocity, x: Tensor, t_from: Tensor | float, t_to: Tensor | float, steps: int) -> Tensor:
+    r"""Integrate ``dy/ds = u(y, s)`` from ``y(t_from) = x`` to ``s = t_to`` with ``steps`` classical RK4 steps.
+
+    Args:
+        velocity: ``u(x (..., D), t ()) -> (..., D)``.
+        x: start positions ``(..., D)``.
+        t_from, t_to: start and end time (floats or 0-dim tensors; ``t_to < t_from`` integrates backward).
+        steps: number of equal RK4 steps, at least 1.
+
+    Returns:
+        ``(..., D)``: ``Φ(x; t_from → t_to)``. Plain torch arithmetic: differentiable in ``x``, both times and
+        the velocity's parameters, and usable inside ``torch.func`` transforms.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> u = lambda x, t: torch.stack([-x[..., 1], x[..., 0]], -1)    # rotation, ω = 1
+        >>> y = ts.fields.flow_map(u, torch.tensor([[1.0, 0.0]], dtype=torch.float64), 0.0, torch.pi / 2, 32)
+        >>> [round(float(v), 6) for v in y[0]]
+        [0.0, 1.0]
+    """
+    if not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    t_from = as_time(t_from, x, "t_from", check=False)
+    t_to = as_time(t_to, x, "t_to", check=False)
+    h = (t_to - t_from) / steps
+    y = x
+    for k in range(steps):
+        s = t_from + k * h
+        k1 = velocity(y, s)
+        k2 = velocity(y + (0.5 * h) * k1, s + 0.5 * h)
+        k3 = velocity(y + (0.5 * h) * k2, s + 0.5 * h)
+        k4 = velocity(y + h * k3, s + h)
+        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return y
+
+
+def velocity_jet_autodiff(velocity: Velocity) -> VelocityJet:
+    """A :data:`VelocityJet` for any velocity callable, by torch.func (vmap over points of nested ``jacfwd``).
+
+    Used when no analytic derivatives are given: still no derivative through the integrator, only through
+    one velocity evaluation per RK4 stage.
+    """
+
+    def u1(xi, ti):
+        return velocity(xi, ti)
+
+    def jet(x: Tensor, t: Tensor, order: int) -> Tuple[Tensor, ...]:
+        if order == 0:
+            return (velocity(x, t),)
+        fns = [u1]
+        for _ in range(order):
+            fns.append(jacfwd(fns[-1]))
+        return tuple(vmap(fn, in_dims=(0, None))(x, t) for fn in fns)
+
+    return jet
+
+
+def _as_box(value, dim: int, name: str) -> Tensor:
+    v = torch.as_tensor(value, dtype=torch.get_default_dtype()) if not isinstance(value, Tensor) else value
+    if v.shape != (dim,):
+        raise ValueError(f"{name} must have shape ({dim},), got {tuple(v.shape)}")
+    return v
+
+
+class FlowMapField(ImplicitField):
+    r"""An initial field advected by a velocity field: ``f(x, t) = f₀(Φ(x; t → t₀), t₀)``.
+
+    ``Φ(x; t → t₀)`` integrates ``dy/ds = u(y, s)`` from ``y(t) = x`` back to ``s = t₀`` with classical RK4 in
+    equal steps: ``substeps`` of them if given (then ``f`` is smooth in ``t``), else ``ceil(|t − t₀| /
+    max_step)`` (then the step count, and ``f`` by the integration error, jumps where that count changes).
+    The zero set is the material image of ``f₀``'s zero set; the material velocity is ``u`` itself.
+
+    Args:
+        initial: ``f₀(x, t)``, any field (evaluated at ``t₀``); its dimension, if declared, must match.
+        velocity: ``u(x (..., D), t ()) -> (..., D)``, plain torch arithmetic (it is called inside
+            ``torch.func`` transforms by the generic jet backend).
+        t0: the time at which ``f = f₀``.
+        dim: spatial dimension D (2 or 3); default the initial field's ``dim``.
+        substeps: fixed number of RK4 steps per evaluation, or ``None`` (default) for ``max_step``.
+        max_step: largest RK4 step when ``substeps`` is ``None``; default 0.02: on
+            :func:`~torchsurf.fields.enright` at ``t = T/2`` the zero set moves by at most 1.8e-6 (6e-6 of
+            the sphere's diameter) against a 4× finer integration (``benchmarks/flow_map.py``).
+        velocity_jet: analytic derivatives of ``u``, ``(x (N, D), t (), order) -> (u, Du, D²u, D³u)[:order+1]``
+            with ``Du (N, D, D)``, ``D²u (N, D, D, D)``, ``D³u (N, D, D, D, D)`` (``Du[n, a, b] = ∂u_a/∂x_b``).
+            Default: torch.func derivatives of ``velocity`` (:func:`velocity_jet_autodiff`).
+        bounds: a box holding the zero set at every time, ``(lo (D,), hi (D,))``, or a callable
+            ``t -> (lo, hi)``; ``None`` (default) makes :meth:`bounds` raise.
+
+    Shape:
+        - x: ``(..., D)``; output ``(...)``.
+
+    Jets: ``jet(field, x, t)`` picks the ``"flow_map"`` backend, which integrates the variational equations
+    of ``Φ`` (its first three spatial derivatives) with the same RK4 steps and obtains every time derivative
+    from ``f_t = −u·∇f`` and its spatial derivatives (:mod:`torchsurf.geometry.flow_map_jet`).
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> disc = ts.fields.SphereField(torch.tensor([0.5, 0.0], dtype=torch.float64), 0.25)
+        >>> u = lambda x, t: torch.stack([-x[..., 1], x[..., 0]], -1)    # rotation about 0, ω = 1
+        >>> field = ts.FlowMapField(disc, u)
+        >>> x = field.material_position(torch.tensor([[0.75, 0.0]], dtype=torch.float64), torch.pi / 2)
+        >>> [round(float(v), 6) for v in x[0]], round(float(field(x, torch.pi / 2)[0]), 6)
+        ([0.0, 0.75], 0.0)
+    """
+
+    jet_backend = "flow_map"  # torchsurf.geometry.flow_map_jet, chosen by jet(..., backend="auto")
+
+    def __init__(
+        self,
+        initial: Field,
+        velocity: Velocity,
+        t0: float = 0.0,
+        dim: Optional[int] = None,
+        substeps: Optional[int] = None,
+        max_step: Optional[float] = 0.02,
+        velocity_jet: Optional[VelocityJet] = None,
+        bounds: Union[None, Tuple[Sequence[float], Sequence[float]], Callable[[Tensor], Tuple[Tensor, Tensor]]] = None,
+    ) -> None:
+        super().__init__()
+        if not callable(initial):
+            raise TypeError(f"initial must be callable f0(x, t), got {type(initial).__name__}")
+        if not callable(velocity):
+            raise TypeError(f"velocity must be callable u(x, t), got {type(velocity).__name__}")
+        if velocity_jet is not None and not callable(velocity_jet):
+            raise TypeError(f"velocity_jet must be callable (x, t, order) or None, got {type(velocity_jet).__name__}")
+        d0 = field_dim(initial)
+        if dim is None:
+            dim = d0
+        if dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3 (or declared by the initial field), got {dim!r}")
+        if d0 is not None and d0 != dim:
+            raise ValueError(f"dim={dim} but the initial field has D={d0}")
+        if not isinstance(t0, (int, float)) or not math.isfinite(t0):
+            raise TypeError(f"t0 must be a finite float, got {t0!r}")
+        if substeps is not None:
+            if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+                raise ValueError(f"substeps must be an int >= 1 or None, got {substeps!r}")
+        elif not isinstance(max_step, (int, float)) or not (max_step > 0 and math.isfinite(max_step)):
+            raise ValueError(f"max_step must be a positive float when substeps is None, got {max_step!r}")
+        self.initial = initial
+        self.velocity = velocity
+        self.velocity_jet = velocity_jet if velocity_jet is not None else velocity_jet_autodiff(velocity)
+        self.dim = int(dim)
+        self.t0 = float(t0)
+        self.substeps = substeps
+        self.max_step = None if substeps is not None else float(max_step)
+        if bounds is not None and not callable(bounds):
+            if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+                raise ValueError("bounds must be a pair (lo (D,), hi (D,)), a callable t -> (lo, hi), or None")
+            lo, hi = (_as_box(b, self.dim, n) for b, n in zip(bounds, ("bounds[0]", "bounds[1]")))
+            if not bool((lo < hi).all()):
+                raise ValueError(f"bounds must have lo < hi in every coordinate, got {lo.tolist()} and {hi.tolist()}")
+            bounds = (lo, hi)
+        self._bounds = bounds
+
+    def steps(self, t: Tensor) -> int:
+        """Number of RK4 steps between ``t`` and ``t₀``."""
+        return rk4_steps(t, torch.as_tensor(self.t0, dtype=t.dtype), self.substeps, self.max_step)
+
+    def _check_x(self, x: Tensor, name: str) -> Tensor:
+        x = check_tensor(x, name)
+        if x.dim() < 1 or x.shape[-1] != self.dim:
+            raise ValueError(f"{name} must have shape (..., {self.dim}), got {tuple(x.shape)}")
+        if not x.is_floating_point():
+            raise TypeError(f"{name} must be a floating point tensor, got {x.dtype}")
+        return x
+
+    def back_to_start(self, x: Tensor, t: Tensor | float) -> Tensor:
+        """``Φ(x; t → t₀)``: where the material point at ``x`` at time ``t`` was at ``t₀``, ``(..., D)``."""
+        x = self._check_x(x, "x")
+        t = as_time(t, x, check=False)
+        return flow_map(self.velocity, x, t, self.t0, self.steps(t))
+
+    def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
+        X = self.back_to_start(x, t)
+        return self.initial(X, torch.as_tensor(self.t0, dtype=X.dtype, device=X.device))
+
+    def material_position(self, X0: Tensor, t: Tensor | float) -> Tensor:
+        """Where the material points ``X0`` (at ``t₀``), ``(..., D)``, are at time ``t``: ``Φ(X0; t₀ → t)``,
+        ``(..., D)``, by the same RK4 step rule as the field."""
+        X0 = self._check_x(X0, "X0")
+        t = as_time(t, X0, check=False)
+        return flow_map(self.velocity, X0, self.t0, t, self.steps(t))
+
+    def material_velocity(self, x: Tensor, t: Tensor | float) -> Tensor:
+        """Exact velocity of the material point at ``x`` at time ``t``: ``u(x, t)``, ``(..., D)``."""
+        x = self._check_x(x, "x")
+        return self.velocity(x, as_time(t, x, check=False))
+
+    def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
+        """An axis-aligned box ``(lo (D,), hi (D,))`` holding the zero set at time ``t`` (as given at
+        construction). Raises ``NotImplementedError`` when none was given."""
+        if self._bounds is None:
+            raise NotImplementedError("this FlowMapField was built without bounds=")
+        if callable(self._bounds):
+            return self._bounds(t)
+        return self._bounds
+
+    def extra_repr(self) -> str:
+        steps = f"substeps={self.substeps}" if self.substeps is not None else f"max_step={self.max_step}"
+        return f"dim={self.dim}, t0={self.t0}, {steps}"

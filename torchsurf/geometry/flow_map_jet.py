@@ -1,0 +1,169 @@
+r"""Jet backend ``"flow_map"`` for :class:`~torchsurf.fields.FlowMapField`: derivatives along the characteristics.
+
+For ``f(x, t) = f₀(X)``, ``X = Φ(x; t → t₀)``, the spatial derivatives follow from those of ``f₀`` at ``X``
+and of ``Φ`` at ``x`` (``J = ∂X/∂x``, ``H = ∂²X/∂x²``, ``T = ∂³X/∂x³``) by the chain rule::
+
+    ∇f_i    = F_a J_ai
+    ∇²f_ij  = F_ab J_ai J_bj + F_a H_aij
+    ∇³f_ijk = F_abc J_ai J_bj J_ck + F_ab (H_aij J_bk + H_aik J_bj + J_ai H_bjk) + F_a T_aijk
+
+``J, H, T`` solve the variational equations of ``dy/ds = u(y, s)`` (``y(t) = x``, ``J(t) = I``,
+``H(t) = T(t) = 0``), integrated from ``t`` to ``t₀`` together with ``y`` by the same RK4 steps as the
+field::
+
+    J' = Du J
+    H'_aij  = Du_ab H_bij + D²u_abc J_bi J_cj
+    T'_aijk = Du_ab T_bijk + D²u_abc (H_bij J_ck + H_bik J_cj + J_bi H_cjk) + D³u_abcd J_bi J_cj J_dk
+
+RK4 applied to this augmented system is exactly the forward-mode derivative of RK4 applied to ``y`` alone,
+so the spatial derivatives equal those of the generic backend (torch.func through the integrator) to
+rounding. No derivative through the integrator with respect to ``t`` is taken: ``f`` is advected, so
+``f_t + u·∇f = 0`` for every ``x`` and ``t``, and differentiating that identity in space gives::
+
+    f_t       = −u_l ∇f_l
+    ∂_i f_t   = −(Du_li ∇f_l + u_l ∇²f_li)
+    ∂_ij f_t  = −(D²u_lij ∇f_l + Du_li ∇²f_lj + Du_lj ∇²f_li + u_l ∇³f_lij)
+
+These are the time derivatives of the exact advected field evaluated with the integrated spatial
+derivatives; the generic backend instead differentiates the discrete flow map in ``t``. The two differ by
+the RK4 error (``O(h⁴)``), which the tests bound.
+
+The velocity's derivatives come from the field's ``velocity_jet`` (closed form for
+:func:`~torchsurf.fields.enright`, torch.func of one velocity evaluation otherwise). The initial field's
+spatial jet comes from its ``spatial_jet(x, t)`` method when it has one, else from its own jet backend when
+it declares a registered one other than ``"autodiff"`` (e.g. blob fields), else from torch.func.
+
+Everything is plain torch arithmetic: gradients flow to ``x``, ``t`` and the fields' parameters.
+"""
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import torch
+from torch import Tensor
+from torch.func import hessian, jacfwd, vmap
+
+from .jet import JET_BACKENDS, register_jet_backend
+
+__all__ = ["flow_map_derivatives", "flow_map_variations", "initial_spatial_jet"]
+
+
+def _rhs(vel_jet, order: int, y: Tensor, *var: Tensor, s: Tensor):
+    """Right-hand side of ``y`` and its first ``order`` variations (``var = (J, H, T)[:order]``)."""
+    du = vel_jet(y, s, order)
+    u, Du = du[0], du[1]
+    J = var[0]
+    out = [u, torch.einsum("nab,nbi->nai", Du, J)]
+    if order >= 2:
+        H, D2u = var[1], du[2]
+        A = torch.einsum("nabc,nbi->naic", D2u, J)  # D²u_abc J_bi (symmetric in b, c)
+        out.append(torch.einsum("nab,nbij->naij", Du, H) + torch.einsum("naic,ncj->naij", A, J))
+    if order >= 3:
+        T, D3u = var[2], du[3]
+        # P_aijk = Σ_b (Σ_c D²u_abc J_ck) H_bij = Σ_b A_akb H_bij; the three H-J terms are P, P_(ikj), P_(jki).
+        P = torch.einsum("nakb,nbij->naijk", A, H)
+        C = torch.einsum("nabcd,ndk->nabck", D3u, J)
+        C = torch.einsum("nabck,ncj->nabjk", C, J)
+        out.append(torch.einsum("nab,nbijk->naijk", Du, T) + P + P.permute(0, 1, 2, 4, 3) + P.permute(0, 1, 4, 2, 3)
+                   + torch.einsum("nabjk,nbi->naijk", C, J))
+    return out
+
+
+def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps: int, order: int = 3) -> Tuple[Tensor, ...]:
+    r"""``Φ(x; t_from → t_to)`` and its first ``order`` spatial derivatives, by RK4 on the variational equations.
+
+    Args:
+        vel_jet: ``(y (N, D), s (), order) -> (u, Du, D²u, D³u)[:order + 1]`` (see
+            :class:`~torchsurf.fields.FlowMapField`).
+        x: ``(N, D)``. t_from, t_to: 0-dim tensors of ``x``'s dtype. steps: number of equal RK4 steps.
+        order: 1, 2 or 3.
+
+    Returns:
+        ``(X (N, D), J (N, D, D), H (N, D, D, D), T (N, D, D, D, D))[:order + 1]`` with ``J[n, a, i] = ∂X_a/∂x_i``.
+    """
+    if order not in (1, 2, 3):
+        raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
+    N, D = x.shape
+    state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
+    for m in range(2, order + 1):
+        state.append(x.new_zeros((N,) + (D,) * (m + 1)))
+    h = (t_to - t_from) / steps
+    for k in range(steps):
+        s = t_from + k * h
+        k1 = _rhs(vel_jet, order, *state, s=s)
+        k2 = _rhs(vel_jet, order, *(a + (0.5 * h) * b for a, b in zip(state, k1)), s=s + 0.5 * h)
+        k3 = _rhs(vel_jet, order, *(a + (0.5 * h) * b for a, b in zip(state, k2)), s=s + 0.5 * h)
+        k4 = _rhs(vel_jet, order, *(a + h * b for a, b in zip(state, k3)), s=s + h)
+        state = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4)]
+    return tuple(state)
+
+
+def initial_spatial_jet(initial, X: Tensor, t0: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``f₀ (N,)``, ``∇f₀ (N, D)``, ``∇²f₀ (N, D, D)``, ``∇³f₀ (N, D, D, D)`` at ``X (N, D)``, time ``t0``."""
+    own = getattr(initial, "spatial_jet", None)
+    if callable(own):
+        return own(X, t0)
+    name = getattr(initial, "jet_backend", None)
+    if name in JET_BACKENDS and name not in ("autodiff", "flow_map"):
+        d = JET_BACKENDS[name](initial, X, t0)
+        return d["f"], d["grad"], d["hess"], d["third"]
+
+    def f(xi):
+        return initial(xi, t0)
+
+    def order2(xi):
+        return hessian(f)(xi), (jacfwd(f)(xi), f(xi))
+
+    def order3(xi):
+        third, (h, (g, v)) = jacfwd(order2, has_aux=True)(xi)
+        return v, g, h, third
+
+    return vmap(order3)(X)
+
+
+def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3) -> Dict[str, Tensor]:
+    """Raw derivatives of a :class:`~torchsurf.fields.FlowMapField` at ``x (N, D)``, time ``t ()`` (see the
+    module notes).
+
+    ``order`` 3 (the registered ``"flow_map"`` backend) gives every key of
+    :data:`~torchsurf.geometry.jet.RAW_KEYS`; ``order`` 1 only ``f``, ``grad``, ``f_t`` (what eq 4 needs) and
+    ``order`` 2 adds ``hess`` and ``grad_t`` (what the Total-Velocity rows need), at a fraction of the cost:
+    only ``J`` (and ``H``) are carried.
+    """
+    if order not in (1, 2, 3):
+        raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
+    vel_jet = field.velocity_jet
+    t0 = torch.as_tensor(field.t0, dtype=x.dtype, device=x.device)
+    X, J, *higher = flow_map_variations(vel_jet, x, t, t0, field.steps(t), order)
+    F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0)
+    F0, F1, F2, F3 = (a.to(x.dtype) for a in (F0, F1, F2, F3))
+    du = vel_jet(x, t, order - 1)
+    u = du[0]
+    grad = torch.einsum("na,nai->ni", F1, J)
+    out = dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
+    if order == 1:
+        return out
+    H = higher[0]
+    F2J = torch.einsum("nab,nbj->naj", F2, J)  # F_ab J_bj
+    hess = torch.einsum("nai,naj->nij", J, F2J) + torch.einsum("na,naij->nij", F1, H)
+    Du = du[1]
+    out.update(hess=hess, grad_t=-(torch.einsum("nli,nl->ni", Du, grad) + torch.einsum("nl,nli->ni", u, hess)))
+    if order == 2:
+        return out
+    T, D2u = higher[1], du[2]
+    M = torch.einsum("nab,nbjk->najk", F2, H)  # F_ab H_bjk; R_ijk = Σ_a M_aij J_ak
+    R = torch.einsum("naij,nak->nijk", M, J)
+    F3J = torch.einsum("nabc,nck->nabk", F3, J)
+    F3J = torch.einsum("nabk,nbj->najk", F3J, J)
+    third = (torch.einsum("najk,nai->nijk", F3J, J) + R + R.permute(0, 1, 3, 2) + R.permute(0, 3, 1, 2)
+             + torch.einsum("na,naijk->nijk", F1, T))
+    Dh = torch.einsum("nli,nlj->nij", Du, hess)
+    hess_t = -(torch.einsum("nlij,nl->nij", D2u, grad) + Dh + Dh.transpose(-1, -2)
+               + torch.einsum("nl,nlij->nij", u, third))
+    out.update(third=third, hess_t=hess_t)
+    return out
+
+
+@register_jet_backend("flow_map")
+def _flow_map_backend(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
+    return flow_map_derivatives(field, x, t, order=3)
