@@ -82,16 +82,26 @@ def velocity_jet_autodiff(velocity: Velocity) -> VelocityJet:
     one velocity evaluation per RK4 stage.
     """
 
-    def u1(xi, ti):
-        return velocity(xi, ti)
+    def lift(fn):
+        # d/dx of fn, carrying fn's own value (and everything below it) as aux: one nested pass for all orders
+        def wrapped(xi, ti):
+            d, aux = jacfwd(fn, has_aux=True)(xi, ti)
+            return d, (d,) + aux
+        return wrapped
+
+    def base(xi, ti):
+        u = velocity(xi, ti)
+        return u, (u,)
+
+    nested = [base]
+    for _ in range(3):
+        nested.append(lift(nested[-1]))
 
     def jet(x: Tensor, t: Tensor, order: int) -> Tuple[Tensor, ...]:
         if order == 0:
             return (velocity(x, t),)
-        fns = [u1]
-        for _ in range(order):
-            fns.append(jacfwd(fns[-1]))
-        return tuple(vmap(fn, in_dims=(0, None))(x, t) for fn in fns)
+        _, aux = vmap(nested[order], in_dims=(0, None))(x, t)
+        return tuple(reversed(aux))
 
     return jet
 

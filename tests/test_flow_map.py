@@ -1,0 +1,267 @@
+"""FlowMapField, the Enright / single-vortex fields and the "flow_map" jet backend."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import torchsurf as ts
+from torchsurf.fields.flow_map import flow_map, velocity_jet_autodiff
+from torchsurf.geometry.flow_map_jet import flow_map_derivatives
+from torchsurf.geometry.jet import JET_BACKENDS, RAW_KEYS
+from torchsurf.scenes import blob_cluster
+
+F64 = torch.float64
+EPS = torch.finfo(F64).eps
+
+
+def _rigid(dim, dtype=F64):
+    """A rigid motion (ω, translation c, pivot p) of the blob cluster, as RigidMotion and as a flow."""
+    w = torch.tensor([0.3, -0.5, 0.8], dtype=dtype) if dim == 3 else torch.tensor(0.9, dtype=dtype)
+    c = torch.tensor([0.2, -0.1, 0.15][:dim], dtype=dtype)
+    p = torch.tensor([0.1, 0.2, -0.1][:dim], dtype=dtype)
+    blobs = blob_cluster(dim, dtype)
+    rigid = ts.RigidMotion(blobs, w, c, p)
+
+    def velocity(x, t):  # RigidMotion's material velocity ω × (x − p − c t) + c
+        r = x - p - c * t
+        if dim == 3:
+            return torch.linalg.cross(w.expand_as(r), r, dim=-1) + c
+        return w * torch.stack([-r[..., 1], r[..., 0]], -1) + c
+
+    if dim == 3:
+        W = torch.zeros(3, 3, dtype=dtype)
+        W[0, 1], W[0, 2], W[1, 2] = -w[2], w[1], -w[0]
+        W = W - W.T  # [ω]×
+    else:
+        W = torch.stack([torch.stack([0 * w, -w]), torch.stack([w, 0 * w])])
+
+    def velocity_jet(x, t, order):  # analytic: Du = [ω]×, higher derivatives vanish
+        N = x.shape[0]
+        out = (velocity(x, t), W.expand(N, dim, dim), x.new_zeros(N, dim, dim, dim), x.new_zeros(N, dim, dim, dim, dim))
+        return out[: order + 1]
+
+    return blobs, rigid, velocity, velocity_jet
+
+
+def _points(dim, n=12, dtype=F64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return (0.25 + 0.5 * torch.rand(n, dim, generator=g, dtype=F64)).to(dtype)
+
+
+def _rel(a, b):
+    return float((a - b).abs().max() / b.abs().max().clamp_min(1e-300))
+
+
+# --------------------------------------------------------------------------------------------- rigid flows
+@pytest.mark.parametrize("dim", [2, 3])
+def test_translation_equals_rigid_motion_to_rounding(dim):
+    # RK4 integrates a constant velocity exactly, so the flow-map field is RigidMotion's up to rounding.
+    blobs, _, _, _ = _rigid(dim)
+    c = torch.tensor([0.3, -0.2, 0.1][:dim], dtype=F64)
+    rigid = ts.RigidMotion(blobs, torch.zeros(3, dtype=F64) if dim == 3 else 0.0, c)
+    field = ts.FlowMapField(blobs, lambda x, t: c.expand_as(x), substeps=3)
+    x, t = ts.scenes.cluster_inside(rigid, 0.7) + 0.3 * (_points(dim) - 0.5), 0.7
+    torch.testing.assert_close(field(x, t), rigid(x, t), rtol=0, atol=100 * EPS)
+    a, b = ts.jet(field, x, t), ts.jet(rigid, x, t)
+    for k in RAW_KEYS:
+        assert _rel(getattr(a, k), getattr(b, k)) < 1e3 * EPS, k
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rotation_equals_rigid_motion(dim):
+    blobs, rigid, velocity, velocity_jet = _rigid(dim)
+    t = 0.6
+    x = ts.scenes.zero_set_points(rigid, t, 16, ts.scenes.cluster_inside(rigid, t))
+    field = ts.FlowMapField(blobs, velocity, max_step=0.01, velocity_jet=velocity_jet)
+    a, b = ts.jet(field, x, t), ts.jet(rigid, x, t)
+    assert a.f.abs().max() < 1e-10 and field(x, t).abs().max() < 1e-10  # on the zero set: RK4 error (ω h)⁴-small
+    for k in RAW_KEYS[1:] + ("curvature", "curvature_grad", "curvature_t"):
+        assert _rel(getattr(a, k), getattr(b, k)) < 1e-9, k
+    torch.testing.assert_close(field.material_velocity(x, t), rigid.material_velocity(x, t), rtol=0, atol=10 * EPS)
+    X0 = _points(dim)
+    torch.testing.assert_close(field.material_position(X0, t), rigid.material_position(X0, t), rtol=0, atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------- fast vs generic jet
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_fast_jet_equals_generic_spatially_to_rounding(make):
+    field = make(substeps=3)
+    x = _points(field.dim, n=3)
+    t = torch.tensor(0.4, dtype=F64)
+    a = JET_BACKENDS["flow_map"](field, x, t)
+    b = JET_BACKENDS["autodiff"](field, x, t)
+    # RK4 on the variational equations is the forward-mode derivative of RK4: equal up to rounding.
+    for k in ("f", "grad", "hess", "third"):
+        assert _rel(a[k], b[k]) < 1e3 * EPS, k
+
+
+def test_fast_time_derivatives_converge_to_generic_at_fourth_order():
+    # f_t = −u·∇f holds for the exact flow; the generic backend differentiates the discrete map in t.
+    # They differ by the RK4 error: halving h divides the difference by ~2⁴.
+    x = _points(2, n=3)
+    t = torch.tensor(0.4, dtype=F64)
+    errs = []
+    for n in (4, 8):
+        field = ts.fields.single_vortex(substeps=n)
+        a, b = JET_BACKENDS["flow_map"](field, x, t), JET_BACKENDS["autodiff"](field, x, t)
+        errs.append([_rel(a[k], b[k]) for k in ("f_t", "grad_t", "hess_t")])
+    for e4, e8 in zip(*errs):
+        assert e8 < 1e-3 and 12 < e4 / e8 < 20, (e4, e8)
+
+
+def test_analytic_and_autodiff_velocity_jets_agree_on_rigid_flow():
+    blobs, _, velocity, velocity_jet = _rigid(3)
+    x, t = _points(3, n=5), torch.tensor(0.3, dtype=F64)
+    for p, q in zip(velocity_jet(x, t, 3), velocity_jet_autodiff(velocity)(x, t, 3)):
+        assert (p - q).abs().max() < 10 * EPS
+
+
+def test_fast_jet_with_autodiff_velocity_derivatives():
+    # No analytic velocity derivatives: torch.func of one velocity evaluation; same jet.
+    ref = ts.fields.single_vortex(substeps=2)
+    plain = ts.FlowMapField(ref.initial, ref.velocity, substeps=2)
+    x, t = _points(2, n=5), 0.3
+    a, b = ts.jet(plain, x, t), ts.jet(ref, x, t)
+    for k in RAW_KEYS:
+        assert _rel(getattr(a, k), getattr(b, k)) < 1e3 * EPS, k
+
+
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_analytic_velocity_jet_equals_autodiff(make):
+    field = make()
+    x, t = _points(field.dim, n=7), torch.tensor(0.9, dtype=F64)
+    for p, q in zip(field.velocity_jet(x, t, 3), velocity_jet_autodiff(field.velocity)(x, t, 3)):
+        assert _rel(p, q) < 1e2 * EPS
+
+
+def test_lower_orders_match_full_jet():
+    field = ts.fields.enright(substeps=6)
+    x, t = _points(3, n=5), torch.tensor(0.5, dtype=F64)
+    full = flow_map_derivatives(field, x, t, order=3)
+    for order, keys in ((1, ("f", "grad", "f_t")), (2, ("f", "grad", "f_t", "hess", "grad_t"))):
+        d = flow_map_derivatives(field, x, t, order=order)
+        assert set(d) == set(keys)
+        for k in keys:
+            torch.testing.assert_close(d[k], full[k], rtol=1e3 * EPS, atol=0)
+
+
+def test_auto_backend_is_flow_map():
+    field = ts.fields.single_vortex(substeps=4)
+    x, t = _points(2, n=4), 0.5
+    a, b = ts.jet(field, x, t), ts.jet(field, x, t, backend="flow_map")
+    assert field.jet_backend == "flow_map"
+    for k in RAW_KEYS:
+        assert torch.equal(getattr(a, k), getattr(b, k))
+
+
+# ------------------------------------------------------------------------------------------- material motion
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_material_position_moves_with_velocity_and_stays_on_zero_set(make):
+    dim = make().dim
+    d = torch.randn(8, dim, generator=torch.Generator().manual_seed(1), dtype=F64)
+    X0 = make().initial.center + make().initial.radius * d / d.norm(dim=-1, keepdim=True)
+    t = torch.tensor(0.7, dtype=F64)
+    errs = []
+    for n in (20, 40):
+        field = make(substeps=n)
+        x = field.material_position(X0, t)
+        # d/dt of the discrete forward flow is u(x(t), t) up to the RK4 error: 4th order in h.
+        dxdt = torch.func.jacfwd(lambda s: field.material_position(X0, s))(t)
+        errs.append(float((dxdt - field.material_velocity(x, t)).abs().max()))
+        assert field(x, t).abs().max() < 1e-5  # on the zero set up to the RK4 error of two integrations
+    assert errs[1] < 3e-5 and 10 < errs[0] / errs[1] < 22, errs
+    assert field.material_position(X0, 0.0).sub(X0).abs().max() == 0
+
+
+def test_enright_flow_returns_at_period_and_profiles_agree_at_half():
+    x = _points(3, n=6)
+    cos_, sin_ = ts.fields.enright(max_step=0.02), ts.fields.enright(max_step=0.02, profile="sin")
+    # ∫₀ᵀ g = 0: Φ(x; T → 0) = x; both profiles have ∫₀^{T/2} g = T/π: the same flow map at T/2.
+    assert (cos_.back_to_start(x, 3.0) - x).abs().max() < 1e-6
+    assert (cos_.back_to_start(x, 1.5) - sin_.back_to_start(x, 1.5)).abs().max() < 1e-5
+    assert (cos_.back_to_start(x, 1.5) - x).abs().max() > 0.1  # and the flow did something
+    lo, hi = cos_.bounds(1.5)
+    assert torch.equal(lo, torch.zeros(3, dtype=F64)) and torch.equal(hi, torch.ones(3, dtype=F64))
+
+
+# ------------------------------------------------------------------------------------------- dtypes, grads
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_float32_jet(make):
+    field = make(substeps=6)
+    x64 = _points(field.dim, n=5)
+    j32, j64 = ts.jet(field, x64.float(), 0.5), ts.jet(field, x64, 0.5)
+    for k in RAW_KEYS:
+        v = getattr(j32, k)
+        assert v.dtype == torch.float32 and torch.isfinite(v).all(), k
+        assert _rel(v.double(), getattr(j64, k)) < 1e3 * torch.finfo(torch.float32).eps, k
+    assert field(x64.float(), 0.5).dtype == torch.float32
+
+
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_gradcheck_field_and_fast_jet_wrt_x(make):
+    field = make(substeps=3)
+    x = _points(field.dim, n=3).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: field(p, 0.4), (x,))
+    assert torch.autograd.gradcheck(lambda p: ts.jet(field, p, 0.4).grad, (x,))
+
+
+def test_gradient_reaches_velocity_parameters():
+    # A learnable velocity: gradients of the field flow to its parameters through the integrator.
+    c = torch.tensor([0.2, -0.1], dtype=F64, requires_grad=True)
+    disc = ts.fields.SphereField(torch.tensor([0.5, 0.5], dtype=F64), 0.2)
+    field = ts.FlowMapField(disc, lambda x, t: c * torch.ones_like(x), substeps=2)
+    x = _points(2, n=3)
+    ts.jet(field, x, 0.5).f_t.sum().backward()
+    assert c.grad is not None and torch.isfinite(c.grad).all() and c.grad.abs().max() > 0
+
+
+# ----------------------------------------------------------------------------------------------- bad input
+def test_bad_input_raises():
+    disc = ts.fields.SphereField(torch.tensor([0.5, 0.5], dtype=F64), 0.2)
+    u = lambda x, t: torch.zeros_like(x)  # noqa: E731
+    with pytest.raises(TypeError, match="initial"):
+        ts.FlowMapField(3.0, u)
+    with pytest.raises(TypeError, match="velocity"):
+        ts.FlowMapField(disc, "u")
+    with pytest.raises(ValueError, match="dim"):
+        ts.FlowMapField(disc, u, dim=3)
+    with pytest.raises(ValueError, match="dim"):
+        ts.FlowMapField(lambda x, t: x[..., 0], u)
+    with pytest.raises(ValueError, match="substeps"):
+        ts.FlowMapField(disc, u, substeps=0)
+    with pytest.raises(ValueError, match="max_step"):
+        ts.FlowMapField(disc, u, max_step=-1.0)
+    with pytest.raises(ValueError, match="bounds"):
+        ts.FlowMapField(disc, u, bounds=(torch.zeros(3), torch.ones(3)))
+    with pytest.raises(ValueError, match="lo < hi"):
+        ts.FlowMapField(disc, u, bounds=([0.0, 1.0], [1.0, 0.0]))
+    field = ts.FlowMapField(disc, u)
+    with pytest.raises(NotImplementedError, match="bounds"):
+        field.bounds(0.0)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
+        field(torch.zeros(4, 3, dtype=F64), 0.0)
+    with pytest.raises(TypeError, match="floating"):
+        field.material_position(torch.zeros(4, 2, dtype=torch.long), 0.0)
+    with pytest.raises(ValueError, match="steps"):
+        flow_map(u, torch.zeros(2, 2), 0.0, 1.0, 0)
+    with pytest.raises(ValueError, match="order"):
+        flow_map_derivatives(field, torch.zeros(2, 2, dtype=F64), torch.tensor(0.0, dtype=F64), order=4)
+    with pytest.raises(ValueError, match="profile"):
+        ts.fields.enright(profile="tan")
+    with pytest.raises(ValueError, match="radius"):
+        ts.fields.SphereField(torch.zeros(3), -1.0)
+
+
+# --------------------------------------------------------------------------------------------- the tracker
+def test_tracker_step_on_single_vortex_stays_on_surface():
+    field = ts.fields.single_vortex()
+    v, e = ts.from_field(field, 0.0, resolution=24, bounds=torch.tensor([[0.3, 0.55], [0.7, 0.95]], dtype=F64))
+    tracker = ts.SurfaceTracker(field, method="normal", fairing_iterations=0, integrator="rk2", progress=False)
+    traj = tracker(v, e, 0.0, 0.1, steps=2)
+    assert torch.isfinite(traj).all()
+    assert field(traj[-1], 0.1).abs().max() < 1e-8
+    # the material points moved by about |u| t (≈ 0.1 near the top of the disc), the mesh followed
+    assert (traj[-1] - traj[0]).norm(dim=-1).max() > 0.02
+    assert math.isfinite(float(traj[-1].sum()))
