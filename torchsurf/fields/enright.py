@@ -122,9 +122,22 @@ class SeparableVelocity(nn.Module):
         self.period = float(period)
         self.profile = profile
         # For each derivative order m, the count of each coordinate in every multi-index (b_1 … b_m), (D^m, D).
-        self._counts = [torch.tensor([[idx.count(c) for c in range(D)] for idx in itertools.product(range(D), repeat=m)],
-                                     dtype=torch.long).reshape(-1, D) for m in range(4)]
-        self._sq = torch.tensor([[k == "sq" for k in r] for r in self.kinds])  # (A, C)
+        # Gather plan of jet(): all derivatives up to order m are products over the coordinates c of one entry
+        # each of the table (kind, k, c) -> φ^{(k)}(x_c), flattened as kind·4·D + k·D + c. For every order
+        # m ≤ 3, idx[m][c] lists those entries for every (a, b_1 … b_m) of orders 0..m, (Σ A·D^j,).
+        K = 4
+        kind = [[0 if k == "sq" else 1 for k in r] for r in self.kinds]
+        entries = []  # per order j: (A·D^j, C) table indices
+        for j in range(4):
+            rows = []
+            for a in range(D):
+                for idx in itertools.product(range(D), repeat=j):
+                    rows.append([kind[a][c] * K * D + idx.count(c) * D + c for c in range(D)])
+            entries.append(torch.tensor(rows, dtype=torch.long))
+        self._plan = [torch.cat(entries[: m + 1]).t().contiguous() for m in range(4)]  # (C, Σ A·D^j)
+        self._sizes = [D * D ** j for j in range(4)]
+        self._coef_rows = [torch.tensor([c for j in range(m + 1) for c in self.coefs for _ in range(D ** j)],
+                                        dtype=torch.float64)[:, None] for m in range(4)]
 
     def g(self, t: Tensor) -> Tensor:
         """The time profile ``g(t)``."""
@@ -132,26 +145,34 @@ class SeparableVelocity(nn.Module):
             return torch.cos(math.pi / self.period * t)
         return torch.sin(2.0 * math.pi / self.period * t)
 
-    def _factors(self, x: Tensor, order: int, scale: Tensor) -> Tensor:
-        """``Φ[a, c, k, ...] = (scale c_a)^{[c=0]} φ_ac^{(k)}(x_c)``, ``(A, C, order + 1, ...)``: the
-        coefficient and ``g(t)`` go into the first coordinate's factor only."""
-        w = 2.0 * math.pi * x.movedim(-1, 0)  # (C, ...)
+    def _table(self, x: Tensor, order: int) -> Tensor:
+        """``φ^{(k)}(x_c)`` for both kinds, ``k ≤ 3``, flattened to ``(2·4·C, N)`` (the gather plan's layout)."""
+        w = (2.0 * math.pi) * x.t()  # (C, N)
         S, C = torch.sin(w), torch.cos(w)
         pi = math.pi
-        sq = [(1.0 - C) * 0.5, pi * S, 2 * pi ** 2 * C, -4 * pi ** 3 * S][: order + 1]  # d^k sin²(πs)
-        s = [S, 2 * pi * C, -4 * pi ** 2 * S, -8 * pi ** 3 * C][: order + 1]  # d^k sin(2πs)
-        sq, s = torch.stack(sq, 1), torch.stack(s, 1)  # (C, K, ...)
-        mask = self._sq.to(x.device).reshape(self.dim, self.dim, 1, *([1] * (x.dim() - 1)))
-        phi = torch.where(mask, sq[None], s[None])  # (A, C, K, ...)
-        coef = torch.tensor(self.coefs, dtype=x.dtype, device=x.device).reshape(-1, *([1] * (phi.dim() - 1))) * scale
-        return torch.cat([phi[:, :1] * coef, phi[:, 1:]], 1)
+        z = torch.zeros_like(S)
+        sq = [(1.0 - C) * 0.5, pi * S, (2 * pi ** 2) * C, (-4 * pi ** 3) * S]  # d^k sin²(πs)
+        s = [S, (2 * pi) * C, (-4 * pi ** 2) * S, (-8 * pi ** 3) * C]  # d^k sin(2πs)
+        if order < 3:  # unused entries: zeros are cheaper than the products
+            sq[order + 1:] = [z] * (3 - order)
+            s[order + 1:] = [z] * (3 - order)
+        return torch.stack(sq + s).reshape(-1, S.shape[-1])
+
+    def _products(self, x: Tensor, t: Tensor, order: int) -> Tensor:
+        """Every ``c_a g(t) Π_c φ`` of orders 0..order, ``(Σ A·D^j, N)``."""
+        table = self._table(x, order)
+        plan = self._plan[order].to(x.device)
+        prod = table[plan[0]]
+        for c in range(1, self.dim):
+            prod = prod * table[plan[c]]
+        return prod * (self._coef_rows[order].to(dtype=x.dtype, device=x.device) * self.g(t))
 
     def forward(self, x: Tensor, t: Tensor | float) -> Tensor:
         if x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
         t = as_time(t, x, check=False)
-        phi = self._factors(x, 0, self.g(t))[:, :, 0]  # (A, C, ...)
-        return phi.prod(1).movedim(0, -1)
+        lead = x.shape[:-1]
+        return self._products(x.reshape(-1, self.dim), t, 0).t().reshape(*lead, self.dim)
 
     def jet(self, x: Tensor, t: Tensor | float, order: int = 3) -> Tuple[Tensor, ...]:
         """``(u (N, D), Du (N, D, D), D²u (N, D, D, D), D³u (N, D, D, D, D))[:order + 1]`` at ``x (N, D)``,
@@ -160,16 +181,8 @@ class SeparableVelocity(nn.Module):
             raise ValueError(f"order must be 0..3, got {order!r}")
         t = as_time(t, x, check=False)
         N, D = x.shape
-        phi = self._factors(x, order, self.g(t))  # (A, C, K, N)
-        out = []
-        for m in range(order + 1):
-            cnt = self._counts[m].to(x.device)  # (M, C)
-            prod = None
-            for c in range(D):
-                term = phi[:, c, cnt[:, c]]  # (A, M, N)
-                prod = term if prod is None else prod * term
-            out.append(prod.permute(2, 0, 1).reshape(N, *([D] * (m + 1))))
-        return tuple(out)
+        parts = self._products(x, t, order).t().split(self._sizes[: order + 1], dim=1)
+        return tuple(p.reshape(N, *([D] * (m + 1))) for m, p in enumerate(parts))
 
 
 def _unit_box(dim: int, dtype, device):

@@ -226,6 +226,19 @@ class FlowMapField(ImplicitField):
         X = self.back_to_start(x, t)
         return self.initial(X, torch.as_tensor(self.t0, dtype=X.dtype, device=X.device))
 
+    def value_and_grad(self, x: Tensor, t: Tensor | float) -> Tuple[Tensor, Tensor]:
+        """``f (N,)`` and ``∇f (N, D)`` at ``x (N, D)``: RK4 on ``Φ`` and its Jacobian only (the first-order
+        variational equation), several times cheaper than autograd through the integrator. Plain torch
+        arithmetic, so it is differentiable in ``x``, ``t`` and the parameters.
+        (:func:`~torchsurf.mesh.field_value_and_grad`, behind projection and fairing, uses it.)"""
+        from ..geometry.flow_map_jet import flow_map_derivatives  # geometry imports fields: import late
+
+        x = self._check_x(x, "x")
+        if x.dim() != 2:
+            raise ValueError(f"x must have shape (N, {self.dim}), got {tuple(x.shape)}")
+        d = flow_map_derivatives(self, x, as_time(t, x, check=False), order=1, time_derivatives=False)
+        return d["f"], d["grad"]
+
     def material_position(self, X0: Tensor, t: Tensor | float) -> Tensor:
         """Where the material points ``X0`` (at ``t₀``), ``(..., D)``, are at time ``t``: ``Φ(X0; t₀ → t)``,
         ``(..., D)``, by the same RK4 step rule as the field."""

@@ -41,7 +41,7 @@ from typing import Dict, Tuple
 
 import torch
 from torch import Tensor
-from torch.func import hessian, jacfwd, vmap
+from torch.func import grad_and_value, hessian, jacfwd, vmap
 
 from .jet import JET_BACKENDS, register_jet_backend
 
@@ -98,15 +98,19 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
     return tuple(state)
 
 
-def initial_spatial_jet(initial, X: Tensor, t0: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``f₀ (N,)``, ``∇f₀ (N, D)``, ``∇²f₀ (N, D, D)``, ``∇³f₀ (N, D, D, D)`` at ``X (N, D)``, time ``t0``."""
+def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``f₀ (N,)``, ``∇f₀ (N, D)``, ``∇²f₀ (N, D, D)``, ``∇³f₀ (N, D, D, D)`` at ``X (N, D)``, time ``t0``, in
+    ``X``'s dtype. ``order=1`` may return ``None`` for the second and third derivatives."""
     own = getattr(initial, "spatial_jet", None)
     if callable(own):
-        return own(X, t0)
+        return tuple(a.to(X.dtype) for a in own(X, t0))
     name = getattr(initial, "jet_backend", None)
     if name in JET_BACKENDS and name not in ("autodiff", "flow_map"):
         d = JET_BACKENDS[name](initial, X, t0)
-        return d["f"], d["grad"], d["hess"], d["third"]
+        return tuple(d[k].to(X.dtype) for k in ("f", "grad", "hess", "third"))
+    if order == 1:
+        g, v = vmap(grad_and_value(lambda xi: initial(xi, t0)))(X)
+        return v.to(X.dtype), g.to(X.dtype), None, None
 
     def f(xi):
         return initial(xi, t0)
@@ -118,38 +122,39 @@ def initial_spatial_jet(initial, X: Tensor, t0: Tensor) -> Tuple[Tensor, Tensor,
         third, (h, (g, v)) = jacfwd(order2, has_aux=True)(xi)
         return v, g, h, third
 
-    return vmap(order3)(X)
+    return tuple(a.to(X.dtype) for a in vmap(order3)(X))
 
 
-def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3) -> Dict[str, Tensor]:
+def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3, time_derivatives: bool = True) -> Dict[str, Tensor]:
     """Raw derivatives of a :class:`~torchsurf.fields.FlowMapField` at ``x (N, D)``, time ``t ()`` (see the
     module notes).
 
     ``order`` 3 (the registered ``"flow_map"`` backend) gives every key of
     :data:`~torchsurf.geometry.jet.RAW_KEYS`; ``order`` 1 only ``f``, ``grad``, ``f_t`` (what eq 4 needs) and
     ``order`` 2 adds ``hess`` and ``grad_t`` (what the Total-Velocity rows need), at a fraction of the cost:
-    only ``J`` (and ``H``) are carried.
+    only ``J`` (and ``H``) are carried. ``time_derivatives=False`` leaves out the ``*_t`` keys.
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
     vel_jet = field.velocity_jet
     t0 = torch.as_tensor(field.t0, dtype=x.dtype, device=x.device)
     X, J, *higher = flow_map_variations(vel_jet, x, t, t0, field.steps(t), order)
-    F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0)
-    F0, F1, F2, F3 = (a.to(x.dtype) for a in (F0, F1, F2, F3))
+    F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0, order)
+    grad = torch.einsum("na,nai->ni", F1, J)
+    if order == 1 and not time_derivatives:
+        return dict(f=F0, grad=grad)
     du = vel_jet(x, t, order - 1)
     u = du[0]
-    grad = torch.einsum("na,nai->ni", F1, J)
     out = dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
     if order == 1:
-        return out
+        return out if time_derivatives else _spatial(out)
     H = higher[0]
     F2J = torch.einsum("nab,nbj->naj", F2, J)  # F_ab J_bj
     hess = torch.einsum("nai,naj->nij", J, F2J) + torch.einsum("na,naij->nij", F1, H)
     Du = du[1]
     out.update(hess=hess, grad_t=-(torch.einsum("nli,nl->ni", Du, grad) + torch.einsum("nl,nli->ni", u, hess)))
     if order == 2:
-        return out
+        return out if time_derivatives else _spatial(out)
     T, D2u = higher[1], du[2]
     M = torch.einsum("nab,nbjk->najk", F2, H)  # F_ab H_bjk; R_ijk = Σ_a M_aij J_ak
     R = torch.einsum("naij,nak->nijk", M, J)
@@ -161,7 +166,11 @@ def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3) -> Dict[st
     hess_t = -(torch.einsum("nlij,nl->nij", D2u, grad) + Dh + Dh.transpose(-1, -2)
                + torch.einsum("nl,nlij->nij", u, third))
     out.update(third=third, hess_t=hess_t)
-    return out
+    return out if time_derivatives else _spatial(out)
+
+
+def _spatial(d: Dict[str, Tensor]) -> Dict[str, Tensor]:
+    return {k: v for k, v in d.items() if not k.endswith("_t")}
 
 
 @register_jet_backend("flow_map")

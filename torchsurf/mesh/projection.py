@@ -18,8 +18,12 @@ def field_value_and_grad(field: Field, x: Tensor, t: Tensor) -> Tuple[Tensor, Te
 
     Uses ``torch.func`` (``vmap`` of ``grad_and_value``), so the result is differentiable with respect to
     ``x``, ``t`` and the field's parameters to any order (gradcheck works). No input checks: this is the
-    inner-loop helper of :func:`project` and the fairing modules.
+    inner-loop helper of :func:`project` and the fairing modules. A field with its own
+    ``value_and_grad(x, t)`` method (e.g. :class:`~torchsurf.fields.FlowMapField`) supplies both instead.
     """
+    own = getattr(field, "value_and_grad", None)
+    if callable(own):
+        return own(x, t)
     g, f = vmap(grad_and_value(lambda xi, ti: field(xi, ti)), in_dims=(0, None))(x, t)
     return f, g
 

@@ -1,0 +1,114 @@
+# FlowMapField: (a) the field's own error against a 4x finer RK4 integration at zero-set points, (b) jet
+# cost per point of the "flow_map" backend vs the generic "autodiff" backend (2D and 3D), (c) one
+# SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend.
+# Prints one JSON object. Usage: python benchmarks/flow_map.py [--quick] [--threads N]
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torchsurf as ts  # noqa: E402
+from torchsurf.geometry.jet import JET_BACKENDS  # noqa: E402
+from _machine import machine  # noqa: E402
+
+F64 = torch.float64
+
+
+def sphere_points(field, n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    d = torch.randn(n, field.dim, generator=g, dtype=F64)
+    return field.initial.center + field.initial.radius * d / d.norm(dim=-1, keepdim=True)
+
+
+def field_error(make, times, max_steps, n):
+    # Zero-set points at t: material images of points on the initial sphere, by a 16x finer forward flow.
+    # The error of the field with step h is |f_h - f_{h/4}| / |grad f_{h/4}| (a length) at those points.
+    ref = make(max_step=min(max_steps) / 16)
+    X0 = sphere_points(ref, n)
+    diameter = 2 * ref.initial.radius
+    rows = []
+    for t in times:
+        x = ref.material_position(X0, t)
+        for h in max_steps:
+            fine = make(max_step=h / 4)
+            a, b = make(max_step=h)(x, t), fine(x, t)
+            g = ts.jet(fine, x, t).grad_norm
+            e = (a - b).abs() / g
+            rows.append(dict(t=t, max_step=h, steps=make(max_step=h).steps(torch.tensor(t, dtype=F64)),
+                             max_abs=float(e.max()), rms_abs=float(e.pow(2).mean().sqrt()),
+                             max_rel_diameter=float(e.max() / diameter),
+                             ref_residual=float((b.abs() / g).max())))
+    return rows
+
+
+def best_time(fn, repeat):
+    fn()
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def jet_cost(make, t, substeps, n_fast, n_generic, repeat):
+    field = make(substeps=substeps)
+    tt = torch.tensor(t, dtype=F64)
+    out = dict(t=t, substeps=substeps)
+    for name, n in (("flow_map", n_fast), ("flow_map_small", n_generic), ("autodiff", n_generic)):
+        x = 0.25 + 0.5 * torch.rand(n, field.dim, generator=torch.Generator().manual_seed(1), dtype=F64)
+        backend = JET_BACKENDS["flow_map" if name.startswith("flow_map") else name]
+        sec = best_time(lambda: backend(field, x, tt), repeat if name != "autodiff" else 1)
+        out[name] = dict(points=n, seconds=sec, us_per_point=1e6 * sec / n)
+    out["speedup_same_points"] = out["autodiff"]["us_per_point"] / out["flow_map_small"]["us_per_point"]
+    return out
+
+
+def tracker_step(substeps, resolution, t0, dt):
+    field = ts.fields.single_vortex(substeps=substeps)
+    v, e = ts.from_field(field, t0, resolution=resolution, bounds=torch.stack(field.bounds(t0)))
+    out = dict(vertices=int(v.shape[0]), substeps=substeps, t0=t0, dt=dt, integrator="rk4")
+    trajs = {}
+    for backend in ("autodiff", "flow_map"):
+        tracker = ts.SurfaceTracker(field, method="normal", integrator="rk4", progress=False, backend=backend)
+        t_start = time.perf_counter()
+        trajs[backend] = tracker(v, e, t0, t0 + dt, steps=1)
+        out[backend + "_seconds"] = time.perf_counter() - t_start
+    out["speedup"] = out["autodiff_seconds"] / out["flow_map_seconds"]
+    out["max_vertex_difference"] = float((trajs["autodiff"][-1] - trajs["flow_map"][-1]).abs().max())
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeat", type=int, default=3)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    n = 50 if a.quick else 400
+    default = inspect.signature(ts.FlowMapField).parameters["max_step"].default
+    res = dict(machine=machine(), default_max_step=default)
+    res["field_error_enright"] = field_error(ts.fields.enright, [0.75, 1.5, 3.0] if not a.quick else [1.5],
+                                             [default] if a.quick else [2 * default, default, default / 2], n)
+    res["field_error_single_vortex_T8"] = field_error(ts.fields.single_vortex, [2.0, 4.0, 8.0] if not a.quick else [4.0],
+                                                      [default] if a.quick else [2 * default, default, default / 2], n)
+    res["jet_cost"] = {
+        "2d_single_vortex": jet_cost(ts.fields.single_vortex, 1.0, 24, 141 if a.quick else 1000, 10 if a.quick else 20, a.repeat),
+        "3d_enright": jet_cost(ts.fields.enright, 0.75, 24, 141 if a.quick else 1000, 10 if a.quick else 20, a.repeat),
+    }
+    res["tracker_step"] = tracker_step(24, 120, 0.0, 0.05)  # 140 vertices on the initial disc
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
