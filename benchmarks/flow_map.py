@@ -73,18 +73,32 @@ def jet_cost(make, t, substeps, n_fast, n_generic, repeat):
     return out
 
 
+class PlainField(torch.nn.Module):
+    # The same field seen only through f(x, t): no jet backend, no value_and_grad, as before this branch
+    # (jets and projection gradients by torch.func through the integrator).
+    def __init__(self, field):
+        super().__init__()
+        self.field, self.dim = field, field.dim
+
+    def forward(self, x, t):
+        return self.field(x, t)
+
+
 def tracker_step(substeps, resolution, t0, dt):
     field = ts.fields.single_vortex(substeps=substeps)
     v, e = ts.from_field(field, t0, resolution=resolution, bounds=torch.stack(field.bounds(t0)))
-    out = dict(vertices=int(v.shape[0]), substeps=substeps, t0=t0, dt=dt, integrator="rk4")
+    out = dict(vertices=int(v.shape[0]), substeps=substeps, t0=t0, dt=dt, integrator="rk4", method="normal")
     trajs = {}
-    for backend in ("autodiff", "flow_map"):
-        tracker = ts.SurfaceTracker(field, method="normal", integrator="rk4", progress=False, backend=backend)
+    arms = (("before_plain_field", PlainField(field), "auto"),
+            ("autodiff_jet_fast_projection", field, "autodiff"),
+            ("after", field, "auto"))
+    for name, fld, backend in arms:
+        tracker = ts.SurfaceTracker(fld, method="normal", integrator="rk4", progress=False, backend=backend)
         t_start = time.perf_counter()
-        trajs[backend] = tracker(v, e, t0, t0 + dt, steps=1)
-        out[backend + "_seconds"] = time.perf_counter() - t_start
-    out["speedup"] = out["autodiff_seconds"] / out["flow_map_seconds"]
-    out["max_vertex_difference"] = float((trajs["autodiff"][-1] - trajs["flow_map"][-1]).abs().max())
+        trajs[name] = tracker(v, e, t0, t0 + dt, steps=1)
+        out[name + "_seconds"] = time.perf_counter() - t_start
+    out["speedup"] = out["before_plain_field_seconds"] / out["after_seconds"]
+    out["max_vertex_difference"] = float((trajs["before_plain_field"][-1] - trajs["after"][-1]).abs().max())
     return out
 
 

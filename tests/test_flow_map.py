@@ -265,3 +265,15 @@ def test_tracker_step_on_single_vortex_stays_on_surface():
     # the material points moved by about |u| t (≈ 0.1 near the top of the disc), the mesh followed
     assert (traj[-1] - traj[0]).norm(dim=-1).max() > 0.02
     assert math.isfinite(float(traj[-1].sum()))
+
+
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_value_and_grad_equals_autograd_through_integrator(make):
+    field = make(substeps=4)
+    x = _points(field.dim, n=5)
+    f, g = ts.mesh.field_value_and_grad(field, x, torch.tensor(0.6, dtype=F64))  # takes the field's own
+    g_ref, f_ref = torch.func.vmap(torch.func.grad_and_value(lambda xi: field(xi, 0.6)))(x)
+    torch.testing.assert_close(f, f_ref, rtol=0, atol=10 * EPS)
+    assert _rel(g, g_ref) < 1e3 * EPS
+    xr = x.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: field.value_and_grad(p, 0.6)[1], (xr,))
