@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torchsurf as ts  # noqa: E402
 from torchsurf.geometry.jet import JET_BACKENDS  # noqa: E402
+from torchsurf.geometry.flow_map_jet import flow_map_derivatives  # noqa: E402
 from _machine import machine  # noqa: E402
 
 F64 = torch.float64
@@ -64,10 +65,15 @@ def jet_cost(make, t, substeps, n_fast, n_generic, repeat):
     field = make(substeps=substeps)
     tt = torch.tensor(t, dtype=F64)
     out = dict(t=t, substeps=substeps)
-    for name, n in (("flow_map", n_fast), ("flow_map_small", n_generic), ("autodiff", n_generic)):
+    arms = (("flow_map", n_fast, JET_BACKENDS["flow_map"]), ("flow_map_small", n_generic, JET_BACKENDS["flow_map"]),
+            ("autodiff", n_generic, JET_BACKENDS["autodiff"]),
+            # order 1 (f, grad, f_t: eq 4 and the projection) and f alone, on the n_fast points
+            ("order1", n_fast, lambda fl, x, t: flow_map_derivatives(fl, x, t, order=1)),
+            ("value_only", n_fast, lambda fl, x, t: fl(x, t)))
+    for name, n, backend in arms:
         x = 0.25 + 0.5 * torch.rand(n, field.dim, generator=torch.Generator().manual_seed(1), dtype=F64)
-        backend = JET_BACKENDS["flow_map" if name.startswith("flow_map") else name]
-        sec = best_time(lambda: backend(field, x, tt), repeat if name != "autodiff" else 1)
+        with torch.no_grad():
+            sec = best_time(lambda: backend(field, x, tt), repeat if name != "autodiff" else 1)
         out[name] = dict(points=n, seconds=sec, us_per_point=1e6 * sec / n)
     out["speedup_same_points"] = out["autodiff"]["us_per_point"] / out["flow_map_small"]["us_per_point"]
     return out
@@ -107,20 +113,26 @@ def main():
     p.add_argument("--quick", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--parts", default="error,jet,tracker", help="comma-separated subset of error,jet,tracker")
     a = p.parse_args()
+    parts = set(a.parts.split(","))
     torch.set_num_threads(a.threads)
     n = 50 if a.quick else 400
     default = inspect.signature(ts.FlowMapField).parameters["max_step"].default
     res = dict(machine=machine(), default_max_step=default)
-    res["field_error_enright"] = field_error(ts.fields.enright, [0.75, 1.5, 3.0] if not a.quick else [1.5],
-                                             [default] if a.quick else [2 * default, default, default / 2], n)
-    res["field_error_single_vortex_T8"] = field_error(ts.fields.single_vortex, [2.0, 4.0, 8.0] if not a.quick else [4.0],
-                                                      [default] if a.quick else [2 * default, default, default / 2], n)
-    res["jet_cost"] = {
-        "2d_single_vortex": jet_cost(ts.fields.single_vortex, 1.0, 24, 141 if a.quick else 1000, 10 if a.quick else 20, a.repeat),
-        "3d_enright": jet_cost(ts.fields.enright, 0.75, 24, 141 if a.quick else 1000, 10 if a.quick else 20, a.repeat),
-    }
-    res["tracker_step"] = tracker_step(24, 120, 0.0, 0.05)  # 140 vertices on the initial disc
+    if "error" in parts:
+        steps = [default] if a.quick else [2 * default, default, default / 2]
+        res["field_error_enright"] = field_error(ts.fields.enright, [1.5] if a.quick else [0.75, 1.5, 3.0], steps, n)
+        res["field_error_single_vortex_T8"] = field_error(ts.fields.single_vortex, [4.0] if a.quick else [2.0, 4.0, 8.0],
+                                                          steps, n)
+    if "jet" in parts:
+        n_fast, n_generic = (141, 10) if a.quick else (1000, 20)
+        res["jet_cost"] = {
+            "2d_single_vortex": jet_cost(ts.fields.single_vortex, 1.0, 24, n_fast, n_generic, a.repeat),
+            "3d_enright": jet_cost(ts.fields.enright, 0.75, 24, n_fast, n_generic, a.repeat),
+        }
+    if "tracker" in parts:
+        res["tracker_step"] = tracker_step(24, 120, 0.0, 0.05)  # 140 vertices on the initial disc
     print(json.dumps(res, indent=1))
 
 

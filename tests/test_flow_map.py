@@ -277,3 +277,12 @@ def test_value_and_grad_equals_autograd_through_integrator(make):
     assert _rel(g, g_ref) < 1e3 * EPS
     xr = x.clone().requires_grad_(True)
     assert torch.autograd.gradcheck(lambda p: field.value_and_grad(p, 0.6)[1], (xr,))
+
+
+def test_module_equals_function():
+    field = ts.fields.single_vortex(max_step=0.05)
+    x, t = _points(2, n=4), torch.tensor(0.33, dtype=F64)
+    assert field.steps(t) == 7  # ceil(0.33 / 0.05)
+    X = flow_map(field.velocity, x, t, 0.0, 7)
+    assert torch.equal(field.back_to_start(x, t), X)
+    assert torch.equal(field(x, t), field.initial(X, 0.0))

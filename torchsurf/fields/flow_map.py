@@ -15,7 +15,7 @@ import math
 from typing import Callable, Optional, Sequence, Tuple, Union
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 from torch.func import jacfwd, vmap
 
 from .._checks import as_time, check_tensor
