@@ -143,6 +143,11 @@ class FlowMapField(ImplicitField):
     Jets: ``jet(field, x, t)`` picks the ``"flow_map"`` backend, which integrates the variational equations
     of ``Φ`` (its first three spatial derivatives) with the same RK4 steps and obtains every time derivative
     from ``f_t = −u·∇f`` and its spatial derivatives (:mod:`torchsurf.geometry.flow_map_jet`).
+    :meth:`value_and_grad` carries the Jacobian only, for projection and fairing. Every evaluation costs
+    in proportion to the number of RK4 steps back to ``t₀``; per point and step, measured by
+    ``benchmarks/flow_map.py`` on 1000 points (float64, one CPU thread, a shared machine): about 0.6 µs
+    (value), 1.6 µs (f, ∇f, f_t) and 23 µs (the full jet) in 3D on :func:`~torchsurf.fields.enright`, and
+    100-270× less than the generic jet on the same 20 points.
 
     Example:
         >>> import torch, torchsurf as ts
