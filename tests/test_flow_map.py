@@ -280,9 +280,29 @@ def test_value_and_grad_equals_autograd_through_integrator(make):
 
 
 def test_module_equals_function():
-    field = ts.fields.single_vortex(max_step=0.05)
+    ref = ts.fields.single_vortex()
+    field = ts.FlowMapField(ref.initial, ref.velocity, max_step=0.05, reparametrize=False)
     x, t = _points(2, n=4), torch.tensor(0.33, dtype=F64)
     assert field.steps(t) == 7  # ceil(0.33 / 0.05)
     X = flow_map(field.velocity, x, t, 0.0, 7)
     assert torch.equal(field.back_to_start(x, t), X)
     assert torch.equal(field(x, t), field.initial(X, 0.0))
+
+
+@pytest.mark.parametrize("profile", ["cos", "sin"])
+def test_reparametrized_time_gives_the_same_flow(profile):
+    # u = g(t) U(x): integrating U over s = G(t) is the same flow map (to the RK4 error of both), with
+    # G(T) = 0 the identity exactly, and the jets agree (spatial and time derivatives).
+    new = ts.fields.enright(max_step=0.01, profile=profile)
+    old = ts.FlowMapField(new.initial, new.velocity, max_step=0.01, velocity_jet=new.velocity_jet, reparametrize=False)
+    assert new._separable and not old._separable
+    x = _points(3, n=5)
+    for t in (0.4, 1.5):
+        assert (new.back_to_start(x, t) - old.back_to_start(x, t)).abs().max() < 1e-7
+        a, b = ts.jet(new, x, t), ts.jet(old, x, t)
+        for k in RAW_KEYS:
+            assert _rel(getattr(a, k), getattr(b, k)) < 1e-5, k
+    assert new.steps(torch.tensor(1.5, dtype=F64)) < old.steps(torch.tensor(1.5, dtype=F64))
+    # G(T) = 0 up to the rounding of sin(π): one RK4 step of length ~1e-16
+    torch.testing.assert_close(new.back_to_start(x, 3.0), x, rtol=0, atol=100 * EPS)
+    assert new.steps(torch.tensor(3.0, dtype=F64)) == 1

@@ -158,19 +158,34 @@ class SeparableVelocity(nn.Module):
             s[order + 1:] = [z] * (3 - order)
         return torch.stack(sq + s).reshape(-1, S.shape[-1])
 
-    def _products(self, x: Tensor, t: Tensor, order: int) -> Tensor:
-        """Every ``c_a g(t) Π_c φ`` of orders 0..order, ``(Σ A·D^j, N)``."""
+    def time_integral(self, t: Tensor) -> Tensor:
+        """``G(t) = ∫₀ᵗ g``: ``(T/π) sin(πt/T)`` (``"cos"``) or ``(T/2π)(1 − cos(2πt/T))`` (``"sin"``)."""
+        if self.profile == "cos":
+            return (self.period / math.pi) * torch.sin(math.pi / self.period * t)
+        return (self.period / (2.0 * math.pi)) * (1.0 - torch.cos(2.0 * math.pi / self.period * t))
+
+    def autonomous(self, x: Tensor) -> Tensor:
+        """``U(x)``, ``u = g(t) U(x)``, ``(..., D)``."""
+        return self(x, None)
+
+    def autonomous_jet(self, x: Tensor, order: int = 3) -> Tuple[Tensor, ...]:
+        """:meth:`jet` of ``U`` (``g ≡ 1``)."""
+        return self.jet(x, None, order)
+
+    def _products(self, x: Tensor, t: Optional[Tensor], order: int) -> Tensor:
+        """Every ``c_a g(t) Π_c φ`` of orders 0..order (``g ≡ 1`` for ``t = None``), ``(Σ A·D^j, N)``."""
         table = self._table(x, order)
         plan = self._plan[order].to(x.device)
         prod = table[plan[0]]
         for c in range(1, self.dim):
             prod = prod * table[plan[c]]
-        return prod * (self._coef_rows[order].to(dtype=x.dtype, device=x.device) * self.g(t))
+        coef = self._coef_rows[order].to(dtype=x.dtype, device=x.device)
+        return prod * (coef if t is None else coef * self.g(t))
 
     def forward(self, x: Tensor, t: Tensor | float) -> Tensor:
         if x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
-        t = as_time(t, x, check=False)
+        t = None if t is None else as_time(t, x, check=False)
         lead = x.shape[:-1]
         return self._products(x.reshape(-1, self.dim), t, 0).t().reshape(*lead, self.dim)
 
@@ -179,7 +194,7 @@ class SeparableVelocity(nn.Module):
         ``Du[n, a, b] = ∂u_a/∂x_b``."""
         if not 0 <= order <= 3:
             raise ValueError(f"order must be 0..3, got {order!r}")
-        t = as_time(t, x, check=False)
+        t = None if t is None else as_time(t, x, check=False)
         N, D = x.shape
         parts = self._products(x, t, order).t().split(self._sizes[: order + 1], dim=1)
         return tuple(p.reshape(N, *([D] * (m + 1))) for m, p in enumerate(parts))

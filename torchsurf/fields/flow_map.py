@@ -136,6 +136,12 @@ class FlowMapField(ImplicitField):
             Default: torch.func derivatives of ``velocity`` (:func:`velocity_jet_autodiff`).
         bounds: a box holding the zero set at every time, ``(lo (D,), hi (D,))``, or a callable
             ``t -> (lo, hi)``; ``None`` (default) makes :meth:`bounds` raise.
+        reparametrize: for a velocity ``u = g(t) U(x)`` that provides ``time_integral(t)`` (``G = ∫ g``),
+            ``autonomous(x)`` (``U``) and ``autonomous_jet(x, order)`` (like
+            :class:`~torchsurf.fields.SeparableVelocity`), integrate ``U`` over ``s = G(t)`` instead (default
+            True): the same flow map, with steps counted in ``|G(t) − G(t₀)|``, so a reversing flow needs
+            fewer of them (on :func:`~torchsurf.fields.enright`, ``G(T) = 0``: the flow map at ``T`` is the
+            identity, to rounding). Ignored for other velocities.
 
     Shape:
         - x: ``(..., D)``; output ``(...)``.
@@ -171,6 +177,7 @@ class FlowMapField(ImplicitField):
         max_step: Optional[float] = 0.02,
         velocity_jet: Optional[VelocityJet] = None,
         bounds: Union[None, Tuple[Sequence[float], Sequence[float]], Callable[[Tensor], Tuple[Tensor, Tensor]]] = None,
+        reparametrize: bool = True,
     ) -> None:
         super().__init__()
         if not callable(initial):
@@ -208,10 +215,26 @@ class FlowMapField(ImplicitField):
                 raise ValueError(f"bounds must have lo < hi in every coordinate, got {lo.tolist()} and {hi.tolist()}")
             bounds = (lo, hi)
         self._bounds = bounds
+        if not isinstance(reparametrize, bool):
+            raise TypeError(f"reparametrize must be a bool, got {type(reparametrize).__name__}")
+        self._separable = reparametrize and all(callable(getattr(velocity, n, None))
+                                                for n in ("time_integral", "autonomous", "autonomous_jet"))
+
+    def integration(self, t: Tensor):
+        """How ``Φ(·; t → t₀)`` is integrated: ``(u(y, s), u_jet(y, s, order), s_t, s_0, steps)``, RK4 from
+        ``s_t`` to ``s_0``. Plain time (``u``, ``s_t = t``, ``s_0 = t₀``), or, for a velocity ``g(t) U(x)``
+        that says so (see ``reparametrize``), the autonomous ``U`` in the time ``s = G(t) = ∫ g``."""
+        t0 = torch.as_tensor(self.t0, dtype=t.dtype, device=t.device)
+        if self._separable:
+            v = self.velocity
+            s_t, s_0 = v.time_integral(t), v.time_integral(t0)
+            return (lambda y, s: v.autonomous(y)), (lambda y, s, order: v.autonomous_jet(y, order)), s_t, s_0, \
+                rk4_steps(s_t, s_0, self.substeps, self.max_step)
+        return self.velocity, self.velocity_jet, t, t0, rk4_steps(t, t0, self.substeps, self.max_step)
 
     def steps(self, t: Tensor) -> int:
         """Number of RK4 steps between ``t`` and ``t₀``."""
-        return rk4_steps(t, torch.as_tensor(self.t0, dtype=t.dtype), self.substeps, self.max_step)
+        return self.integration(t)[-1]
 
     def _check_x(self, x: Tensor, name: str) -> Tensor:
         x = check_tensor(x, name)
@@ -224,8 +247,8 @@ class FlowMapField(ImplicitField):
     def back_to_start(self, x: Tensor, t: Tensor | float) -> Tensor:
         """``Φ(x; t → t₀)``: where the material point at ``x`` at time ``t`` was at ``t₀``, ``(..., D)``."""
         x = self._check_x(x, "x")
-        t = as_time(t, x, check=False)
-        return flow_map(self.velocity, x, t, self.t0, self.steps(t))
+        vel, _, s_t, s_0, steps = self.integration(as_time(t, x, check=False))
+        return flow_map(vel, x, s_t, s_0, steps)
 
     def forward(self, x: Tensor, t: Tensor | float = 0.0) -> Tensor:
         X = self.back_to_start(x, t)
@@ -248,8 +271,8 @@ class FlowMapField(ImplicitField):
         """Where the material points ``X0`` (at ``t₀``), ``(..., D)``, are at time ``t``: ``Φ(X0; t₀ → t)``,
         ``(..., D)``, by the same RK4 step rule as the field."""
         X0 = self._check_x(X0, "X0")
-        t = as_time(t, X0, check=False)
-        return flow_map(self.velocity, X0, self.t0, t, self.steps(t))
+        vel, _, s_t, s_0, steps = self.integration(as_time(t, X0, check=False))
+        return flow_map(vel, X0, s_0, s_t, steps)
 
     def material_velocity(self, x: Tensor, t: Tensor | float) -> Tensor:
         """Exact velocity of the material point at ``x`` at time ``t``: ``u(x, t)``, ``(..., D)``."""

@@ -143,9 +143,10 @@ def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3, time_deriv
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
-    vel_jet = field.velocity_jet
+    _, flow_jet, s_t, s_0, steps = field.integration(t)
+    X, J, *higher = flow_map_variations(flow_jet, x, s_t, s_0, steps, order)
     t0 = torch.as_tensor(field.t0, dtype=x.dtype, device=x.device)
-    X, J, *higher = flow_map_variations(vel_jet, x, t, t0, field.steps(t), order)
+    vel_jet = field.velocity_jet
     F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0, order)
     grad = torch.einsum("na,nai->ni", F1, J)
     if order == 1 and not time_derivatives:
