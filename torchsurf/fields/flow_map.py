@@ -129,8 +129,9 @@ class FlowMapField(ImplicitField):
         dim: spatial dimension D (2 or 3); default the initial field's ``dim``.
         substeps: fixed number of RK4 steps per evaluation, or ``None`` (default) for ``max_step``.
         max_step: largest RK4 step when ``substeps`` is ``None``; default 0.02: on
-            :func:`~torchsurf.fields.enright` at ``t = T/2`` the zero set moves by at most 1.8e-6 (6e-6 of
-            the sphere's diameter) against a 4× finer integration (``benchmarks/flow_map.py``).
+            :func:`~torchsurf.fields.enright` at ``t = T/2`` (48 steps in ``G``, see ``reparametrize``) the
+            zero set moves by at most 3.2e-6 (1.1e-5 of the sphere's diameter; rms 6.8e-7) against a 4×
+            finer integration; 0.04 gives 5.6e-5, 0.01 gives 1.9e-7 (``benchmarks/flow_map.py``).
         velocity_jet: analytic derivatives of ``u``, ``(x (N, D), t (), order) -> (u, Du, D²u, D³u)[:order+1]``
             with ``Du (N, D, D)``, ``D²u (N, D, D, D)``, ``D³u (N, D, D, D, D)`` (``Du[n, a, b] = ∂u_a/∂x_b``).
             Default: torch.func derivatives of ``velocity`` (:func:`velocity_jet_autodiff`).
