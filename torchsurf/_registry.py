@@ -23,6 +23,7 @@ class Registry(Mapping[str, T]):
         kind: what the entries are (``"method"``, ``"solver"``, …); it names the argument in errors.
 
     Example:
+        >>> from torchsurf._registry import Registry
         >>> INTEGRATORS = Registry("integrator")
         >>> @INTEGRATORS.register("euler")
         ... def euler(f, x, t, dt):
@@ -93,6 +94,7 @@ def bind_options(options: Mapping[str, Any], allowed: Iterable[str], where: str)
     option, the closest valid one and the list of valid ones.
 
     Example:
+        >>> from torchsurf._registry import bind_options
         >>> bind_options({"totl_weight": 3.0}, ["total_weight", "tol"], "surface_velocity(method='curvature')")
         Traceback (most recent call last):
             ...

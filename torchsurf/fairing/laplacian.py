@@ -47,7 +47,7 @@ def laplacian_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], f
 
     Example:
         >>> import torch
-        >>> from torchsurf import BlobField, icosphere
+        >>> from torchsurf import laplacian_fairing, BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> laplacian_fairing(v, f, field, 0.0, iterations=2).shape
@@ -71,7 +71,7 @@ class LaplacianFairing(nn.Module):
 
     Example:
         >>> import torch
-        >>> from torchsurf import BlobField, icosphere
+        >>> from torchsurf import LaplacianFairing, BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> LaplacianFairing(iterations=2)(v, f, field, 0.0).shape

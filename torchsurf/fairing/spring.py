@@ -46,7 +46,9 @@ def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor],
         ``(V, K)``, ``K = topology.max_valence``.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, spring_fairing, BlobField, icosphere
+        >>> from torchsurf.fairing import spring_rest_lengths
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -136,7 +138,8 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
             shape, ``step`` outside ``(0, 2]``, negative iteration counts.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, spring_fairing, BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -174,7 +177,8 @@ class SpringFairing(nn.Module):
         iterations, step, inner_steps, projection_iterations: as :func:`spring_fairing`.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, SpringFairing, BlobField, icosphere
         >>> fair = SpringFairing(iterations=2)
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)

@@ -59,6 +59,8 @@ class BlobField(ImplicitField):
         - x: ``(..., D)``; output ``(...)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import BlobField
         >>> field = BlobField(torch.zeros(1, 3), radii=torch.ones(1))
         >>> field(torch.zeros(2, 3), 0.0)
         tensor([0.5000, 0.5000])

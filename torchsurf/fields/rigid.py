@@ -45,7 +45,8 @@ class RigidMotion(ImplicitField):
     points' dtype and device at call time.
 
     Example:
-        >>> from torchsurf import BlobField
+        >>> import torch
+        >>> from torchsurf import RigidMotion, BlobField
         >>> blob = BlobField(torch.tensor([[1.0, 0.0, 0.0]]), radii=1.0)
         >>> field = RigidMotion(blob, angular_velocity=torch.tensor([0.0, 0.0, 1.0]))
         >>> x = torch.tensor([[0.0, 1.0, 0.0]])

@@ -212,8 +212,9 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
             TypeError: ``x`` not a floating tensor, or a field that does not return a floating tensor.
 
     Example:
-        >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
-        >>> j = jet(field, torch.tensor([[0.3, 0.0, 0.0]], dtype=torch.float64), 0.0)
+        >>> import torch, torchsurf as ts
+        >>> field = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> j = ts.jet(field, torch.tensor([[0.3, 0.0, 0.0]], dtype=torch.float64), 0.0)
         >>> round(float(j.mean_curvature[0]), 6)
         3.333333
     """

@@ -152,6 +152,8 @@ def radius_candidates(points: Tensor, centers: Tensor, radius: Tensor | float) -
         ValueError / TypeError: on bad shapes, dtypes, non-finite inputs or non-positive radii.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.geometry import radius_candidates
         >>> c = torch.tensor([[0.0, 0.0], [3.0, 0.0]])
         >>> idx, mask = radius_candidates(torch.tensor([[0.5, 0.0], [9.0, 9.0]]), c, 1.0)
         >>> idx[mask].tolist(), mask.sum(1).tolist()

@@ -68,6 +68,8 @@ def nearest_neighbors(x: Tensor, y: Tensor, chunk_size: int = 2048) -> Tuple[Ten
         - x ``(N, D)``, y ``(M, D)`` → ``(N,)``, ``(N,)``; batched ``(B, N, D)``, ``(B, M, D)`` → ``(B, N)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import nearest_neighbors
         >>> x = torch.tensor([[0.0, 0.0], [2.0, 0.0]])
         >>> y = torch.tensor([[0.0, 1.0], [2.0, 0.5]])
         >>> nearest_neighbors(x, y)
@@ -144,6 +146,8 @@ def chamfer_distance(x: Points, y: Points, squared: bool = True, reduction: str 
         TypeError: non-tensor or non-floating points.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import chamfer_distance
         >>> a = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
         >>> chamfer_distance(a, a + torch.tensor([0.0, 0.1, 0.0]))
         tensor(0.0200)
@@ -210,6 +214,8 @@ def mesh_chamfer_distance(vertices: Points, faces: Union[Tensor, Sequence[Tensor
         As :func:`chamfer_distance`.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import mesh_chamfer_distance
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> g = torch.Generator().manual_seed(0)
@@ -256,6 +262,8 @@ class ChamferDistance(nn.Module):
         squared, reduction, weights, chunk_size: as :func:`chamfer_distance`.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import ChamferDistance
         >>> loss = ChamferDistance(squared=False)
         >>> loss(torch.zeros(1, 3), torch.ones(1, 3))  # 2 · √3
         tensor(3.4641)
@@ -287,6 +295,8 @@ class MeshChamferDistance(nn.Module):
             from a fresh ``torch.Generator`` seeded with it, on the vertices' device.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import MeshChamferDistance
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> loss = MeshChamferDistance(num_samples=500, seed=0)

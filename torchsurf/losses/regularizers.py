@@ -63,6 +63,8 @@ def edge_length_spread(vertices: Tensor, faces: Topology, reduction: str = "mean
         0-dim tensor (``(B,)`` for batched input with ``reduction="none"``).
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import edge_length_spread
         >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.5, 3 ** 0.5 / 2, 0]])
         >>> float(edge_length_spread(v, torch.tensor([[0, 1, 2]]))) < 1e-12
         True
@@ -91,6 +93,8 @@ def laplacian_regularizer(vertices: Tensor, faces: Topology, reduction: str = "m
             (per vertex, ``(V,)`` / ``(B, V)``).
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import laplacian_regularizer
         >>> v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])  # unit square, closed polyline
         >>> laplacian_regularizer(v, torch.tensor([[0, 1], [1, 2], [2, 3], [3, 0]]))
         tensor(0.5000)
@@ -114,6 +118,9 @@ def face_adjacency(topology: MeshTopology) -> Tensor:
     """Pairs of faces sharing an edge (triangles) or a vertex (segments): ``(P, 2)`` long, cached per topology.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import MeshTopology
+        >>> from torchsurf.losses import face_adjacency
         >>> face_adjacency(MeshTopology(torch.tensor([[0, 1, 2], [0, 2, 3]]), num_vertices=4))
         tensor([[0, 1]])
     """
@@ -157,6 +164,8 @@ def normal_consistency(vertices: Tensor, faces: Topology, reduction: str = "mean
             :func:`face_adjacency`).
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import normal_consistency
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(0, dtype=torch.float64)  # regular icosahedron: cos = √5/3 between neighbours
         >>> round(float(normal_consistency(v, f)), 12) == round(1 - 5 ** 0.5 / 3, 12)
@@ -197,6 +206,8 @@ class EdgeLengthSpread(_Regularizer):
     r"""Module form of :func:`edge_length_spread`: ``EdgeLengthSpread(reduction)(vertices, faces)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import EdgeLengthSpread
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> float(EdgeLengthSpread()(v, f)) < 0.01
@@ -210,6 +221,8 @@ class LaplacianRegularizer(_Regularizer):
     r"""Module form of :func:`laplacian_regularizer`: ``LaplacianRegularizer(reduction)(vertices, faces)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import LaplacianRegularizer
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(0, dtype=torch.float64)
         >>> round(float(LaplacianRegularizer()(v, f)), 12) == round((1 - 5 ** -0.5) ** 2, 12)
@@ -223,6 +236,8 @@ class NormalConsistency(_Regularizer):
     r"""Module form of :func:`normal_consistency`: ``NormalConsistency(reduction)(vertices, faces)``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import NormalConsistency
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(1, dtype=torch.float64)
         >>> 0 < float(NormalConsistency()(v, f)) < 0.1

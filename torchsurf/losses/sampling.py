@@ -25,6 +25,8 @@ def face_areas(vertices: Tensor, faces: Tensor) -> Tensor:
     No input checks (inner helper); differentiable.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import face_areas
         >>> face_areas(torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]]), torch.tensor([[0, 1, 2]]))
         tensor([0.5000])
     """
@@ -62,6 +64,8 @@ def sample_points_on_mesh(vertices: Tensor, faces: Tensor, n: int, generator: Op
         TypeError: non-tensor inputs, non-floating vertices, non-integer faces.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import sample_points_on_mesh
         >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
         >>> p = sample_points_on_mesh(v, torch.tensor([[0, 1, 2]]), 100, generator=torch.Generator().manual_seed(0))
         >>> p.shape, bool((p[:, 0] + p[:, 1] <= 1).all())

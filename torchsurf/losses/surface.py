@@ -82,6 +82,8 @@ def closest_point_on_triangles(p: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Te
     that broadcast together.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import closest_point_on_triangles
         >>> a, b, c = torch.tensor([0.0, 0, 0]), torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0])
         >>> closest_point_on_triangles(torch.tensor([[0.2, 0.2, 1.0], [2.0, -1.0, 0.0]]), a, b, c)
         tensor([[0.2000, 0.2000, 0.0000],
@@ -101,6 +103,8 @@ def closest_point_on_segments(p: Tensor, a: Tensor, b: Tensor) -> Tensor:
     """Closest point to ``p`` on the segment ``[a, b]``, elementwise with broadcasting, any dimension.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import closest_point_on_segments
         >>> closest_point_on_segments(torch.tensor([3.0, 1.0]), torch.tensor([0.0, 0.0]), torch.tensor([2.0, 0.0]))
         tensor([2., 0.])
     """
@@ -189,6 +193,8 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
         weights summing to one, ``closest = Σ_j weights[:, j] · vertices[faces[face_index, j]]``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import closest_point_on_mesh
         >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
         >>> q, d2, i = closest_point_on_mesh(torch.tensor([[0.2, 0.2, 0.5]]), v, torch.tensor([[0, 1, 2]]))
         >>> q, d2
@@ -228,6 +234,8 @@ def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Un
         TypeError: non-tensor inputs, non-floating points, non-integer faces.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import point_to_mesh_distance
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(2, dtype=torch.float64)
         >>> x = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
@@ -284,6 +292,8 @@ def implicit_residual(field: Field, x: Tensor, t: Union[Tensor, float], normaliz
         0-dim tensor, or ``(...)`` for ``reduction="none"``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import implicit_residual
         >>> field = lambda x, t: 1.0 - (x * x).sum(-1)  # unit sphere, positive inside
         >>> x = torch.tensor([[0.0, 0.0, 2.0]])
         >>> implicit_residual(field, x, 0.0), implicit_residual(field, x, 0.0, normalize=True)
@@ -323,6 +333,8 @@ class PointToMeshDistance(nn.Module):
         squared, reduction, chunk_size: as :func:`point_to_mesh_distance`.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import PointToMeshDistance
         >>> from torchsurf import icosphere
         >>> v, f = icosphere(2, dtype=torch.float64)
         >>> PointToMeshDistance(reduction="none")(torch.zeros(1, 3, dtype=torch.float64), v, f).shape
@@ -350,6 +362,8 @@ class ImplicitResidual(nn.Module):
         normalize, squared, reduction, eps: as :func:`implicit_residual`.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.losses import ImplicitResidual
         >>> field = lambda x, t: 1.0 - (x * x).sum(-1)
         >>> ImplicitResidual(normalize=True)(field, torch.tensor([[0.0, 0.0, 2.0]]), 0.0)
         tensor(0.7500)

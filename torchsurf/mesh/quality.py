@@ -11,6 +11,8 @@ def triangle_angles(vertices: Tensor, faces: Tensor) -> Tensor:
     """Interior angles (radians) of every triangle: ``(F, 3)``, column ``k`` at vertex ``faces[:, k]``.
 
     Example:
+        >>> import torch
+        >>> from torchsurf.mesh import triangle_angles
         >>> v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
         >>> torch.rad2deg(triangle_angles(v, torch.tensor([[0, 1, 2]])))
         tensor([[90., 45., 45.]])

@@ -174,6 +174,8 @@ class MeshTopology:
         ValueError / TypeError: as :func:`validate_faces` and :func:`validate_vertices`.
 
     Example:
+        >>> import torch
+        >>> from torchsurf import MeshTopology
         >>> faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
         >>> topo = MeshTopology(faces, num_vertices=4)
         >>> topo.edges.shape, topo.neighbors.shape

@@ -86,6 +86,7 @@ def frame_transport(v: Tensor, x_from: Tensor, x_to: Tensor, corners: Tensor) ->
 
     Example:
         >>> import torch
+        >>> from torchsurf.tracking import frame_transport, vertex_corners
         >>> from torchsurf.mesh import MeshTopology
         >>> x = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=torch.float64)
         >>> c = vertex_corners(MeshTopology(torch.tensor([[0, 1, 2]]), num_vertices=3))

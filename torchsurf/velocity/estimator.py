@@ -223,8 +223,9 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         >>> blob = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> field = ts.RigidMotion(blob, torch.zeros(3, dtype=torch.float64), linear_velocity=torch.tensor([1.0, 0, 0]))
         >>> x = torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64)
-        >>> ts.surface_velocity(field, x, 0.0, method="total")
-        tensor([[1.0000e+00, 0.0000e+00, 0.0000e+00]], dtype=torch.float64)
+        >>> v = ts.surface_velocity(field, x, 0.0, method="total")
+        >>> torch.allclose(v, torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64))
+        True
     """
     METHODS.get(method)
     if solver is not None:
