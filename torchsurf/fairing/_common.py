@@ -21,8 +21,9 @@ def unit_normals(field: Field, x: Tensor, t: Tensor) -> Tensor:
 
 def tangent_one_rings(x: Tensor, normals: Tensor, topo: MeshTopology) -> Tensor:
     """One-ring offsets ``x_j − x_i`` projected onto each vertex's tangent plane: ``(V, K, D)``, 0 at padding."""
-    # index_select, not x[topo.neighbors]: advanced indexing with a 2-D index took ~8 ms instead of ~0.02 ms
-    # on a busy 2-thread CPU (its parallel path), and this runs several times per fairing pass
+    # index_select, not x[topo.neighbors]: advanced indexing with a 2-D index was orders of magnitude slower
+    # on a busy 2-thread CPU (its parallel path), and this runs several times per fairing pass (the fairing's
+    # cost is measured by `benchmarks/tracker.py`)
     nb = x.index_select(0, topo.neighbors.reshape(-1)).reshape(*topo.neighbors.shape, x.shape[-1])
     d = nb - x.unsqueeze(1)  # (V, K, D)
     d = d - (d * normals.unsqueeze(1)).sum(-1, keepdim=True) * normals.unsqueeze(1)

@@ -9,8 +9,8 @@ Rest lengths are measured the way the springs measure lengths: per one-ring slot
 ``x_j − x_i`` projected onto the tangent plane at ``x_i`` (:func:`spring_rest_lengths`), on the initial mesh.
 So the initial mesh is an exact fixed point (up to the rounding of the eq-11 projection), and, because
 tangent-plane lengths do not change under a rigid motion of mesh and field together, so is any rigidly
-moved copy of it. (3D chord lengths as rest lengths, the older default, made an undistorted mesh drift by
-about 2% of an edge over 10 passes: a chord is longer than its tangent-plane shadow.)
+moved copy of it. (3D chord lengths as rest lengths, the older default, made an undistorted mesh drift over
+10 passes: a chord is longer than its tangent-plane shadow. ``tests/test_fairing.py`` checks the fixed point.)
 """
 from __future__ import annotations
 

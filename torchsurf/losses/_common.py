@@ -46,7 +46,7 @@ def chunked_argmin(distance, n: int, m: int, chunk_size: int, like: Tensor) -> T
             bi, ii = best[:, i:i1], idx[:, i:i1]
             for j in range(0, m, chunk_size):
                 d = distance(i, i1, j, min(j + chunk_size, m))
-                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) is ~1000x slower on CPU here
+                k = d.argmin(-1)  # argmin + gather: Tensor.min(dim) was orders of magnitude slower on CPU here
                 v = d.gather(-1, k.unsqueeze(-1)).squeeze(-1)
                 better = v < bi
                 bi.copy_(torch.where(better, v, bi))
