@@ -9,8 +9,8 @@ Rest lengths are measured the way the springs measure lengths: per one-ring slot
 ``x_j − x_i`` projected onto the tangent plane at ``x_i`` (:func:`spring_rest_lengths`), on the initial mesh.
 So the initial mesh is an exact fixed point (up to the rounding of the eq-11 projection), and, because
 tangent-plane lengths do not change under a rigid motion of mesh and field together, so is any rigidly
-moved copy of it. (3D chord lengths as rest lengths, the older default, made an undistorted mesh drift by
-about 2% of an edge over 10 passes: a chord is longer than its tangent-plane shadow.)
+moved copy of it. (3D chord lengths as rest lengths, the older default, made an undistorted mesh drift over
+10 passes: a chord is longer than its tangent-plane shadow. ``tests/test_fairing.py`` checks the fixed point.)
 """
 from __future__ import annotations
 
@@ -46,7 +46,9 @@ def spring_rest_lengths(vertices: Tensor, topology: Union[MeshTopology, Tensor],
         ``(V, K)``, ``K = topology.max_valence``.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, spring_fairing, BlobField, icosphere
+        >>> from torchsurf.fairing import spring_rest_lengths
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -136,7 +138,8 @@ def spring_fairing(vertices: Tensor, topology: Union[MeshTopology, Tensor], fiel
             shape, ``step`` outside ``(0, 2]``, negative iteration counts.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, spring_fairing, BlobField, icosphere
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
         >>> topo = MeshTopology(f, vertices=v)
@@ -174,7 +177,8 @@ class SpringFairing(nn.Module):
         iterations, step, inner_steps, projection_iterations: as :func:`spring_fairing`.
 
     Example:
-        >>> from torchsurf import BlobField, icosphere
+        >>> import torch
+        >>> from torchsurf import MeshTopology, SpringFairing, BlobField, icosphere
         >>> fair = SpringFairing(iterations=2)
         >>> field = BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
         >>> v, f = icosphere(1, radius=0.4542, dtype=torch.float64)
