@@ -64,6 +64,25 @@ def test_inverse_rigid_recovers_angular_velocity_and_pivot(tmp_path):
     assert m["final_loss"] < m["loss_curve"][0]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("w_off,p_off", [
+    (None, None),  # the config's own offsets (the README's documented run)
+    ([0.0586, -0.1621, -0.1281], [-0.0964, 0.0711, 0.0452]),  # another draw of the same sizes (11 %, 0.128)
+])
+def test_inverse_rigid_at_the_config_defaults(tmp_path, w_off, p_off):
+    """The documented result at the config's defaults (16-cell start mesh, 12 L-BFGS iterations): ω and the
+    pivot's identifiable part within 2 %. This is the check that would have caught the regression of the
+    point-last fast path (0.087 / 0.046 there): at a 12-cell start mesh and 20 iterations it did not show."""
+    over = ["experiment=inverse_rigid", "render=false"]
+    if w_off is not None:
+        over += [f"experiment.init_offset_angular_velocity={w_off}", f"experiment.init_offset_pivot={p_off}"]
+    m = run(tmp_path, over)
+    assert m["initial_errors"]["angular_velocity_rel_error"] > 0.1
+    assert m["initial_errors"]["pivot_perp_rel_error"] > 0.5
+    assert m["errors"]["angular_velocity_rel_error"] < 0.02, m["errors"]
+    assert m["errors"]["pivot_perp_rel_error"] < 0.02, m["errors"]
+
+
 def test_inverse_particles_recovers_keyframes(tmp_path):
     """Three keyframe centres of one particle (up to 0.21 off) from three target meshes."""
     m = run(tmp_path, ["experiment=inverse_particles", "experiment.target_resolution=12", "experiment.frames=3",
