@@ -75,13 +75,13 @@ def test_tracker(scene, method):
             ts.SurfaceTracker(field, method=method, **{bad: 1})
 
 
-def _constructors():
-    mods = [ts.SpringFairing, ts.LaplacianFairing]
-    mods += [getattr(losses, n) for n in losses.__all__ if inspect.isclass(getattr(losses, n))]
-    return mods
+def _public(kind, extra):
+    """The fairing operators ``extra`` and the losses' public classes or functions (``kind``)."""
+    return list(extra) + [getattr(losses, n) for n in losses.__all__ if kind(getattr(losses, n))]
 
 
-@pytest.mark.parametrize("cls", _constructors(), ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", _public(inspect.isclass, [ts.SpringFairing, ts.LaplacianFairing]),
+                         ids=lambda c: c.__name__)
 def test_modules(cls):
     valid = option_names(cls.__init__, skip=1)
     for opt in valid:
@@ -90,13 +90,8 @@ def test_modules(cls):
             cls(**{bad: 1})
 
 
-def _functions():
-    fns = [ts.spring_fairing, ts.laplacian_fairing]
-    fns += [getattr(losses, n) for n in losses.__all__ if inspect.isfunction(getattr(losses, n))]
-    return fns
-
-
-@pytest.mark.parametrize("fn", _functions(), ids=lambda f: f.__name__)
+@pytest.mark.parametrize("fn", _public(inspect.isfunction, [ts.spring_fairing, ts.laplacian_fairing]),
+                         ids=lambda f: f.__name__)
 def test_functions(fn):
     """Functions reject unknown keywords before touching their inputs (their signature has no **kwargs)."""
     params = inspect.signature(fn).parameters.values()

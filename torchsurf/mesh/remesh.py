@@ -884,24 +884,15 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                 kap = _field_kappa(field, x.detach(), tt) if field is not None else _mesh_kappa(x.detach(), faces)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
                 tgt = torch.stack([L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale), tgt[:, 1]], 1)
-        for _p in range(max_passes):
-            x, faces, attrs, tgt, ns, rej = (_split3 if D == 3 else _split2)(x, faces, attrs, tgt, ctx)
-            info["splits"] += ns
-            info["splits_rejected"] += rej
-            if ns == 0:
-                break
-        for _p in range(max_passes):
-            x, faces, attrs, tgt, nc, rej = (_collapse3 if D == 3 else _collapse2)(x, faces, attrs, tgt, ctx)
-            info["collapses"] += nc
-            info["collapses_rejected"] += rej
-            if nc == 0:
-                break
+        ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
         if D == 3 and flip is not None:
-            for _p in range(max_passes):
-                x, faces, attrs, tgt, nf, rej = _flip3(x, faces, attrs, tgt, ctx, flip)
-                info["flips"] += nf
-                info["flips_rejected"] += rej
-                if nf == 0:
+            ops.append((lambda *args: _flip3(*args, flip), "flips"))
+        for op, key in ops:
+            for _p in range(max_passes):  # passes of one operation until none applies
+                x, faces, attrs, tgt, n_ok, rej = op(x, faces, attrs, tgt, ctx)
+                info[key] += n_ok
+                info[key + "_rejected"] += rej
+                if n_ok == 0:
                     break
         if D == 3 and relax_weight > 0:
             movable = None
