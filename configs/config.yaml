@@ -10,6 +10,7 @@ defaults:
   - integrator: rk4
   - mesh: default
   - time: default
+  - checkpoint: default   # checkpoint.every tracker steps (configs/checkpoint/; checkpoint=off: none)
   - experiment: rotation3
   - sweep: null      # the basic launcher: one job at a time
 
@@ -20,6 +21,10 @@ threads: null      # torch.set_num_threads (null: torch's default); results are 
 progress: true     # tqdm bars (methods and tracking steps)
 render: true       # write PNG figures (matplotlib); off in quick sweeps if wanted
 save_meshes: true  # write PLY meshes (start / end per method, per-vertex velocity + colour)
+# Continue an interrupted run (experiments/checkpoint.py): auto: from <run dir>/checkpoint.pt when the same
+# config left one there (a finished run in that dir is not run again); true: also from the newest matching
+# checkpoint of a sibling run dir (outputs/<name>/*); false: start over.
+resume: auto
 
 hydra:
   run:

@@ -98,6 +98,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     scenes = make_scenes(cfg)
     metrics = out.metrics
     metrics.update({"experiment": str(cfg.experiment.name), "scenes": {}, "methods": {}})
+    ck = out.checkpoint
+    ck.restore_metrics(metrics)  # a resumed run: the metrics of the finished (scene, method) pairs
     results: Dict = {}
     start = time.perf_counter()
     for scene, (field, t1, steps) in scenes.items():
@@ -107,18 +109,26 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                                     "steps": steps}
         results[scene] = {}
         for name in method_iter(method_names(cfg), cfg):
+            unit = f"{scene}/{name}"
             out.at(f"circle2d: {scene} / {name}")
             m, v = velocity_metrics(field, v0, 0.0, name, cfg, f)
-            traj, wall = track(cfg, field, name, v0, f, t1, steps,
-                               callback=out.step_callback(f"circle2d: {scene} / {name}", steps))
-            err = vertex_error(traj[-1], field.material_position(v0, t1))
-            m.update(vertex_metrics(err, diag))
-            m["wall_seconds"] = wall
-            metrics["methods"].setdefault(name, {})[scene] = m
-            log.info("circle2d: %s / %s: median velocity error %.3g, mean vertex error / diagonal %.3g", scene,
-                     name, m["median_velocity_error_rel"], m["mean_vertex_error_rel"])
+            done = ck.done(unit)
+            if done is not None:  # finished before the run was resumed: its metrics are restored
+                m, end = metrics["methods"][name][scene], done["end"]
+            else:
+                res, _, wall, _ = track(cfg, field, name, v0, f, t1, steps,
+                                        callback=out.step_callback(f"circle2d: {scene} / {name}", steps),
+                                        out=out, unit=unit)
+                end = res.vertices.detach()
+                err = vertex_error(end, field.material_position(v0, t1))
+                m.update(vertex_metrics(err, diag))
+                m["wall_seconds"] = wall
+                metrics["methods"].setdefault(name, {})[scene] = m
+                log.info("circle2d: %s / %s: median velocity error %.3g, mean vertex error / diagonal %.3g", scene,
+                         name, m["median_velocity_error_rel"], m["mean_vertex_error_rel"])
+                ck.finish(unit, {"end": end})
             results[scene][name] = {"v0": v0, "faces": f, "velocity": v, "normal": normal_part(field, v0, 0.0, v).detach(),
-                                    "exact": field.material_velocity(v0, 0.0), "end": traj[-1],
+                                    "exact": field.material_velocity(v0, 0.0), "end": end,
                                     "exact_end": field.material_position(v0, t1), "metrics": m}
     # top-level summary per method: the rotating scene is the informative one (translation: TV exact too)
     for name, per in metrics["methods"].items():

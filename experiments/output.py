@@ -1,5 +1,7 @@
 """Output writing: ``metrics.json`` (complete or partial), PLY meshes, and progress lines as a run goes.
 
+Checkpoints and resuming: :mod:`experiments.checkpoint` (:attr:`RunOutput.checkpoint`).
+
 A run's results grow in one dict, :attr:`RunOutput.metrics`, that the experiment fills as it goes. When the
 run is interrupted (Ctrl-C), :func:`experiments.run.run_experiment` writes that dict as it stands, with
 ``"complete": false`` and ``"stopped_at"`` (where it stopped); a finished run writes ``"complete": true``.
@@ -27,11 +29,13 @@ log = logging.getLogger("experiments")
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by Ctrl-C after its partial metrics were written: ``where`` it stopped, ``out_dir``."""
+    """A run stopped by Ctrl-C after its partial metrics were written: ``where`` it stopped, ``out_dir``, and
+    ``checkpoint``: what its last checkpoint holds (e.g. ``"curvature, step 7/24"``; None: no checkpoint), and
+    ``every``: its ``checkpoint.every``."""
 
-    def __init__(self, where: str, out_dir: Path) -> None:
+    def __init__(self, where: str, out_dir: Path, checkpoint: Optional[str] = None, every: int = 0) -> None:
         super().__init__(where)
-        self.where, self.out_dir = where, Path(out_dir)
+        self.where, self.out_dir, self.checkpoint, self.every = where, Path(out_dir), checkpoint, int(every)
 
 
 class RunOutput:
@@ -40,18 +44,25 @@ class RunOutput:
     Args:
         out_dir: where ``metrics.json`` and the other files go (created).
         cfg: the run's composed config (stored in ``metrics.json``).
+        resume_from: a checkpoint to continue (:func:`experiments.checkpoint.resume_dir`), or None.
 
     Attributes:
         metrics: the results so far; an experiment fills this dict in place.
         where: a short text saying what the run is doing (shown when it is interrupted).
+        checkpoint: the run's :class:`~experiments.checkpoint.Checkpointer` (``checkpoint.every``,
+            ``checkpoint.keep`` of ``cfg``).
     """
 
-    def __init__(self, out_dir, cfg: DictConfig) -> None:
+    def __init__(self, out_dir, cfg: DictConfig, resume_from: Optional[Dict] = None) -> None:
+        from .checkpoint import Checkpointer, _every
+
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
         self.metrics: Dict = {}
         self.where = "setting up"
+        ck = cfg.get("checkpoint") or {}
+        self.checkpoint = Checkpointer(self, _every(cfg), resume_from, keep=bool(ck.get("keep", False)))
 
     def at(self, where: str) -> None:
         """Record (and log) what the run does now."""
@@ -74,7 +85,10 @@ class RunOutput:
         """Write :attr:`metrics` (with ``complete`` and, if not complete, ``stopped_at``); returns what was
         written."""
         extra = {} if complete else {"stopped_at": self.where}
-        return write_metrics(self.out_dir, self.cfg, dict(self.metrics, **extra), complete=complete)
+        written = write_metrics(self.out_dir, self.cfg, dict(self.metrics, **extra), complete=complete)
+        if complete:
+            self.checkpoint.remove()
+        return written
 
     @contextlib.contextmanager
     def active(self) -> Iterator["RunOutput"]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import torch
 from omegaconf import DictConfig
@@ -37,13 +37,45 @@ def method_iter(names, cfg: DictConfig):
 
 
 def track(cfg: DictConfig, field, method: str, vertices: Tensor, faces: Tensor, t1: float, steps: int,
-          callback=None) -> Tuple[Tensor, float]:
-    """Run one tracker from ``t = 0`` to ``t1``; returns ``(trajectory (steps+1, V, D), wall seconds)``."""
+          callback=None, out: Optional[RunOutput] = None, unit: Optional[str] = None,
+          per_step: Optional[Callable] = None, data: Optional[Dict] = None, save_every: Optional[int] = None,
+          t0: float = 0.0):
+    """Run one tracker (``SurfaceTracker.track``) from ``t0`` to ``t1`` with checkpoints, resuming ``unit``
+    where the run's checkpoint stopped inside it.
+
+    Args:
+        callback: the tracker's ``callback(step, t, x)`` (progress lines).
+        out: the run (its :attr:`~experiments.output.RunOutput.checkpoint`); None: no checkpoints.
+        unit: this tracker run's name in the checkpoints (e.g. the method).
+        per_step: ``per_step(step, state, data)`` after every step (``state``: a ``TrackState``), to
+            accumulate per-step results in ``data``; lists in ``data`` hold one entry per step from step 0.
+        data: the accumulation at step 0 (a dict of lists and numbers); a resumed unit gets its checkpointed one.
+        save_every: the tracker's ``save_every`` (saved frames in ``result.frames``).
+
+    Returns:
+        ``(result, data, wall seconds, tracker)``: the ``TrackResult``, the accumulation, the tracking time (summed
+        over the sessions of a resumed unit, up to its checkpoint) and the tracker.
+    """
+    from .checkpoint import tracker_callback
+
     tracker = make_tracker(cfg, field, method, callback=callback)
+    ck = out.checkpoint if out is not None and unit is not None else None
+    resumed = ck.resume_point(unit) if ck is not None else None
+    state, data = resumed if resumed is not None else (None, dict(data or {}))
+    prior = float(data.get("wall", 0.0))
     start = time.perf_counter()
+
+    def accumulate(step: int, st) -> None:
+        if per_step is not None:
+            per_step(step, st, data)
+        data["wall"] = prior + time.perf_counter() - start
+
+    cb = tracker_callback(ck, unit, data, accumulate) if ck is not None and ck.enabled else (
+        (lambda step, st: accumulate(step, st)) if per_step is not None else None)
     with torch.no_grad():
-        traj = tracker(vertices, faces, 0.0, float(t1), int(steps))
-    return traj.detach(), time.perf_counter() - start
+        res = tracker.track(vertices, faces, float(t0), float(t1), int(steps), save_every=save_every, callback=cb,
+                            state=state)
+    return res, data, prior + time.perf_counter() - start, tracker
 
 
 def velocity_metrics(field, x: Tensor, t: float, method: str, cfg: DictConfig,
@@ -67,16 +99,6 @@ def vertex_metrics(err: Tensor, diag: float) -> Dict[str, float]:
         s = error_summary(err, scale=scale)
         out.update({f"{k}_vertex_error{suffix}": s[k] for k in ("mean", "median", "p90", "max")})
     return out
-
-
-def _recording(last: Dict, then):
-    """A tracker callback ``(step, t, x)`` that keeps the last step's ``x`` in ``last`` and calls ``then``."""
-
-    def callback(step: int, t: float, x: Tensor) -> None:
-        last["step"], last["x"] = step, x.detach()
-        then(step, t, x)
-
-    return callback
 
 
 def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: int, figure: str,
@@ -105,23 +127,39 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
     if cfg.save_meshes:
         save_ply(out.out_dir / "start.ply", v0, f, colors, velocity=field.material_velocity(v0, 0.0))
     ends, errs = {}, {}
+    ck = out.checkpoint
+    ck.restore_metrics(metrics)  # a resumed run: the metrics of the finished methods
     total_start = time.perf_counter()
     for name in method_iter(method_names(cfg), cfg):
+        done = ck.done(name)
+        if done is not None:  # finished before the run was resumed: its metrics are restored
+            ends[name], errs[name] = done["end"], done["err"]
+            continue
         m: Dict = {"complete": False}
         metrics["methods"][name] = m
         out.at(f"{cfg.experiment.name}: {name}, velocity on the start mesh")
         m.update(velocity_metrics(field, v0, 0.0, name, cfg, f)[0])
         out.at(f"{cfg.experiment.name}: {name}, tracking {int(steps)} steps")
         last = {"step": 0, "x": v0}
+
+        def per_step(k: int, state, data: Dict) -> None:  # the vertex error at every step, as the run goes
+            data["err"].append(vertex_error(state.vertices, field.material_position(v0, k * dt)))
+            last["step"], last["x"] = k, state.vertices
+
+        save_all = bool(cfg.experiment.get("save_trajectory"))
         try:
-            traj, wall = track(cfg, field, name, v0, f, t1, steps,
-                               callback=_recording(last, out.step_callback(f"{cfg.experiment.name}: {name}", int(steps))))
+            res, data, wall, _ = track(cfg, field, name, v0, f, t1, steps,
+                                       callback=out.step_callback(f"{cfg.experiment.name}: {name}", int(steps)),
+                                       out=out, unit=name, per_step=per_step,
+                                       data={"err": [vertex_error(v0, field.material_position(v0, 0.0))]},
+                                       save_every=1 if save_all else None)
         except KeyboardInterrupt:  # what was reached, then let run_experiment write it
             k = int(last["step"])
             m.update({"steps_done": k, "t": k * dt})
             m.update(vertex_metrics(vertex_error(last["x"], field.material_position(v0, k * dt)), diag))
             raise
-        err_t = torch.stack([vertex_error(traj[k], field.material_position(v0, k * dt)) for k in range(traj.shape[0])])
+        x_end = res.vertices.detach()
+        err_t = torch.stack(data["err"])
         err = err_t[-1]
         m.update(vertex_metrics(err, diag))
         m["time_mean_vertex_error"] = float(err_t.mean())
@@ -129,24 +167,26 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
         if revolutions:
             per = int(steps) // int(revolutions)
             m["per_revolution_mean_error"] = [float(err_t[k * per].mean()) for k in range(1, int(revolutions) + 1)]
-        q = mesh_quality(traj[-1], f)
+        q = mesh_quality(x_end, f)
         m["min_triangle_angle_end_deg"] = q["min_angle_deg"]
         m["fraction_below_20deg_end"] = q["fraction_below_20deg"]
         m["edge_length_spread_end"] = q["edge_length_spread"]  # var/mean² of the edge lengths
-        m["nan_vertices"] = int((~torch.isfinite(traj[-1])).any(-1).sum())
+        m["nan_vertices"] = int((~torch.isfinite(x_end)).any(-1).sum())
         m["wall_seconds"] = wall
         m["fairing_iterations"] = fairing_iterations(cfg, name)
         m["steps_done"], m["complete"] = int(steps), True
         log.info("%s: %s done in %.1f s: mean vertex error / diagonal %.3g, averaged over the run %.3g",
                  cfg.experiment.name, name, wall, m["mean_vertex_error_rel"], m["time_mean_vertex_error_rel"])
-        ends[name], errs[name] = traj[-1], err
+        ends[name], errs[name] = x_end, err
         if cfg.save_meshes:
             with torch.no_grad():
-                vel = ts.surface_velocity(field, traj[-1], float(t1), method=name,
-                                          **method_options(cfg, name, f, traj.shape[1]))
-            save_ply(out.out_dir / f"end_{name}.ply", traj[-1], f, colors, velocity=vel, error=err)
-        if cfg.experiment.get("save_trajectory"):
+                vel = ts.surface_velocity(field, x_end, float(t1), method=name,
+                                          **method_options(cfg, name, f, x_end.shape[0]))
+            save_ply(out.out_dir / f"end_{name}.ply", x_end, f, colors, velocity=vel, error=err)
+        if save_all:  # with a resumed run: the frames restored from its checkpoint and the new ones
+            traj = torch.stack([fr.vertices for fr in res.frames])
             torch.save({"trajectory": traj.float().cpu(), "faces": f.cpu()}, out.out_dir / f"trajectory_{name}.pt")
+        ck.finish(name, {"end": x_end, "err": err})
     metrics["wall_seconds"] = time.perf_counter() - total_start
     if cfg.render and ends:
         out.at(f"{cfg.experiment.name}: rendering")

@@ -6,8 +6,12 @@ as the run goes. :func:`run_experiment` is the same run for a composed config an
 (tests use it through Hydra's compose API).
 
 Ctrl-C stops a run cleanly: the metrics reached so far are written with ``"complete": false`` and
-``"stopped_at"``, one line says where it stopped and how to run it again, and the exit status is 130
-(no traceback). A run that finishes writes ``"complete": true``. Runs do not resume: a re-run starts over.
+``"stopped_at"``, a checkpoint of the last finished step is written, one line says where it stopped and how
+to resume, and the exit status is 130 (no traceback). A run that finishes writes ``"complete": true``.
+
+Runs resume (:mod:`experiments.checkpoint`): every ``checkpoint.every`` tracker steps a checkpoint is written
+to ``<run dir>/checkpoint.pt``; the same command with the same ``hydra.run.dir`` (or with ``resume=true``)
+continues from it, after Ctrl-C or a kill, to the metrics of an uninterrupted run.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from .checkpoint import resume_dir
 from .config import setup
 from .output import RunInterrupted, RunOutput
 
@@ -44,7 +49,14 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
     if module not in EXPERIMENTS:
         raise ValueError(f"experiment.module must be one of {EXPERIMENTS}, got {module!r}")
     setup(cfg)
-    out = RunOutput(out_dir, cfg)
+    out_dir, checkpoint, finished = resume_dir(cfg, out_dir)
+    if finished is not None:
+        log.info("%s: %s holds the finished run of this config (resume=false runs it again)", cfg.experiment.name,
+                 out_dir)
+        return finished
+    out = RunOutput(out_dir, cfg, resume_from=checkpoint)
+    if checkpoint is not None:
+        log.info("%s: resuming in %s from its checkpoint (%s)", cfg.experiment.name, out_dir, checkpoint["where"])
     out.metrics["experiment"] = str(cfg.experiment.name)
     out.metrics["torch_threads"] = torch.get_num_threads()  # what this process ran with (``threads``)
     with out.active():
@@ -52,8 +64,9 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
             return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
         except KeyboardInterrupt:
             with _sigint_ignored():  # a second Ctrl-C must not leave a half-written metrics.json
+                out.checkpoint.write_pending()  # the last finished step: resuming loses nothing
                 out.write(complete=False)
-            raise RunInterrupted(out.where, out.out_dir) from None
+            raise RunInterrupted(out.where, out.out_dir, out.checkpoint.last_written, out.checkpoint.every) from None
 
 
 @contextlib.contextmanager
@@ -80,10 +93,15 @@ def summary(metrics: Dict) -> str:
 
 
 def interrupted_line(exc: RunInterrupted, overrides: Sequence[str]) -> str:
-    """The one line printed on Ctrl-C: where the run stopped, where its partial metrics are, how to re-run."""
-    cmd = " ".join(["python -m experiments.run"] + [shlex.quote(o) for o in overrides])
-    return (f"interrupted at {exc.where}; partial metrics (\"complete\": false) in {exc.out_dir / 'metrics.json'}; "
-            f"runs do not resume, re-run from the start with: {cmd}")
+    """The one line printed on Ctrl-C: where the run stopped, where its partial metrics are, how to resume
+    (the same overrides and the run's directory; a multirun job resumes alone this way)."""
+    overrides = [o for o in overrides if not o.startswith(("resume=", "hydra.run.dir="))]
+    cmd = " ".join(["python -m experiments.run"] + [shlex.quote(o) for o in overrides]
+                   + [shlex.quote(f"hydra.run.dir={exc.out_dir}")])
+    head = f"interrupted at {exc.where}; partial metrics (\"complete\": false) in {exc.out_dir / 'metrics.json'}; "
+    if exc.checkpoint is None:
+        return head + f"no checkpoint yet (checkpoints every {exc.every} steps, 0: off), re-run from the start with: {cmd}"
+    return head + f"checkpoint at {exc.checkpoint}; resume with: {cmd}"
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="config")

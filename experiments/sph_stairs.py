@@ -38,10 +38,10 @@ from torchsurf.sim.splishsplash import PIN
 
 from torchsurf.metrics import bbox_diagonal
 
-from .config import device_of, dtype_of, fairing_iterations, make_tracker, method_names
+from .config import device_of, dtype_of, fairing_iterations, method_names
 from .output import current_run, log, save_ply
 from .render import ax3d, checker_colors, method_label, render_meshes, robust_limits
-from .rigid import method_iter
+from .rigid import method_iter, track
 
 SCENE_KEYS = ("viscosity", "particle_radius", "num_steps", "step_width", "step_height", "depth", "fluid_size",
               "initial_velocity", "map_resolution", "floor")
@@ -168,6 +168,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                      "methods": {}})
     start = frame_metrics(field, v0, f, t0)
     metrics["start"] = start
+    out.checkpoint.restore_metrics(metrics)  # a resumed run: the metrics of the finished methods
     mesh_dir = out_dir / "meshes"
     if cfg.save_meshes:
         mesh_dir.mkdir(exist_ok=True)
@@ -175,12 +176,13 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     trajs: Dict[str, torch.Tensor] = {}
     for name in method_iter(method_names(cfg), cfg):
         out.at(f"sph_stairs: {name}, tracking {steps} steps")
-        tracker = make_tracker(cfg, field, name, callback=out.step_callback(f"sph_stairs: {name}", steps, every=1))
-        t_start = time.perf_counter()
-        with torch.no_grad():
-            traj = tracker(v0, f, t0, t1, steps).detach()
-        wall = time.perf_counter() - t_start
-        frames = traj[::sub]
+        done = out.checkpoint.done(name)
+        if done is not None:  # finished before the run was resumed: its metrics are restored
+            trajs[name] = done["frames"]
+            continue
+        res, _, wall, tracker = track(cfg, field, name, v0, f, t1, steps, t0=t0, save_every=sub, out=out, unit=name,
+                                      callback=out.step_callback(f"sph_stairs: {name}", steps, every=1))
+        frames = torch.stack([fr.vertices for fr in res.frames]).detach()  # every frame: every `sub` steps
         per = [frame_metrics(field, frames[k], f, frame_t[k]) for k in range(n_track + 1)]
         for k, p in enumerate(per):
             p["volume_drift_rel"] = (p["volume"] - start["volume"]) / abs(start["volume"])
@@ -213,6 +215,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                 with torch.no_grad():
                     vel = tracker.velocity(frames[k], frame_t[k])
                 save_ply(mesh_dir / f"{name}_frame{k:03d}.ply", frames[k], f, colors, velocity=vel)
+        out.checkpoint.finish(name, {"frames": frames})
     if cfg.render and trajs:
         view = e.view
         out.at("sph_stairs: rendering")
