@@ -151,7 +151,7 @@ def _every(cfg: DictConfig) -> int:
     return int(every)
 
 
-def _rng_state(device: Optional[torch.device] = None) -> Dict[str, Any]:
+def _rng_state() -> Dict[str, Any]:
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     state = {"torch": torch.get_rng_state(), "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)),
                                                         "pos": int(pos), "has_gauss": int(has_gauss),
@@ -198,11 +198,13 @@ class Checkpointer:
 
     def restore_metrics(self, metrics: Dict) -> None:
         """Put the checkpoint's partial metrics into ``metrics`` (after the experiment's own set-up wrote its
-        deterministic fields, so the order of the keys is that of an uninterrupted run); restore the RNGs."""
+        deterministic fields, so the order of the keys is that of an uninterrupted run); restore the RNGs if the
+        checkpoint was written between units (else :meth:`resume_point` does, where the tracker continues)."""
         if self.loaded is None:
             return
         metrics.update(json.loads(self.loaded["metrics"]))
-        _set_rng_state(self.loaded["rng"])
+        if self.loaded.get("unit") is None:
+            _set_rng_state(self.loaded["rng"])
         threads = self.loaded.get("torch_threads")
         if threads is not None and threads != torch.get_num_threads():
             log.warning("resuming a run checkpointed with %d threads on %d: the results may differ in the last bits",
@@ -219,7 +221,11 @@ class Checkpointer:
             return None
         log.info("resuming %s from its checkpoint at step %d/%d", unit, int(ck["state"]["step"]),
                  int(ck["state"]["steps"]))
-        return ck["state"], dict(ck["data"])
+        _set_rng_state(ck["rng"])  # as it was after that step
+        data = dict(ck["data"])
+        for k in data.pop("_stacked", []):
+            data[k] = list(data[k].unbind(0))
+        return ck["state"], data
 
     def step(self, unit: str, step: int, state, data: Dict) -> None:
         """After tracker step ``step`` of ``unit``: remember ``state`` (a ``TrackState``) and ``data`` (the
@@ -236,8 +242,15 @@ class Checkpointer:
         if self._pending is None:
             return
         unit, step, state, data = self._pending
-        self._write(unit, state.as_dict(), {k: (v[: step + 1] if isinstance(v, list) else v) for k, v in data.items()},
-                    f"{unit}, step {step}/{state.steps}")
+        out: Dict[str, Any] = {"_stacked": []}
+        for k, v in data.items():
+            if isinstance(v, list):
+                v = v[: step + 1]
+                if v and all(isinstance(r, torch.Tensor) and r.shape == v[0].shape for r in v):
+                    v = torch.stack(v)  # one tensor: ~6x faster to save than a list of rows
+                    out["_stacked"].append(k)
+            out[k] = v
+        self._write(unit, state.as_dict(), out, f"{unit}, step {step}/{state.steps}")
 
     def finish(self, unit: str, data: Dict) -> None:
         """``unit`` is done; ``data`` (tensors, numbers) is what a resumed run gets back from :meth:`done`."""

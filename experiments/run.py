@@ -23,7 +23,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence
 
 import hydra
 import torch
@@ -49,17 +49,18 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
     if module not in EXPERIMENTS:
         raise ValueError(f"experiment.module must be one of {EXPERIMENTS}, got {module!r}")
     setup(cfg)
+    given = Path(out_dir)
     out_dir, checkpoint, finished = resume_dir(cfg, out_dir)
     if finished is not None:
         log.info("%s: %s holds the finished run of this config (resume=false runs it again)", cfg.experiment.name,
                  out_dir)
         return finished
     out = RunOutput(out_dir, cfg, resume_from=checkpoint)
-    if checkpoint is not None:
-        log.info("%s: resuming in %s from its checkpoint (%s)", cfg.experiment.name, out_dir, checkpoint["where"])
     out.metrics["experiment"] = str(cfg.experiment.name)
     out.metrics["torch_threads"] = torch.get_num_threads()  # what this process ran with (``threads``)
-    with out.active():
+    with out.active(), _also_logged_to(out_dir / "run.log" if out_dir.resolve() != given.resolve() else None):
+        if checkpoint is not None:
+            log.info("%s: resuming in %s from its checkpoint (%s)", cfg.experiment.name, out_dir, checkpoint["where"])
         try:
             return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
         except KeyboardInterrupt:
@@ -67,6 +68,23 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
                 out.checkpoint.write_pending()  # the last finished step: resuming loses nothing
                 out.write(complete=False)
             raise RunInterrupted(out.where, out.out_dir, out.checkpoint.last_written, out.checkpoint.every) from None
+
+
+@contextlib.contextmanager
+def _also_logged_to(path: Optional[Path]):
+    """While the block runs, the ``experiments`` log lines also go to ``path`` (a run resumed into another
+    directory than Hydra's: its own ``run.log`` goes on)."""
+    if path is None:
+        yield
+        return
+    handler = logging.FileHandler(path, mode="a")
+    handler.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+    log.addHandler(handler)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        handler.close()
 
 
 @contextlib.contextmanager
@@ -92,12 +110,15 @@ def summary(metrics: Dict) -> str:
     return "\n".join(lines)
 
 
-def interrupted_line(exc: RunInterrupted, overrides: Sequence[str]) -> str:
-    """The one line printed on Ctrl-C: where the run stopped, where its partial metrics are, how to resume
-    (the same overrides and the run's directory; a multirun job resumes alone this way)."""
-    overrides = [o for o in overrides if not o.startswith(("resume=", "hydra.run.dir="))]
+def interrupted_line(exc: RunInterrupted, overrides: Sequence[str], sweep_dir: Optional[Path] = None) -> str:
+    """The one line printed on Ctrl-C: where the run stopped, where its partial metrics are, how to resume:
+    the same overrides with the run's directory (``hydra.run.dir``), or for a multirun job (``sweep_dir``
+    given, ``overrides`` the multirun's command-line arguments) the multirun with its ``hydra.sweep.dir``,
+    whose finished jobs are then not run again."""
+    key = "hydra.sweep.dir" if sweep_dir is not None else "hydra.run.dir"
+    overrides = [o for o in overrides if not o.startswith(("resume=", key + "="))]
     cmd = " ".join(["python -m experiments.run"] + [shlex.quote(o) for o in overrides]
-                   + [shlex.quote(f"hydra.run.dir={exc.out_dir}")])
+                   + [shlex.quote(f"{key}={sweep_dir if sweep_dir is not None else exc.out_dir}")])
     head = f"interrupted at {exc.where}; partial metrics (\"complete\": false) in {exc.out_dir / 'metrics.json'}; "
     if exc.checkpoint is None:
         return head + f"no checkpoint yet (checkpoints every {exc.every} steps, 0: off), re-run from the start with: {cmd}"
@@ -113,7 +134,13 @@ def main(cfg: DictConfig) -> float:
     try:
         metrics = run_experiment(cfg, out_dir)
     except RunInterrupted as exc:
-        print(interrupted_line(exc, list(hc.overrides.task)), file=sys.stderr, flush=True)
+        from hydra.types import RunMode
+
+        if hc.mode == RunMode.MULTIRUN:
+            line = interrupted_line(exc, sys.argv[1:], sweep_dir=Path(hc.sweep.dir).resolve())
+        else:
+            line = interrupted_line(exc, list(hc.overrides.task))
+        print(line, file=sys.stderr, flush=True)
         sys.exit(EXIT_INTERRUPTED)  # SystemExit passes Hydra's error report: no traceback
     log.info("%s → %s\n%s", cfg.experiment.name, out_dir, summary(metrics))
     methods = metrics.get("methods", {})

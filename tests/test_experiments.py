@@ -315,7 +315,8 @@ def _cli(*args):
 @pytest.mark.slow
 def test_cli_sigint_stops_cleanly(tmp_path):
     """SIGINT to ``python -m experiments.run``: its log lines were on disk before the signal (flushed as the
-    run goes), it exits 130 with one line on stderr and no traceback, and metrics.json says incomplete."""
+    run goes), it exits 130 with one line on stderr (where it stopped, how to resume) and no traceback, and
+    metrics.json says incomplete. Resuming itself: tests/test_resume.py."""
     cmd, env = _cli("experiment=rotation3", "method=normal", "progress=false", "render=false", "save_meshes=false",
                     "mesh.resolution=10", "time.steps_per_revolution=400", "experiment.revolutions=1",
                     f"hydra.run.dir={tmp_path}")
@@ -335,6 +336,7 @@ def test_cli_sigint_stops_cleanly(tmp_path):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("interrupted at rotation3: normal, step"), err
     assert "python -m experiments.run" in lines[0] and "experiment=rotation3" in lines[0]
+    assert "; resume with: python -m experiments.run" in lines[0] and f"hydra.run.dir={tmp_path}" in lines[0]
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["complete"] is False and m["methods"]["normal"]["complete"] is False
 

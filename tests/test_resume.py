@@ -107,7 +107,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_metrics(tmp_path, monkeypa
     partial = read(out)
     assert partial["complete"] is False and partial["methods"][method]["complete"] is False
     ck = torch.load(out / CHECKPOINT_FILE, weights_only=True)
-    assert ck["unit"] == method and ck["state"]["step"] == step and len(ck["data"]["err"]) == step + 1
+    assert ck["unit"] == method and ck["state"]["step"] == step and ck["data"]["err"].shape[0] == step + 1
     assert (method == "isometric") == ("total" in ck["done"])
     if method == "isometric":  # the warm-start history of the global solve is in the tracker state
         assert len(ck["state"]["history"]) == 2
@@ -156,7 +156,8 @@ def test_periodic_checkpoints_and_every_zero(tmp_path, monkeypatch):
         run_experiment(compose_cfg(FAST + ["checkpoint.every=-1"]), tmp_path / "bad")
 
 
-def test_config_mismatch_finished_runs_and_resume_modes(tmp_path, monkeypatch, fast_reference):
+def test_config_mismatch_finished_runs_and_resume_modes(tmp_path, monkeypatch, fast_reference, caplog):
+    caplog.set_level("INFO", logger="experiments")  # as under Hydra's logging config
     out = tmp_path / "outputs" / "a"
     interrupt_at(monkeypatch, "total", 10)
     with pytest.raises(RunInterrupted):
@@ -167,6 +168,7 @@ def test_config_mismatch_finished_runs_and_resume_modes(tmp_path, monkeypatch, f
     # resume=true from a fresh run dir: the newest matching checkpoint among the sibling run dirs
     run_experiment(compose_cfg(FAST + ["resume=true"]), tmp_path / "outputs" / "b")
     assert not (tmp_path / "outputs" / "b" / "metrics.json").exists()
+    assert "resuming in" in (out / "run.log").read_text()  # the resumed run's log lines go on in its own dir
     assert comparable(read(out)) == comparable(fast_reference)
     with pytest.raises(ValueError, match="no checkpoint"):
         run_experiment(compose_cfg(FAST + ["resume=true"]), tmp_path / "outputs" / "c")
@@ -183,6 +185,18 @@ def test_config_mismatch_finished_runs_and_resume_modes(tmp_path, monkeypatch, f
     assert built["n"] == 0 and comparable(again) == comparable(fast_reference)
     run_experiment(compose_cfg(FAST + ["resume=false"]), out)
     assert built["n"] == 2 and comparable(read(out)) == comparable(fast_reference)
+
+
+def test_interrupted_line_says_how_to_resume(tmp_path):
+    exc = RunInterrupted("translation: total, step 3/30 (t = 0.1)", tmp_path / "run dir", "total, step 3/30", 3)
+    line = interrupted_line(exc, ["experiment=translation", "resume=false", "hydra.run.dir=old"])
+    assert line.startswith("interrupted at translation: total, step 3/30 (t = 0.1); partial metrics")
+    cmd = shlex.split(line.split("; resume with: ", 1)[1])
+    assert cmd == ["python", "-m", "experiments.run", "experiment=translation", f"hydra.run.dir={tmp_path / 'run dir'}"]
+    sweep = tmp_path / "multirun" / "x"
+    line = interrupted_line(exc, ["-m", "experiment=fairing_sweep", "fairing.iterations=0,1"], sweep_dir=sweep)
+    assert shlex.split(line.split("; resume with: ", 1)[1])[3:] == [
+        "-m", "experiment=fairing_sweep", "fairing.iterations=0,1", f"hydra.sweep.dir={sweep}"]
 
 
 def test_checkpoint_loads_weights_only(tmp_path, monkeypatch):
