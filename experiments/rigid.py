@@ -186,7 +186,7 @@ def rigid_experiment(cfg: DictConfig, out_dir: Path, field, t1: float, steps: in
         if save_all:  # with a resumed run: the frames restored from its checkpoint and the new ones
             traj = torch.stack([fr.vertices for fr in res.frames])
             torch.save({"trajectory": traj.float().cpu(), "faces": f.cpu()}, out.out_dir / f"trajectory_{name}.pt")
-        ck.finish(name, {"end": x_end, "err": err})
+        ck.finish(name, {"end": x_end, "err": err.clone()})  # a clone: a view would save all of err_t
     metrics["wall_seconds"] = time.perf_counter() - total_start
     if cfg.render and ends:
         out.at(f"{cfg.experiment.name}: rendering")
