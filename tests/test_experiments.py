@@ -251,7 +251,8 @@ def test_orbit30_curvature_below_total(orbit):
 
 def test_circle2d(tmp_path):
     """Figs 1/2: translation — TV and curvature exact, normal not; rotation — curvature closest of the
-    paper's methods, isometric (beyond the paper) closer still."""
+    paper's methods (exact at the median: its rows determine most of the 2D shape), isometric (beyond the
+    paper) tracks closer still (it spreads the rigid motion to the undetermined vertices)."""
     out, m = run(tmp_path, ["experiment=circle2d", "mesh.resolution=20"])
     assert (out / "fig1_2_circle2d.png").stat().st_size > 0
     x = m["methods"]
@@ -265,7 +266,9 @@ def test_circle2d(tmp_path):
     assert rot["curvature"]["median_velocity_error_rel"] < rot["total"]["median_velocity_error_rel"]
     assert rot["curvature"]["mean_vertex_error"] < min(rot["total"]["mean_vertex_error"],
                                                        rot["normal"]["mean_vertex_error"])
-    assert rot["isometric"]["median_velocity_error_rel"] < rot["curvature"]["median_velocity_error_rel"]
+    assert rot["curvature"]["median_velocity_error_rel"] < 1e-12
+    assert rot["isometric"]["median_velocity_error_rel"] < 1e-6
+    assert rot["isometric"]["mean_vertex_error"] < 1e-2 * rot["curvature"]["mean_vertex_error"]
     assert x["curvature"]["median_velocity_error_rel"] == rot["curvature"]["median_velocity_error_rel"]
 
 
