@@ -10,6 +10,7 @@ from .velocity import METHODS, SOLVERS, VelocityEstimator, surface_velocity
 from .mesh import MeshTopology, from_field, icosphere, load_mesh, project, save_mesh
 from .fairing import LaplacianFairing, SpringFairing, laplacian_fairing, spring_fairing
 from .tracking import INTEGRATORS, SurfaceTracker
+from ._checks import checks, checks_enabled, set_checks
 from . import linalg, losses, metrics, scenes  # noqa: F401  (torchsurf.losses: Chamfer, point-to-mesh, implicit residual, regularisers)
 
 __version__ = "0.1.0"
@@ -18,4 +19,4 @@ __all__ = ["BlobField", "Field", "ImplicitField", "KeyframedBlobField", "RigidMo
            "METHODS", "SOLVERS", "VelocityEstimator", "surface_velocity",
            "MeshTopology", "from_field", "icosphere", "load_mesh", "project", "save_mesh",
            "LaplacianFairing", "SpringFairing", "laplacian_fairing", "spring_fairing",
-           "INTEGRATORS", "SurfaceTracker"]
+           "INTEGRATORS", "SurfaceTracker", "set_checks", "checks_enabled", "checks"]

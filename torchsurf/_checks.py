@@ -15,9 +15,82 @@ from torch import Tensor
 
 from ._registry import bind_options, option_names
 
-__all__ = ["check_tensor", "check_points", "check_finite", "check_field_output", "as_time", "floating_dtype_of",
+__all__ = ["set_checks", "checks_enabled", "checks", "check_tensor", "check_points", "check_finite", "check_field_output", "as_time", "floating_dtype_of",
            "safe_norm", "strict_options", "check_count", "check_reduction", "check_chunk_size", "check_weights",
            "check_point_batch", "check_faces", "REDUCTIONS"]
+
+
+# ------------------------------------------------------------------------------- the global switch
+# Value checks (finiteness, ranges) read tensor values on the host: one device synchronisation each. They
+# can be switched off, as kornia's checks can, for hot loops, ``torch.compile`` (no graph break) and
+# ``torch.func.vmap`` (no data-dependent control flow). Shape, dtype and option checks cost no sync and
+# stay on either way.
+_CHECKS = [True]
+
+
+def set_checks(enabled: bool) -> bool:
+    """Turn the value checks of every public entry point on (default) or off; returns the previous setting.
+
+    With checks off, :func:`~torchsurf.surface_velocity` (methods ``"normal"``, ``"total"``, ``"curvature"``,
+    blob and autodiff backends), :func:`~torchsurf.project`, the spring fairing and a tracker step make no
+    host synchronisation: no ``bool()``/``.item()`` of a tensor and no data-dependent shapes. What is
+    skipped is only the *checking*: non-finite inputs then give zero velocities (masked, marked invalid)
+    instead of a ``ValueError``, and invalid points are still masked by ``torch.where`` in every case. The
+    blob backend takes its dense path (no neighbour search, whose candidate lists have data-dependent
+    sizes). Shape, dtype and option errors are still raised.
+
+    Example:
+        >>> import torchsurf as ts
+        >>> previous = ts.set_checks(False)
+        >>> ts.checks_enabled()
+        False
+        >>> _ = ts.set_checks(previous)
+    """
+    if not isinstance(enabled, bool):
+        raise TypeError(f"enabled must be a bool, got {type(enabled).__name__}")
+    previous = _CHECKS[0]
+    _CHECKS[0] = enabled
+    return previous
+
+
+def checks_enabled() -> bool:
+    """Whether the value checks are on (see :func:`set_checks`)."""
+    return _CHECKS[0]
+
+
+class checks:  # noqa: N801  (a context manager used like a function, as torch.no_grad)
+    """Context manager (and decorator) that sets the value checks for a block and restores them after.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> blob = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
+        >>> x = torch.tensor([[0.0, 0.45, 0.0]], dtype=torch.float64)
+        >>> with ts.checks(False):  # no host synchronisation in this block
+        ...     v = ts.surface_velocity(blob, x, 0.0, method="curvature")
+        >>> v.shape, ts.checks_enabled()
+        (torch.Size([1, 3]), True)
+    """
+
+    def __init__(self, enabled: bool = False) -> None:
+        if not isinstance(enabled, bool):
+            raise TypeError(f"enabled must be a bool, got {type(enabled).__name__}")
+        self.enabled = enabled
+        self._previous = []
+
+    def __enter__(self) -> "checks":
+        self._previous.append(set_checks(self.enabled))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        set_checks(self._previous.pop())
+
+    def __call__(self, fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            with checks(self.enabled):
+                return fn(*args, **kwargs)
+
+        return wrapper
 
 
 def check_tensor(x: object, name: str) -> Tensor:
@@ -39,6 +112,9 @@ def check_points(x: object, name: str = "x", dims: Sequence[int] = (2, 3), batch
 
 
 def check_finite(x: Tensor, name: str) -> Tensor:
+    """Raise ``ValueError`` if ``x`` has a non-finite entry (a host sync; nothing when checks are off)."""
+    if not _CHECKS[0]:
+        return x
     # A finite sum has only finite terms: one reduction, several times cheaper than an elementwise test on
     # CPU; the elementwise test runs only when the sum is not finite (a NaN/inf entry, or an overflow).
     if bool(torch.isfinite(x.detach().sum())):
@@ -167,7 +243,7 @@ def as_time(t: object, like: Tensor, name: str = "t", check: bool = True) -> Ten
         t = torch.tensor(float(t), dtype=like.dtype, device=like.device)
     else:
         raise TypeError(f"{name} must be a float or a 0-dim tensor, got {type(t).__name__}")
-    if check and not bool(torch.isfinite(t)):
+    if check and _CHECKS[0] and not bool(torch.isfinite(t)):
         raise ValueError(f"{name} must be finite, got {float(t)}")
     return t
 

@@ -41,6 +41,11 @@ def field_dim(field: Field) -> int | None:
 
 
 def check_field_time(field: Field, t: Tensor) -> None:
+    """The field's time-range check (a host sync for keyframed fields); nothing when checks are off."""
+    from .._checks import checks_enabled
+
+    if not checks_enabled():
+        return
     check = getattr(field, "check_time", None)
     if callable(check):
         check(t)

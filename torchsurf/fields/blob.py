@@ -54,9 +54,18 @@ class BlobField(ImplicitField):
         learnable: store ``centers``, ``radii``, ``weights`` and ``velocities`` as ``nn.Parameter`` (True) so
             optimisers see them, or as buffers (False, default). Either way the field's dtype and device are
             those of ``centers``.
+        mask: optional ``(P,)`` (or ``(B, P)`` for a batch) bool, False for padding particles. A padding
+            particle contributes nothing: its weight is multiplied by 0 wherever the kernel is evaluated
+            (:meth:`kernel_weights`), so neither the field nor its jet nor any gradient depends on it.
+
+    Batches: ``centers`` ``(B, P, D)`` (with ``radii``, ``weights`` ``(B, P)`` or scalars and ``velocities``
+    ``(B, P, D)``) is a batch of ``B`` scenes with ``P`` particles each; scenes with fewer particles are
+    padded and marked by ``mask``. :func:`~torchsurf.surface_velocity` then takes points ``(B, N, D)`` and
+    returns ``(B, N, D)``; calling the field takes ``x`` ``(B, ..., D)`` and returns ``(B, ...)``.
+    ``batch_size`` is ``B`` (``None`` for one scene).
 
     Shape:
-        - x: ``(..., D)``; output ``(...)``.
+        - x: ``(..., D)``; output ``(...)`` (batched: ``(B, ..., D)`` → ``(B, ...)``).
 
     Example:
         >>> field = BlobField(torch.zeros(1, 3), radii=torch.ones(1))
@@ -74,30 +83,40 @@ class BlobField(ImplicitField):
         threshold: float = 0.5,
         velocities: Optional[Tensor] = None,
         learnable: bool = False,
+        mask: Optional[Tensor] = None,
     ) -> None:
         super().__init__()
         centers = check_tensor(centers, "centers")
-        if centers.dim() != 2 or centers.shape[-1] not in (2, 3) or centers.shape[0] < 1:
-            raise ValueError(f"centers must have shape (P, D) with P >= 1 and D in (2, 3), got {tuple(centers.shape)}")
+        if centers.dim() not in (2, 3) or centers.shape[-1] not in (2, 3) or centers.shape[-2] < 1 \
+                or centers.shape[0] < 1:
+            raise ValueError(f"centers must have shape (P, D) or (B, P, D) with P >= 1 and D in (2, 3), "
+                             f"got {tuple(centers.shape)}")
         if not centers.is_floating_point():
             raise TypeError(f"centers must be a floating point tensor, got {centers.dtype}")
         check_finite(centers, "centers")
-        P, D = centers.shape
+        lead = tuple(centers.shape[:-1])  # (P,) or (B, P)
+        P, D = centers.shape[-2:]
         like = dict(dtype=centers.dtype, device=centers.device)
-        radii = self._per_particle(radii, "radii", P, like)
+        radii = self._per_particle(radii, "radii", lead, like)
+        if mask is not None:
+            mask = check_tensor(mask, "mask")
+            if mask.dtype != torch.bool or tuple(mask.shape) != lead:
+                raise ValueError(f"mask must be a bool tensor of shape {lead}, got {mask.dtype} {tuple(mask.shape)}")
+            mask = mask.to(device=centers.device)
         if bool((radii <= 0).any()):
             raise ValueError("radii must be positive")
-        weights = self._per_particle(1.0 if weights is None else weights, "weights", P, like)
+        weights = self._per_particle(1.0 if weights is None else weights, "weights", lead, like)
         if velocities is not None:
             velocities = check_tensor(velocities, "velocities").to(**like)
-            if velocities.shape != (P, D):
-                raise ValueError(f"velocities must have shape (P, D) = {(P, D)}, got {tuple(velocities.shape)}")
+            if tuple(velocities.shape) != lead + (D,):
+                raise ValueError(f"velocities must have shape {lead + (D,)}, got {tuple(velocities.shape)}")
             check_finite(velocities, "velocities")
         if not isinstance(threshold, (int, float)) or not torch.isfinite(torch.tensor(float(threshold))):
             raise ValueError(f"threshold must be a finite float, got {threshold!r}")
         self.dim = D
         self.threshold = float(threshold)
         self.learnable = bool(learnable)
+        self.register_buffer("mask", mask)
         for name, value in (("centers", centers), ("radii", radii), ("weights", weights), ("velocities", velocities)):
             if value is None:
                 self.register_buffer(name, None)
@@ -107,20 +126,34 @@ class BlobField(ImplicitField):
                 self.register_buffer(name, value)
 
     @staticmethod
-    def _per_particle(value, name: str, P: int, like: dict) -> Tensor:
+    def _per_particle(value, name: str, lead, like: dict) -> Tensor:
+        lead = (lead,) if isinstance(lead, int) else tuple(lead)
         if isinstance(value, (int, float)):
-            value = torch.full((P,), float(value), **like)
+            value = torch.full(lead, float(value), **like)
         value = check_tensor(value, name).to(**like)
         if value.dim() == 0:
-            value = value.expand(P).clone()
-        if value.shape != (P,):
-            raise ValueError(f"{name} must have shape (P,) = ({P},), got {tuple(value.shape)}")
+            value = value.expand(lead).clone()
+        if tuple(value.shape) != lead:
+            want = "(P,)" if len(lead) == 1 else "(B, P)"
+            raise ValueError(f"{name} must have shape {want} = {lead}, got {tuple(value.shape)}")
         check_finite(value, name)
         return value
 
     @property
     def num_particles(self) -> int:
-        return int(self.centers.shape[0])
+        return int(self.centers.shape[-2])
+
+    @property
+    def batch_size(self) -> Optional[int]:
+        """``B`` for a batch of scenes (``centers`` ``(B, P, D)``), ``None`` for one scene."""
+        return int(self.centers.shape[0]) if self.centers.dim() == 3 else None
+
+    def kernel_weights(self) -> Tensor:
+        """The weights the kernel uses: ``weights`` with padding particles (``mask`` False) set to 0, ``(P,)``
+        (``(B, P)``). Multiplied, not indexed: no data-dependent shape, and the padding gets no gradient."""
+        if self.mask is None:
+            return self.weights
+        return self.weights * self.mask.to(self.weights.dtype)
 
     def particles(self, t: Tensor | float) -> Tuple[Tensor, Tensor]:
         """Particle centres and velocities at time ``t``: ``((P, D), (P, D))``."""
@@ -133,7 +166,15 @@ class BlobField(ImplicitField):
         if x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {tuple(x.shape)}")
         centers, _ = self.particles(t)
-        return blob_value(x, centers, self.radii, self.weights, self.threshold)
+        if centers.dim() == 3:  # a batch of scenes: x (B, ..., D)
+            B = centers.shape[0]
+            if x.dim() < 2 or x.shape[0] != B:
+                raise ValueError(f"x must have shape (B, ..., D) = ({B}, ..., {self.dim}) for a batch of {B} "
+                                 f"scenes, got {tuple(x.shape)}")
+            xb = x.reshape(B, -1, 1, self.dim)
+            val = blob_value(xb, centers[:, None], self.radii[:, None], self.kernel_weights()[:, None], self.threshold)
+            return val.reshape(x.shape[:-1])
+        return blob_value(x, centers, self.radii, self.kernel_weights(), self.threshold)
 
     def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
         """The box of the particles' supports at ``t``: ``(lo (D,), hi (D,))`` = min / max of centre ∓ radius
@@ -147,7 +188,14 @@ class BlobField(ImplicitField):
         with torch.no_grad():
             c, _ = self.particles(t)
             r = self.radii.unsqueeze(-1)
-            return (c - r).min(0).values.detach(), (c + r).max(0).values.detach()
+            lo, hi = c - r, c + r
+            if self.mask is not None:  # padding particles do not count
+                m = self.mask.unsqueeze(-1)
+                lo = torch.where(m, lo, torch.full_like(lo, float("inf")))
+                hi = torch.where(m, hi, torch.full_like(hi, float("-inf")))
+            dims = tuple(range(c.dim() - 1))  # over the particles (and the scenes of a batch)
+            return lo.amin(dims).detach(), hi.amax(dims).detach()
 
     def extra_repr(self) -> str:
-        return f"num_particles={self.num_particles}, dim={self.dim}, threshold={self.threshold}"
+        b = "" if self.batch_size is None else f"batch_size={self.batch_size}, "
+        return f"{b}num_particles={self.num_particles}, dim={self.dim}, threshold={self.threshold}"

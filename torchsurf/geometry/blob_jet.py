@@ -23,6 +23,8 @@ Each point only meets the particles whose support contains it: a uniform-grid ne
 (:class:`~torchsurf.geometry.neighbors.UniformGrid`) gives a padded ``(N, K)`` candidate list, points are
 processed in chunks, so memory grows with ``N · K``, never ``N · P``. Small problems (``N · P`` below
 ``OPTIONS["dense_max_pairs"]``, or at most ``OPTIONS["dense_max_particles"]`` particles) skip the search and use every particle.
+With value checks off (:func:`torchsurf.set_checks`) the dense path is always taken: it makes no host
+synchronisation, works under ``torch.func.vmap`` and compiles to one graph (its cost is ``O(N · P)``).
 
 Everything is plain torch arithmetic, so gradients flow to ``x``, ``t`` and to the centres, radii,
 weights and velocities (or keyframes) of the field.
@@ -45,6 +47,7 @@ from typing import Dict, Optional
 import torch
 from torch import Tensor
 
+from .._checks import checks_enabled
 from .jet import register_jet_backend
 from .neighbors import UniformGrid
 
@@ -167,7 +170,11 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     like = dict(dtype=x.dtype, device=x.device)
     centers, vel = field.particles(t)
     centers, vel = centers.to(**like), vel.to(**like)
-    radii, weights = field.radii.to(**like), field.weights.to(**like)
+    weights = field.kernel_weights() if callable(getattr(field, "kernel_weights", None)) else field.weights
+    radii, weights = field.radii.to(**like), weights.to(**like)
+    if centers.dim() != 2:
+        raise ValueError(f"the 'blob' jet backend takes one scene (centers (P, D)); for a batch of scenes "
+                         f"(centers {tuple(centers.shape)}) call surface_velocity with points (B, N, D)")
     a = 1.0 / (radii * radii)
     N, D = x.shape
     P = centers.shape[0]
@@ -175,7 +182,10 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     # Component-first (points last, contiguous) for _kernel_sums; the outputs are (N, ...) views of it.
     x_cf = torch.stack(x.unbind(1))  # (D, N) (several times faster than x.t().contiguous() on CPU)
     parts = []
-    if P <= int(OPTIONS["dense_max_particles"]) or N * P <= int(OPTIONS["dense_max_pairs"]):
+    # Dense when small, and always when checks are off: the neighbour search's candidate lists have
+    # data-dependent sizes (host synchronisations, graph breaks under torch.compile, no vmap).
+    if (not checks_enabled() or P <= int(OPTIONS["dense_max_particles"])
+            or N * P <= int(OPTIONS["dense_max_pairs"])):
         c_cf, v_cf = centers.t()[:, :, None], vel.t()[:, :, None]  # (D, P, 1)
         step = max(1, chunk_pairs // max(P, 1))
         for i in range(0, max(N, 1), step):

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value, jacfwd, vmap
 
-from .._checks import as_time, check_field_output, check_finite, check_points
+from .._checks import as_time, check_field_output, check_finite, check_points, checks_enabled
 from ..fields.base import Field, check_field_time, field_dim
 from .curvature import CURVATURE_NAMES, curvature_rates_cf
 
@@ -144,8 +144,8 @@ def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
     """Derive normals, curvatures and the curvature rows from raw derivatives (shared by all backends).
 
     Computed with the point index last (component-first, see :func:`~torchsurf.geometry.curvature.curvature_rates_cf`);
-    the derived fields of the jet are ``(N, ...)`` views of that storage. Where every point is valid (the
-    usual case, checked by a few reductions) the masking below is skipped: it would select every entry.
+    the derived fields of the jet are ``(N, ...)`` views of that storage. Invalid points are masked with
+    ``torch.where`` (never skipped on a value test: no host synchronisation).
     """
     q, hess = _cf(d["grad"]), _cf(d["hess"])  # (D, N), (D, D, N)
     third, grad_t, hess_t = _cf(d["third"]), _cf(d["grad_t"]), _cf(d["hess_t"])
@@ -155,32 +155,27 @@ def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
     # over other layouts it is ~10x slower on CPU (and rounds differently).
     grad = d["grad"] if d["grad"].is_contiguous() else torch.stack(q.unbind(0), dim=1)  # (a fast transpose)
     grad_norm = torch.linalg.vector_norm(grad, dim=-1)
-    fast = N > 0 and all_finite(q, hess) and bool(grad_norm.detach().min() > tiny)
-    if fast:
-        ok = torch.ones(N, dtype=torch.bool, device=q.device)
-        q_s, h_s = q, hess
-    else:
-        ok = (grad_norm > tiny) & torch.isfinite(q).all(0) & torch.isfinite(hess).flatten(0, 1).all(0)
-        # Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
-        e0 = torch.zeros_like(q)
-        e0[0] = 1.0
-        q_s = torch.where(ok, q, e0)
-        h_s = torch.where(ok, hess, torch.zeros_like(hess))
-        third = torch.where(ok, third, torch.zeros_like(third))
-        grad_t = torch.where(ok, grad_t, torch.zeros_like(q))
-        hess_t = torch.where(ok, hess_t, torch.zeros_like(hess))
+    # Always masked (no value test, so no host sync and no data-dependent branch: torch.compile and vmap
+    # see one graph). Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
+    ok = (grad_norm > tiny) & torch.isfinite(q).all(0) & torch.isfinite(hess).flatten(0, 1).all(0)
+    e0 = torch.zeros_like(q)
+    e0[0] = 1.0
+    q_s = torch.where(ok, q, e0)
+    h_s = torch.where(ok, hess, torch.zeros_like(hess))
+    third = torch.where(ok, third, torch.zeros_like(third))
+    grad_t = torch.where(ok, grad_t, torch.zeros_like(q))
+    hess_t = torch.where(ok, hess_t, torch.zeros_like(hess))
 
     # ∇C and ∂C/∂t by the chain rule through (q, ∇²f) (appendix A): ∂C/∂q · ∂q + ∂C/∂M : ∂M, with the D
     # spatial directions (∂q = ∇²f, ∂M = ∇³f) and the time direction (∂q = ∇f_t, ∂M = ∇²f_t).
     curv, curv_grad, curv_t = curvature_rates_cf(q_s, h_s, third, grad_t, hess_t)  # (C, N), (C, D, N), (C, N)
-    normal = q_s / (grad_norm if fast else torch.where(ok, grad_norm, torch.ones_like(grad_norm)))
-    if not (fast and all_finite(curv, curv_grad, curv_t)):
-        ok = ok & torch.isfinite(curv).all(0) & torch.isfinite(curv_grad).flatten(0, 1).all(0) & torch.isfinite(curv_t).all(0)
-        zero = lambda a: torch.zeros_like(a)  # noqa: E731
-        normal = torch.where(ok, normal, zero(normal))
-        curv = torch.where(ok, curv, zero(curv))
-        curv_grad = torch.where(ok, curv_grad, zero(curv_grad))
-        curv_t = torch.where(ok, curv_t, zero(curv_t))
+    normal = q_s / torch.where(ok, grad_norm, torch.ones_like(grad_norm))
+    ok = ok & torch.isfinite(curv).all(0) & torch.isfinite(curv_grad).flatten(0, 1).all(0) & torch.isfinite(curv_t).all(0)
+    zero = lambda a: torch.zeros_like(a)  # noqa: E731
+    normal = torch.where(ok, normal, zero(normal))
+    curv = torch.where(ok, curv, zero(curv))
+    curv_grad = torch.where(ok, curv_grad, zero(curv_grad))
+    curv_t = torch.where(ok, curv_t, zero(curv_t))
     return SurfaceJet(
         f=d["f"], grad=grad, hess=d["hess"], third=d["third"], f_t=d["f_t"], grad_t=d["grad_t"],
         hess_t=d["hess_t"], grad_norm=grad_norm, normal=normal.t(), valid=ok, curvature=curv.t(),
@@ -227,7 +222,7 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
     name = _auto_backend(field) if backend == "auto" else backend
     if name not in JET_BACKENDS:
         raise ValueError(f"backend must be 'auto' or one of {sorted(JET_BACKENDS)}, got {backend!r}")
-    if name == "autodiff" and x.shape[0]:
+    if name == "autodiff" and x.shape[0] and checks_enabled():
         # One point, outside the transforms, so that a field returning (N, 1), a scalar or a NumPy array
         # gets the documented error instead of a torch.func one (closed-form backends never call the field).
         check_field_output(field(x[:1], t), x[:1])

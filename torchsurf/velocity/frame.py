@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..geometry.jet import SurfaceJet, all_finite
+from ..geometry.jet import SurfaceJet
 
 __all__ = ["SurfaceFrame", "surface_frame", "tangent_basis", "tangent_basis_cf"]
 
@@ -63,19 +63,14 @@ def surface_frame(j: SurfaceJet) -> SurfaceFrame:
     and invariant to scaling space or multiplying ``f`` by a constant.
 
     Computed with the point index last (see :mod:`torchsurf.geometry.jet`); ``tangents`` is an
-    ``(N, D, D-1)`` view of ``(D, D-1, N)`` storage. The masking is skipped where every point is valid."""
+    ``(N, D, D-1)`` view of ``(D, D-1, N)`` storage. Invalid points are always masked (``torch.where``, no value test: no host synchronisation)."""
     hess = j.hess.movedim(0, -1)  # (D, D, N); contiguous for the jets of jet()
     hn2 = (hess * hess).sum(1).sum(0)  # ‖∇²f‖_F², one axis at a time (a fixed order, whatever N)
-    if all_finite(j.f_t, hn2) and bool(j.valid.all()) and bool((hn2 > 0).all()):
-        ok = j.valid
-        v_n = -j.f_t / j.grad_norm
-        length = j.grad_norm / hn2.sqrt()
-    else:
-        ok = j.valid & torch.isfinite(j.f_t)
-        one = torch.ones_like(j.grad_norm)
-        qn = torch.where(ok, j.grad_norm, one)
-        v_n = torch.where(ok, -j.f_t / qn, torch.zeros_like(qn))
-        ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
-        length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), torch.zeros_like(qn))  # no 0/0 in backward
+    ok = j.valid & torch.isfinite(j.f_t)
+    one = torch.ones_like(j.grad_norm)
+    qn = torch.where(ok, j.grad_norm, one)
+    v_n = torch.where(ok, -j.f_t / qn, torch.zeros_like(qn))
+    ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
+    length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), torch.zeros_like(qn))  # no 0/0 in backward
     T = tangent_basis_cf(j.normal.t().contiguous())
     return SurfaceFrame(normal=j.normal, tangents=T.movedim(-1, 0), normal_speed=v_n, length=length, valid=ok)

@@ -20,7 +20,7 @@ from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
-from ..geometry.jet import SurfaceJet, all_finite
+from ..geometry.jet import SurfaceJet
 from .curvature_invariance import curvature_rows
 from .frame import SurfaceFrame
 from .total_velocity import total_velocity_rows
@@ -149,8 +149,8 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame,
     A = torch.cat([a.movedim(0, -1) for a in As])  # (m, k, N)
     b = torch.cat([r.t() for r in bs])  # (m, N)
     w = torch.cat(ws)
-    if not (bool(frame.valid.all()) and all_finite(A, b)):  # else every row is kept as it is
-        ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
-        A = torch.where(ok, A, torch.zeros_like(A))
-        b = torch.where(ok, b, torch.zeros_like(b))
+    # Always masked (no value test: no host synchronisation, one graph for torch.compile and vmap).
+    ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
+    A = torch.where(ok, A, torch.zeros_like(A))
+    b = torch.where(ok, b, torch.zeros_like(b))
     return LinearSystem(A.movedim(-1, 0), b.t(), w, groups, levels)

@@ -26,11 +26,8 @@ def total_velocity_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Ten
     T, n = frame.tangents.movedim(0, -1), frame.normal.t()  # (D, D-1, N), (D, N)
     H = j.hess.movedim(0, -1)  # (D, D, N)
     D = H.shape[0]
-    if bool(frame.valid.all()):
-        s = frame.length / j.grad_norm
-    else:
-        qn = torch.where(frame.valid, j.grad_norm, torch.ones_like(j.grad_norm))
-        s = torch.where(frame.valid, frame.length / qn, torch.zeros_like(qn))
+    qn = torch.where(frame.valid, j.grad_norm, torch.ones_like(j.grad_norm))  # always masked: no host sync
+    s = torch.where(frame.valid, frame.length / qn, torch.zeros_like(qn))
     # Contractions as multiply-add chains over the D axes (no broadcast temporaries; a fixed order).
     HT = H[:, 0, None] * T[0]  # ∇²f T, (D, D-1, N)
     Hn = H[:, 0] * n[0]  # ∇²f n, (D, N)
