@@ -11,7 +11,7 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
-from .._checks import check_tensor
+from .._checks import check_tensor, checks_enabled
 from .._registry import option_names
 from ..fairing.spring import SpringFairing, spring_rest_lengths
 from ..fields.base import Field, field_dim
@@ -440,10 +440,10 @@ class SurfaceTracker(nn.Module):
         self._remember(v, x)
         with torch.no_grad():
             bad = ~torch.isfinite(v).all(-1) | (torch.linalg.vector_norm(v, dim=-1) > max_speed)
-        if bool(bad.any()):
-            frame = surface_frame(j)
-            vn = torch.where(frame.valid.unsqueeze(-1), frame.normal_velocity, torch.zeros_like(v))
-            v = torch.where(bad.unsqueeze(-1), vn.to(v.dtype), v)
+        # Always masked (no value test: the step makes no host sync with the checks off).
+        frame = surface_frame(j)
+        vn = torch.where(frame.valid.unsqueeze(-1), frame.normal_velocity, torch.zeros_like(v))
+        v = torch.where(bad.unsqueeze(-1), vn.to(v.dtype), v)
         return (v, bad, out[1]) if return_info else (v, bad)
 
     # ------------------------------------------------------------------------------------------ checks
@@ -484,14 +484,23 @@ class SurfaceTracker(nn.Module):
 
     # ------------------------------------------------------------------------------------------ one step
     def _step(self, x: Tensor, topo: MeshTopology, rest: Optional[Tensor], t: float, tn: float, dt: float):
-        """Integrate, project, fair: the mesh at ``tn`` and the step's diagnostics."""
+        """Integrate, project, fair: the mesh at ``tn`` and the step's diagnostics.
+
+        With the value checks off (:func:`torchsurf.set_checks`) the step makes no host synchronisation
+        (the speed guard is a 0-dim tensor bound, always applied by ``torch.where``) and the counts and
+        ``max_speed`` of the diagnostics are 0-dim tensors instead of ints and floats."""
         dtype, device = x.dtype, x.device
         record: Dict[str, Tensor] = {}
         max_speed = None
+        sync_free = not checks_enabled()  # then the step makes no host sync: its diagnostics stay tensors
         if self.max_displacement is not None and dt != 0:
             with torch.no_grad():
-                h = float(topo.edge_lengths(x).mean()) if topo.edges.shape[0] else 0.0
-            max_speed = self.max_displacement * h / abs(dt) if h > 0 else None
+                if sync_free:  # a 0-dim tensor bound (inf: no guard where the mesh has no length)
+                    h = topo.edge_lengths(x).mean() if topo.edges.shape[0] else x.new_zeros(())
+                    max_speed = torch.where(h > 0, self.max_displacement * h / abs(dt), torch.full_like(h, float("inf")))
+                else:
+                    h = float(topo.edge_lengths(x).mean()) if topo.edges.shape[0] else 0.0
+                    max_speed = self.max_displacement * h / abs(dt) if h > 0 else None
 
         def velocity(y: Tensor, s: float) -> Tensor:
             first = "fallback" not in record  # every integrator's first stage is at (x, t)
@@ -523,9 +532,14 @@ class SurfaceTracker(nn.Module):
             g2 = (g * g).sum(-1)
             zero = ~(g2 > torch.finfo(g.dtype).tiny ** 0.5) | ~torch.isfinite(g2)
         ms = record.get("max_speed")
-        return x, {"fallback_mask": fallback, "suspect_mask": suspect, "zero_gradient_mask": zero,
-                   "fallback": int(fallback.sum()), "suspect": int(suspect.sum()), "zero_gradient": int(zero.sum()),
-                   "max_speed": float(ms) if ms is not None else 0.0}
+        d = {"fallback_mask": fallback, "suspect_mask": suspect, "zero_gradient_mask": zero}
+        if sync_free:
+            d.update(fallback=fallback.sum(), suspect=suspect.sum(), zero_gradient=zero.sum(),
+                     max_speed=ms if ms is not None else x.new_zeros(()))
+            return x, d
+        d.update(fallback=int(fallback.sum()), suspect=int(suspect.sum()), zero_gradient=int(zero.sum()),
+                 max_speed=float(ms) if ms is not None else 0.0)
+        return x, d
 
     def _set_mesh(self, topo: MeshTopology) -> None:
         self._edges, self._corners = topo.edges, vertex_corners(topo)

@@ -37,8 +37,8 @@ def curvature_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Tensor]:
     GT = G[:, 0, None] * T[0]  # (C, D-1, N)
     Gn = G[:, 0] * n[0]  # (C, N)
     for i in range(1, G.shape[1]):
-        GT.addcmul_(G[:, i, None], T[i])
-        Gn.addcmul_(G[:, i], n[i])
+        GT = torch.addcmul(GT, G[:, i, None], T[i])
+        Gn = torch.addcmul(Gn, G[:, i], n[i])
     A = GT * s[:, None]
     b = torch.addcmul(j.curvature_t.t(), Gn, frame.normal_speed).mul_(-s)
     return A.movedim(-1, 0), b.t()

@@ -7,7 +7,7 @@ from typing import Callable, Dict, Optional, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_time, check_finite, check_points
+from .._checks import as_time, check_finite, check_points, checks, check_tensor
 from ..fields.base import Field
 from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
@@ -147,7 +147,7 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
         T, a_cf = frame.tangents.movedim(0, -1), a.t()  # (D, D-1, N), (D-1, N)
         v = frame.normal.t() * frame.normal_speed
         for m in range(T.shape[1]):
-            v.addcmul_(T[:, m], a_cf[m])
+            v = torch.addcmul(v, T[:, m], a_cf[m])
         v = torch.stack(v.unbind(0), dim=1)  # (N, D) contiguous (several times faster than .t().contiguous())
     v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
     # Determined: the primary rows alone have full rank under the rank rule (or an absolute ``tol``).
@@ -190,7 +190,11 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
 
     Args:
         field: a field ``f(x, t)``.
-        x: points on (or near) the zero set, ``(N, D)``, D = 2 or 3.
+        x: points on (or near) the zero set, ``(N, D)``, D = 2 or 3; or ``(B, N, D)`` for a batch of scenes
+            (a field with ``batch_size == B``, e.g. a :class:`~torchsurf.BlobField` with centres
+            ``(B, P, D)`` and a padding ``mask``), then ``v`` is ``(B, N, D)`` and every info entry gets a
+            leading ``B`` (one ``torch.func.vmap`` over the scenes, so the per-scene code runs with the value
+            checks off inside and the blob backend takes its dense path; the points are checked here).
         t: time, float or 0-dim tensor.
         method: a name in :data:`METHODS`.
         solver: a name in :data:`~torchsurf.velocity.solvers.SOLVERS` (``"lstsq"``, ``"adam"``, ``"lbfgs"``,
@@ -229,6 +233,8 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
     METHODS.get(method)
     if solver is not None:
         SOLVERS.get(solver)
+    if isinstance(x, Tensor) and x.dim() == 3:
+        return _batched_velocity(field, x, t, method, solver, return_info, jet, backend, options)
     x = check_points(x, "x")
     check_finite(x, "x")
     t = as_time(t, x)
@@ -250,6 +256,53 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
             "determined": sinfo["determined"] & frame.valid, "valid": frame.valid}
     info.update({k: val for k, val in sinfo.items() if k not in info})
     return v, info
+
+
+class _SceneVelocity(nn.Module):
+    """``surface_velocity`` of one scene of a batched field, for ``functional_call`` under ``vmap``."""
+
+    def __init__(self, field: nn.Module, method, solver, return_info, backend, options) -> None:
+        super().__init__()
+        self.field = field
+        self.args = (method, solver, return_info, backend, options)
+
+    def forward(self, x: Tensor, t: Tensor):
+        method, solver, return_info, backend, options = self.args
+        return surface_velocity(self.field, x, t, method=method, solver=solver, return_info=return_info,
+                                backend=backend, **options)
+
+
+def _batched_velocity(field, x: Tensor, t, method: str, solver: Optional[str], return_info: bool,
+                      jet: Optional[SurfaceJet], backend: str, options: Dict):
+    """:func:`surface_velocity` of points ``(B, N, D)`` on a batched field: one vmap over the scenes."""
+    B = getattr(field, "batch_size", None)
+    if not isinstance(field, nn.Module) or B is None:
+        raise ValueError(f"x of shape (B, N, D) = {tuple(x.shape)} needs a batched field (batch_size B, e.g. a "
+                         f"BlobField with centers (B, P, D)), got {type(field).__name__} with batch_size {B}")
+    if jet is not None:
+        raise ValueError("jet= is not supported for a batch of scenes (x of shape (B, N, D))")
+    if x.shape[0] != B or x.shape[-1] not in (2, 3) or x.shape[1] < 1:
+        raise ValueError(f"x must have shape (B, N, D) = ({B}, N, D) with N >= 1 and D in (2, 3) for this "
+                         f"batch of {B} scenes, got {tuple(x.shape)}")
+    check_tensor(x, "x")
+    if not x.is_floating_point():
+        raise TypeError(f"x must be a floating point tensor, got {x.dtype}")
+    check_finite(x, "x")
+    t = as_time(t, x)
+    _split_options(method, solver, options)  # unknown options raise here, outside the transform
+    scene = _SceneVelocity(field, method, solver, return_info, backend, options)
+    state = {f"field.{k}": v for k, v in list(field.named_parameters()) + list(field.named_buffers())
+             if v is not None}
+    for k, v in state.items():
+        if v.dim() == 0 or v.shape[0] != B:
+            raise ValueError(f"every tensor of a batched field must have a leading batch dimension B = {B}, "
+                             f"got {k[6:]} of shape {tuple(v.shape)}")
+
+    def one(st, xb):
+        return torch.func.functional_call(scene, st, (xb, t))
+
+    with checks(False):
+        return torch.func.vmap(one, in_dims=(0, 0))(state, x)
 
 
 class VelocityEstimator(nn.Module):

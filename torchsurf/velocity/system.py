@@ -79,8 +79,8 @@ class LinearSystem:
         Aw = A * self.w[:, None, None]
         Nm, r = Aw[0, :, None] * A[0], Aw[0] * b[0]  # multiply-add chains over the rows, a fixed order
         for i in range(1, m):
-            Nm.addcmul_(Aw[i, :, None], A[i])
-            r.addcmul_(Aw[i], b[i])
+            Nm = torch.addcmul(Nm, Aw[i, :, None], A[i])
+            r = torch.addcmul(r, Aw[i], b[i])
         return Nm, r
 
     def subset(self, names) -> "LinearSystem":

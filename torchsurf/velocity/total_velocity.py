@@ -32,12 +32,12 @@ def total_velocity_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Ten
     HT = H[:, 0, None] * T[0]  # ∇²f T, (D, D-1, N)
     Hn = H[:, 0] * n[0]  # ∇²f n, (D, N)
     for i in range(1, D):
-        HT.addcmul_(H[:, i, None], T[i])
-        Hn.addcmul_(H[:, i], n[i])
+        HT = torch.addcmul(HT, H[:, i, None], T[i])
+        Hn = torch.addcmul(Hn, H[:, i], n[i])
     rhs = torch.addcmul(j.grad_t.t(), Hn, frame.normal_speed)  # ∇f_t + v_n ∇²f n, (D, N)
     A = T[0, :, None] * HT[0]  # Tᵀ ∇²f T, (D-1, D-1, N)
     b = T[0] * rhs[0]  # Tᵀ rhs, (D-1, N)
     for i in range(1, D):
-        A.addcmul_(T[i, :, None], HT[i])
-        b.addcmul_(T[i], rhs[i])
+        A = torch.addcmul(A, T[i, :, None], HT[i])
+        b = torch.addcmul(b, T[i], rhs[i])
     return (A * s).movedim(-1, 0), (b * -s).t()
