@@ -171,7 +171,7 @@ class BlobField(ImplicitField):
             if x.dim() < 2 or x.shape[0] != B:
                 raise ValueError(f"x must have shape (B, ..., D) = ({B}, ..., {self.dim}) for a batch of {B} "
                                  f"scenes, got {tuple(x.shape)}")
-            xb = x.reshape(B, -1, 1, self.dim)
+            xb = x.reshape(B, -1, self.dim)
             val = blob_value(xb, centers[:, None], self.radii[:, None], self.kernel_weights()[:, None], self.threshold)
             return val.reshape(x.shape[:-1])
         return blob_value(x, centers, self.radii, self.kernel_weights(), self.threshold)
