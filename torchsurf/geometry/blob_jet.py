@@ -188,9 +188,14 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
             or N * P <= int(OPTIONS["dense_max_pairs"])):
         c_cf, v_cf = centers.t()[:, :, None], vel.t()[:, :, None]  # (D, P, 1)
         step = max(1, chunk_pairs // max(P, 1))
-        for i in range(0, max(N, 1), step):
-            u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
-            parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
+        if N <= step or torch.compiler.is_compiling():
+            # One chunk, no loop over N: under torch.compile a loop bound by N would specialise the graph
+            # on the point count (one recompilation per size); the compiled kernel fuses the temporaries.
+            parts.append(_kernel_sums((x_cf[:, None, :] - c_cf).contiguous(), v_cf, a[:, None], weights[:, None], None))
+        else:
+            for i in range(0, N, step):
+                u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
+                parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
     else:
         grid = UniformGrid(centers, radii)
         # (2D + 2, P), differentiable: [centre, velocity, a, w] per particle, gathered once per candidate.
