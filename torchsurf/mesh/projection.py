@@ -87,7 +87,7 @@ def project(field: Field, x: Tensor, t: Tensor | float, iterations: int = 3,
         t = as_time(t, x, check=False)
     for _ in range(iterations):
         f, g = field_value_and_grad(field, x, t)
-        x = x - _newton_step(f, g, max_step)
+        x = x - _newton_step(f, g, max_step).to(x.dtype)  # the points' dtype, whatever the field computes in
     return x
 
 
