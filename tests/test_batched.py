@@ -140,3 +140,23 @@ def test_native_batch_float32(method):
     assert v.dtype == torch.float32 and torch.isfinite(v).all()
     loop = torch.stack([ts.surface_velocity(f, xi, 0.1, method=method) for f, xi in zip(fields, xs)])
     assert (v - loop).abs().max() <= 1e-5
+
+
+def test_training_over_a_batch_of_scenes():
+    """Fit the particle velocities of 8 scenes (unequal particle counts, padded) to their surface velocities:
+    one batched call per step; the loss falls, and the batched loss is the mean of the per-scene losses."""
+    from torchsurf.learning import batched_velocity_loss, fit_particle_velocities
+
+    fields, xs = _fields(n_points=30, particles=[3, 2, 3, 1, 2, 3, 3, 2])
+    true = _batched_field(fields, 3)
+    x = torch.stack(xs)
+    target = ts.surface_velocity(true, x, 0.0, method="total")
+    start = ts.BlobField(true.centers, true.radii, true.weights, threshold=true.threshold, mask=true.mask)
+    loss0 = batched_velocity_loss(start, x, target, method="total")
+    per_scene = [((ts.surface_velocity(f, xi, 0.0, method="total") * 0 - ti) ** 2).sum() / (ti ** 2).sum()
+                 for f, xi, ti in zip(fields, xs, target)]
+    assert torch.allclose(loss0, torch.stack(per_scene).mean(), rtol=1e-12)
+    vel, hist = fit_particle_velocities(start, x, target, method="total", steps=60, lr=0.05)
+    assert vel.shape == (B, 3, 3) and len(hist) == 60
+    assert hist[-1] < 0.05 * hist[0]
+    assert torch.equal(vel[~true.mask], torch.zeros_like(vel[~true.mask]))  # padding: no gradient, not moved

@@ -9,8 +9,9 @@ equivariant by construction. The last layer starts at zero, so an untrained modu
 
 Features (all dimensionless via ``ℓ = |∇f|/‖∇²f‖_F``): ``Kℓ²``, ``Hℓ``, tangential ``|∇K|ℓ³``, ``|∇H|ℓ²``,
 the curvature-row residuals ``/ s`` (2), the Total-Velocity-row residual norm ``/ s``, ``|T a|/s``,
-``|v_n|/s``, ``1 + log10(max(rcond, 1e-6))/6`` of the curvature rows' reciprocal condition number ``λ_min/(λ_max + 1e-6)`` (regularised and clipped: rounding noise at
-locally spherical points must not reach the MLP), and ``determined``.
+``|v_n|/s``, ``1 + log10(max(rcond, ρ))/6`` of the curvature rows' reciprocal condition number ``λ_min/(λ_max + ρ)``
+(regularised and clipped: rounding noise at locally spherical points must not reach the MLP; ``ρ = 1e-6``,
+or the rank rule's ``RANK_FACTOR² ε`` where larger, i.e. 1.2e-3 in float32), and ``determined``.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from torch import Tensor, nn
 
 from ..metrics import velocity_error
 from ..velocity.estimator import surface_velocity
+from ..linalg.small import RANK_FACTOR
 from ..velocity.solvers import sym_eigvalsh
 from .weighted import curvature_system, weighted_curvature_velocity
 
@@ -30,9 +32,16 @@ __all__ = ["NUM_FEATURES", "correction_features", "TangentialCorrection", "train
 NUM_FEATURES = 11
 
 
-def _unit(v: Tensor, eps: float = 1e-300) -> Tuple[Tensor, Tensor]:
+def _unit(v: Tensor) -> Tuple[Tensor, Tensor]:
+    """``(v/|v|, |v|)``; the floor is the dtype's smallest normal number (a zero ``v`` gives a zero direction)."""
     n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
-    return v / n.clamp_min(eps), n.squeeze(-1)
+    return v / n.clamp_min(torch.finfo(v.dtype).tiny), n.squeeze(-1)
+
+
+def _rcond_floor(dtype: torch.dtype) -> float:
+    """The regularisation of the curvature rows' rcond feature: 1e-6, or the rank rule's relative threshold
+    (``RANK_FACTOR² ε``, 1.2e-3 in float32) where that is larger — below it the eigenvalue is round-off."""
+    return max(1e-6, RANK_FACTOR * RANK_FACTOR * torch.finfo(dtype).eps)
 
 
 @torch.no_grad()
@@ -62,7 +71,8 @@ def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight:
     gK = gK - (gK * n).sum(-1, keepdim=True) * n
     gH = gH - (gH * n).sum(-1, keepdim=True) * n
     eH, gH_norm = _unit(gH)
-    e1 = torch.where((vt_norm > 1e-12 * sc)[:, None], e1, eH)
+    # |T a| below ~1e4 ε of the speed is round-off: its direction means nothing (2.2e-12 in float64).
+    e1 = torch.where((vt_norm > 1e4 * torch.finfo(x.dtype).eps * sc)[:, None], e1, eH)
     e2 = torch.linalg.cross(n, e1, dim=-1)
     a = info["a"]
     res = s_.residuals(a)
@@ -71,11 +81,12 @@ def correction_features(field, x: Tensor, t: Union[float, Tensor], total_weight:
     cur = s_.subset(["curvature"])
     eig = sym_eigvalsh(cur.normal_equations()[0])
     # eig_min / (eig_max + 1e-6): where both are rounding noise (locally spherical) the ratio means nothing
-    rcond = eig[:, 0].clamp_min(0) / (eig[:, -1].clamp_min(0) + 1e-6)
+    floor = _rcond_floor(x.dtype)
+    rcond = eig[:, 0].clamp_min(0) / (eig[:, -1].clamp_min(0) + floor)
     K, H = j.curvature[:, 0], j.curvature[:, 1]
     feats = torch.stack([K * ell ** 2, H * ell, torch.linalg.vector_norm(gK, dim=-1) * ell ** 3,
                          gH_norm * ell ** 2, res_c[:, 0] / sc, res_c[:, 1] / sc, res_t / sc, vt_norm / sc, vn / sc,
-                         1.0 + torch.log10(rcond.clamp_min(1e-6)) / 6.0, info["determined"].to(x.dtype)], dim=-1)
+                         1.0 + torch.log10(rcond.clamp_min(floor)) / 6.0, info["determined"].to(x.dtype)], dim=-1)
     valid = info["valid"] & torch.isfinite(feats).all(-1) & (scale > 0)
     feats = torch.where(valid[:, None], feats, torch.zeros_like(feats))
     return feats, v, torch.stack([e1, e2], dim=-1), scale, valid
@@ -99,7 +110,9 @@ class TangentialCorrection(nn.Module):
         self.total_weight = None if total_weight is None else float(total_weight)
 
     def apply_features(self, feats: Tensor, v: Tensor, basis: Tensor, scale: Tensor, valid: Tensor) -> Tensor:
-        c = self.mlp(feats)
+        """The corrected velocity ``(N, 3)`` in the dtype of ``v`` (the MLP runs in its own dtype)."""
+        w = self.mlp[-1].weight
+        c = self.mlp(feats.to(dtype=w.dtype, device=w.device)).to(dtype=v.dtype, device=v.device)
         corr = scale[:, None] * (basis @ c.unsqueeze(-1)).squeeze(-1)
         return v + torch.where(valid[:, None], corr, torch.zeros_like(corr))
 

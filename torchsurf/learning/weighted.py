@@ -14,7 +14,7 @@ from typing import Optional, Union
 import torch
 from torch import Tensor
 
-from .._checks import as_time, check_finite, check_points
+from .._checks import as_time, check_finite, check_points, checks_enabled
 from ..geometry.jet import SurfaceJet, jet as compute_jet
 from ..velocity.frame import SurfaceFrame, surface_frame
 from ..velocity.solvers import SOLVERS
@@ -52,16 +52,18 @@ def _row_weights(system: LinearSystem, total_weight: Tensor) -> Tensor:
 
 
 def weighted_curvature_velocity(field, x: Optional[Tensor], t: Union[float, Tensor], total_weight,
-                                system: Optional[CurvatureSystem] = None, tol: float = 1e-6,
+                                system: Optional[CurvatureSystem] = None, tol: Optional[float] = None,
                                 return_info: bool = False):
     """Velocities ``(N, D)`` of ``method="curvature"`` with a differentiable ``total_weight`` (0-dim tensor).
 
     Pass a precomputed :func:`curvature_system` as ``system`` to re-solve cheaply for many weights
-    (``x`` and ``field`` are then unused). ``return_info`` adds ``{"determined", "valid", "a"}``.
+    (``x`` and ``field`` are then unused). ``return_info`` adds ``{"determined", "valid", "a"}``. ``tol``:
+    ``None`` (default) for the rank rule of :func:`torchsurf.linalg.rank_threshold` (from the dtype, as
+    :func:`~torchsurf.surface_velocity`), or an absolute eigenvalue threshold.
     """
     cs = system if system is not None else curvature_system(field, x, t)
     tw = torch.as_tensor(total_weight)
-    if not bool(torch.isfinite(tw.detach()).all()) or bool((tw.detach() < 0).any()):
+    if checks_enabled() and (not bool(torch.isfinite(tw.detach()).all()) or bool((tw.detach() < 0).any())):
         raise ValueError(f"total_weight must be finite and >= 0, got {total_weight!r}")
     s = cs.system
     sys_w = LinearSystem(s.A, s.b, _row_weights(s, tw), s.groups)
