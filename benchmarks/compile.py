@@ -6,8 +6,8 @@ The field is the 3-blob cluster of ``torchsurf.scenes`` with moving particles (t
 ``benchmarks/velocity.py``), blob backend, value checks off (``ts.checks(False)``: no host sync, so the
 whole ``surface_velocity`` compiles to one graph, ``fullgraph=True``) and dynamic point counts
 (``dynamic=True``: the compiled graph is reused for other sizes; the run checks that a second size does
-not recompile). Reported: points per second (best of ``--repeat`` rounds of ``--calls`` calls) of eager
-and compiled in each dtype, the first-call compilation time, the number of graphs compiled and the
+not recompile). Reported: points per second (best of ``--repeat`` rounds of ``--calls`` calls, eager and
+compiled rounds alternating) of eager and compiled in each dtype, the first-call compilation time, the number of graphs compiled and the
 largest difference from eager. Prints one JSON object.
 """
 from __future__ import annotations
@@ -27,15 +27,19 @@ from _machine import machine  # noqa: E402
 from torchsurf.scenes import blob_cluster, zero_set_points  # noqa: E402
 
 
-def rate(fn, n: int, repeat: int, calls: int) -> float:
-    fn()
-    best = float("inf")
+def rates(fns, n: int, repeat: int, calls: int):
+    """Points per second of each function, best of ``repeat`` rounds; the rounds of the functions alternate
+    (the machine may be shared: alternating puts the same load on each)."""
+    for fn in fns:
+        fn()
+    best = [float("inf")] * len(fns)
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return n / best
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            best[i] = min(best[i], (time.perf_counter() - t0) / calls)
+    return [n / b for b in best]
 
 
 def main() -> None:
@@ -73,8 +77,7 @@ def main() -> None:
             ve = eager(x, t)
             x2 = x[: max(1, x.shape[0] * 2 // 3)].clone()  # another size: must reuse the graph
             diff2 = float((compiled(x2, t) - eager(x2, t)).abs().max())
-            r_eager = rate(lambda: eager(x, t), x.shape[0], args.repeat, args.calls)
-            r_comp = rate(lambda: compiled(x, t), x.shape[0], args.repeat, args.calls)
+            r_eager, r_comp = rates([lambda: eager(x, t), lambda: compiled(x, t)], x.shape[0], args.repeat, args.calls)
         out["dtypes"][str(dtype).replace("torch.", "")] = {
             "eager_points_per_s": r_eager, "compiled_points_per_s": r_comp, "compiled_over_eager": r_comp / r_eager,
             "first_call_s": compile_s, "graphs": int(counters["stats"]["unique_graphs"]),

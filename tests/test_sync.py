@@ -198,3 +198,22 @@ def test_cuda_sync_debug_mode(method):
             ts.surface_velocity(field, x, 0.0, method=method)
     finally:
         torch.cuda.set_sync_debug_mode("default")
+
+
+@pytest.mark.parametrize("kind", ["keyframes", "rigid"])
+def test_other_blob_fields_sync_free(kind):
+    from torchsurf.scenes import random_rigid_motion
+    base = blob_cluster(3)
+    if kind == "keyframes":
+        c = base.centers
+        field = ts.BlobField.from_keyframes(torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64),
+                                            torch.stack([c, c + 0.1, c]), radii=base.radii, weights=base.weights,
+                                            threshold=base.threshold)
+    else:
+        field = random_rigid_motion(base, 0)
+    x = zero_set_points(field, 1.5, 40, base.centers[0])
+    v0 = ts.surface_velocity(field, x, 1.5)
+    with ts.checks(False), count_syncs() as c:
+        v = ts.surface_velocity(field, x, 1.5)
+    assert dict(c) == {}
+    assert torch.equal(v, v0)

@@ -112,11 +112,15 @@ class KeyframedBlobField(BlobField):
         times = self.key_times
         t = as_time(t, times, check=False)
         # Segment index from comparisons (they work on the dual tensors of torch.func transforms).
-        k = ((times <= t).sum() - 1).clamp(0, times.shape[0] - 2)
-        t0, h = times[k], times[k + 1] - times[k]
+        k = ((times <= t).sum() - 1).clamp(0, times.shape[0] - 2).reshape(1)
+        # index_select with the (1,) index tensor, not times[k]: indexing by a 0-dim tensor reads it on the
+        # host (a sync); this keeps the keyframed field on the sync-free path.
+        pick = lambda a, i: a.index_select(0, i).squeeze(0)  # noqa: E731
+        t0, t1 = pick(times, k), pick(times, k + 1)
+        h = t1 - t0
         s = (t - t0) / h
-        c0, c1 = self.key_centers[k], self.key_centers[k + 1]
-        v0, v1 = self.key_velocities[k] * h, self.key_velocities[k + 1] * h
+        c0, c1 = pick(self.key_centers, k), pick(self.key_centers, k + 1)
+        v0, v1 = pick(self.key_velocities, k) * h, pick(self.key_velocities, k + 1) * h
         s2, s3 = s * s, s * s * s
         pos = (2 * s3 - 3 * s2 + 1) * c0 + (s3 - 2 * s2 + s) * v0 + (-2 * s3 + 3 * s2) * c1 + (s3 - s2) * v1
         vel = ((6 * s2 - 6 * s) * c0 + (3 * s2 - 4 * s + 1) * v0 + (-6 * s2 + 6 * s) * c1 + (3 * s2 - 2 * s) * v1) / h
