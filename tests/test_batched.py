@@ -160,3 +160,14 @@ def test_training_over_a_batch_of_scenes():
     assert vel.shape == (B, 3, 3) and len(hist) == 60
     assert hist[-1] < 0.05 * hist[0]
     assert torch.equal(vel[~true.mask], torch.zeros_like(vel[~true.mask]))  # padding: no gradient, not moved
+
+
+def test_vmap_with_checks_on_skips_only_the_unreadable_checks():
+    """Under vmap the value checks cannot read values; they are skipped there (checks on or off)."""
+    fields, xs = _fields(n_points=10)
+    params, buffers = torch.func.stack_module_state(fields)
+    model = _Velocity(fields[0], "curvature", "blob")
+    state = {"field." + k: v for k, v in {**params, **buffers}.items()}
+    v = torch.func.vmap(lambda s, xi: torch.func.functional_call(model, s, (xi,)))(state, torch.stack(xs))
+    loop = torch.stack([ts.surface_velocity(f, xi, 0.1) for f, xi in zip(fields, xs)])
+    assert (v - loop).abs().max() <= 1e-12

@@ -58,6 +58,12 @@ def checks_enabled() -> bool:
     return _CHECKS[0]
 
 
+def _transformed(x: object) -> bool:
+    """Whether ``x`` is a tensor of a ``torch.func`` transform (vmap, grad, jvp), whose values cannot be
+    read: a value check there can only fail with "data-dependent control flow", so it is skipped."""
+    return isinstance(x, Tensor) and torch._C._functorch.is_functorch_wrapped_tensor(x)
+
+
 class checks:  # noqa: N801  (a context manager used like a function, as torch.no_grad)
     """Context manager (and decorator) that sets the value checks for a block and restores them after.
 
@@ -113,7 +119,7 @@ def check_points(x: object, name: str = "x", dims: Sequence[int] = (2, 3), batch
 
 def check_finite(x: Tensor, name: str) -> Tensor:
     """Raise ``ValueError`` if ``x`` has a non-finite entry (a host sync; nothing when checks are off)."""
-    if not _CHECKS[0]:
+    if not _CHECKS[0] or _transformed(x):
         return x
     # A finite sum has only finite terms: one reduction, several times cheaper than an elementwise test on
     # CPU; the elementwise test runs only when the sum is not finite (a NaN/inf entry, or an overflow).
@@ -243,7 +249,7 @@ def as_time(t: object, like: Tensor, name: str = "t", check: bool = True) -> Ten
         t = torch.tensor(float(t), dtype=like.dtype, device=like.device)
     else:
         raise TypeError(f"{name} must be a float or a 0-dim tensor, got {type(t).__name__}")
-    if check and _CHECKS[0] and not bool(torch.isfinite(t)):
+    if check and _CHECKS[0] and not _transformed(t) and not bool(torch.isfinite(t)):
         raise ValueError(f"{name} must be finite, got {float(t)}")
     return t
 

@@ -47,7 +47,7 @@ from typing import Dict, Optional
 import torch
 from torch import Tensor
 
-from .._checks import checks_enabled
+from .._checks import _transformed, checks_enabled
 from .jet import register_jet_backend
 from .neighbors import UniformGrid
 
@@ -183,8 +183,9 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     x_cf = torch.stack(x.unbind(1))  # (D, N) (several times faster than x.t().contiguous() on CPU)
     parts = []
     # Dense when small, and always when checks are off: the neighbour search's candidate lists have
-    # data-dependent sizes (host synchronisations, graph breaks under torch.compile, no vmap).
-    if (not checks_enabled() or P <= int(OPTIONS["dense_max_particles"])
+    # data-dependent sizes (host synchronisations, graph breaks under torch.compile, no vmap); and under
+    # a torch.func transform (vmap over scenes), where those sizes cannot be read at all.
+    if (not checks_enabled() or _transformed(x) or _transformed(centers) or P <= int(OPTIONS["dense_max_particles"])
             or N * P <= int(OPTIONS["dense_max_pairs"])):
         c_cf, v_cf = centers.t()[:, :, None], vel.t()[:, :, None]  # (D, P, 1)
         step = max(1, chunk_pairs // max(P, 1))
