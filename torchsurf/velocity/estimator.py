@@ -222,6 +222,14 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         ValueError: unknown method or solver, bad shapes, non-finite points. TypeError: non-float points,
         unknown options.
 
+    Sync-free: with the value checks off (:func:`torchsurf.set_checks` / ``with ts.checks(False):``) the
+    finiteness and time-range checks are skipped and the per-point methods (``"normal"``, ``"total"``,
+    ``"curvature"``, solver ``"lstsq"``) make no host synchronisation, on the blob (dense) and autodiff
+    backends: every mask is a ``torch.where``, so non-finite inputs give zero velocities at invalid points
+    rather than an error. That path works under ``torch.func.vmap`` (value checks are skipped on
+    transformed tensors in any case) and compiles with ``torch.compile(fullgraph=True, dynamic=True)``
+    without a graph break or a recompilation per point count.
+
     Example:
         >>> import torch, torchsurf as ts
         >>> blob = ts.BlobField(torch.zeros(1, 3, dtype=torch.float64), radii=1.0)
