@@ -47,6 +47,8 @@ from typing import Dict, Optional
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
 from .._checks import _transformed, checks_enabled
 from .jet import register_jet_backend
 from .neighbors import UniformGrid
@@ -110,7 +112,7 @@ def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[T
         for j in range(i, D):
             c3uu = C3U[i] * U[j]
             h = (C2U[i] * U[j]).sum(0)
-            ht = torch.addcmul(Y[i] * U[j], C2U[i], V[j]).sum(0)
+            ht = fma(Y[i] * U[j], C2U[i], V[j]).sum(0)
             if i == j:  # δ_ij Σ c1 and δ_ij Σ c2 u·ċ
                 h.add_(c1s)
                 ht.add_(c2uvs)

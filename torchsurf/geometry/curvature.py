@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
 __all__ = ["mean_curvature", "gaussian_curvature", "curve_curvature", "curvatures", "curvature_partials",
            "curvature_rates_cf", "CURVATURE_NAMES"]
 
@@ -131,13 +133,13 @@ def curvature_rates_cf(q: Tensor, hess: Tensor, third: Tensor, q_t: Tensor, hess
     def mv(A_rows, v) -> Tensor:  # symmetric (D, D, N) by rows @ (D, N) rows -> (D, N)
         out = A_rows[0] * v[0]
         for j in range(1, D):
-            out = torch.addcmul(out, A_rows[j], v[j])
+            out = fma(out, A_rows[j], v[j])
         return out
 
     def dot(a, b) -> Tensor:  # rows of two (D, N) -> (N,)
         out = a[0] * b[0]
         for i in range(1, D):
-            out = torch.addcmul(out, a[i], b[i])
+            out = fma(out, a[i], b[i])
         return out
 
     def frob(A, B) -> Tensor:  # A : B of symmetric (D, D, N) given by entries -> (N,), over i ≤ j
@@ -145,7 +147,7 @@ def curvature_rates_cf(q: Tensor, hess: Tensor, third: Tensor, q_t: Tensor, hess
         for i in range(D):
             for j in range(i, D):
                 if i or j:
-                    out = torch.addcmul(out, A[i][j], B[i][j], value=1.0 if i == j else 2.0)
+                    out = fma(out, A[i][j], B[i][j], value=1.0 if i == j else 2.0)
         return out
 
     def trace(A) -> Tensor:  # entries -> Σ A[i][i]
@@ -157,7 +159,7 @@ def curvature_rates_cf(q: Tensor, hess: Tensor, third: Tensor, q_t: Tensor, hess
     def combo(*terms) -> Tensor:  # Σ vector · coefficient, (D, N) · (N,)
         out = terms[0][0] * terms[0][1]
         for vec, coef in terms[1:]:
-            out = torch.addcmul(out, vec, coef)
+            out = fma(out, vec, coef)
         return out
 
     qs, gts, M_r, M_e, Mt_r, Mt_e = rows(q), rows(q_t), rows(hess), entries(hess), rows(hess_t), entries(hess_t)
@@ -173,7 +175,7 @@ def curvature_rates_cf(q: Tensor, hess: Tensor, third: Tensor, q_t: Tensor, hess
     Q = dot(qs, Mqs)
     Tq = T_r[0] * qs[0]  # Σ_i q_i ∇³f_ijk, (D, D, N), symmetric in (j, k)
     for i in range(1, D):
-        Tq = torch.addcmul(Tq, T_r[i], qs[i])
+        Tq = fma(Tq, T_r[i], qs[i])
     Tq_r = rows(Tq)
     qTq = mv(Tq_r, qs)  # qᵀ (∂_k M) q
     trT = trace(T_e)  # tr ∂_k M

@@ -157,25 +157,29 @@ def surface_jet_from_derivatives(d: Dict[str, Tensor]) -> SurfaceJet:
     grad_norm = torch.linalg.vector_norm(grad, dim=-1)
     # Always masked (no value test, so no host sync and no data-dependent branch: torch.compile and vmap
     # see one graph). Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
-    ok = (grad_norm > tiny) & torch.isfinite(q).all(0) & torch.isfinite(hess).flatten(0, 1).all(0)
+    # A sum over the components is finite only if every term is (NaN and inf propagate): one cheap sum over
+    # leading rows instead of an elementwise test and a reduction over a strided axis. (A finite sum that
+    # overflows marks a point invalid whose entries are within a factor D² of the dtype's largest number.)
+    ok = (grad_norm > tiny) & torch.isfinite(q.sum(0) + hess.sum(0).sum(0))
     e0 = torch.zeros_like(q)
     e0[0] = 1.0
     q_s = torch.where(ok, q, e0)
-    h_s = torch.where(ok, hess, torch.zeros_like(hess))
-    third = torch.where(ok, third, torch.zeros_like(third))
-    grad_t = torch.where(ok, grad_t, torch.zeros_like(q))
-    hess_t = torch.where(ok, hess_t, torch.zeros_like(hess))
+    # The other inputs only need to be finite (the results at invalid points are masked below, and a finite
+    # stand-in keeps their backward finite): nan_to_num is about twice as fast as torch.where on CPU.
+    h_s = torch.nan_to_num(hess, nan=0.0, posinf=0.0, neginf=0.0)
+    third = torch.nan_to_num(third, nan=0.0, posinf=0.0, neginf=0.0)
+    grad_t = torch.nan_to_num(grad_t, nan=0.0, posinf=0.0, neginf=0.0)
+    hess_t = torch.nan_to_num(hess_t, nan=0.0, posinf=0.0, neginf=0.0)
 
     # ∇C and ∂C/∂t by the chain rule through (q, ∇²f) (appendix A): ∂C/∂q · ∂q + ∂C/∂M : ∂M, with the D
     # spatial directions (∂q = ∇²f, ∂M = ∇³f) and the time direction (∂q = ∇f_t, ∂M = ∇²f_t).
     curv, curv_grad, curv_t = curvature_rates_cf(q_s, h_s, third, grad_t, hess_t)  # (C, N), (C, D, N), (C, N)
     normal = q_s / torch.where(ok, grad_norm, torch.ones_like(grad_norm))
-    ok = ok & torch.isfinite(curv).all(0) & torch.isfinite(curv_grad).flatten(0, 1).all(0) & torch.isfinite(curv_t).all(0)
-    zero = lambda a: torch.zeros_like(a)  # noqa: E731
-    normal = torch.where(ok, normal, zero(normal))
-    curv = torch.where(ok, curv, zero(curv))
-    curv_grad = torch.where(ok, curv_grad, zero(curv_grad))
-    curv_t = torch.where(ok, curv_t, zero(curv_t))
+    ok = ok & torch.isfinite(curv.sum(0) + curv_grad.sum(0).sum(0) + curv_t.sum(0))
+    normal = torch.where(ok, normal, 0.0)
+    curv = torch.where(ok, curv, 0.0)
+    curv_grad = torch.where(ok, curv_grad, 0.0)
+    curv_t = torch.where(ok, curv_t, 0.0)
     return SurfaceJet(
         f=d["f"], grad=grad, hess=d["hess"], third=d["third"], f_t=d["f_t"], grad_t=d["grad_t"],
         hess_t=d["hess_t"], grad_norm=grad_norm, normal=normal.t(), valid=ok, curvature=curv.t(),

@@ -22,7 +22,7 @@ from typing import Dict, Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["RANK_FACTOR", "rank_threshold", "sym_eigvalsh", "sym_eigvalsh_cf", "rank_aware_solve_cf",
+__all__ = ["fma", "RANK_FACTOR", "rank_threshold", "sym_eigvalsh", "sym_eigvalsh_cf", "rank_aware_solve_cf",
            "fixed_directions_cf", "prioritised_solve_cf", "solve2_cf"]
 
 #: ``c`` of the rank rule: a singular value must exceed ``c √ε`` (float64: 1.5e-6; float32: 3.5e-2) of the
@@ -30,6 +30,21 @@ __all__ = ["RANK_FACTOR", "rank_threshold", "sym_eigvalsh", "sym_eigvalsh_cf", "
 #: are 1e-13 … 1e-10 in float64, and determined directions with σ just above the threshold still give
 #: velocities exact to ~1e-9.
 RANK_FACTOR = 100.0
+
+
+def _wrapped(t) -> bool:
+    return isinstance(t, Tensor) and torch._C._functorch.is_functorch_wrapped_tensor(t)
+
+
+def fma(out: Tensor, a: Tensor, b: Tensor, value: float = 1.0) -> Tensor:
+    """``out + value · a · b``, in place on ``out`` (one pass, no allocation: the multiply-add chains of the
+    point-last code), except under ``torch.compile`` or a ``torch.func`` transform, where it is out of place
+    (in-place ``addcmul_`` has no vmap batching rule: a per-sample loop). Use only on an ``out`` that the
+    caller owns (a fresh temporary). Returns the result."""
+    # ``out`` is wrapped whenever ``a`` or ``b`` is, in the chains that use this (``out`` starts as a product).
+    if torch.compiler.is_compiling() or torch._C._functorch.is_functorch_wrapped_tensor(out):
+        return torch.addcmul(out, a, b, value=value)
+    return out.addcmul_(a, b, value=value)
 
 
 def rank_threshold(lam_max: Tensor, factor: float = RANK_FACTOR) -> Tensor:

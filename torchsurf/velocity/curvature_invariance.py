@@ -11,6 +11,8 @@ from typing import Tuple
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
 from ..geometry.jet import SurfaceJet
 from .frame import SurfaceFrame
 
@@ -37,8 +39,8 @@ def curvature_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Tensor]:
     GT = G[:, 0, None] * T[0]  # (C, D-1, N)
     Gn = G[:, 0] * n[0]  # (C, N)
     for i in range(1, G.shape[1]):
-        GT = torch.addcmul(GT, G[:, i, None], T[i])
-        Gn = torch.addcmul(Gn, G[:, i], n[i])
+        GT = fma(GT, G[:, i, None], T[i])
+        Gn = fma(Gn, G[:, i], n[i])
     A = GT * s[:, None]
     b = torch.addcmul(j.curvature_t.t(), Gn, frame.normal_speed).mul_(-s)
     return A.movedim(-1, 0), b.t()

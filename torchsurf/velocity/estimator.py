@@ -13,7 +13,7 @@ from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
 from .normal import level_set_residual
 from .._registry import Registry, bind_options, option_names
-from ..linalg.small import rank_threshold, sym_eigvalsh_cf
+from ..linalg.small import fma, rank_threshold, sym_eigvalsh_cf
 from .solvers import SOLVERS, SolveContext
 from .system import LinearSystem, assemble
 
@@ -147,9 +147,9 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
         T, a_cf = frame.tangents.movedim(0, -1), a.t()  # (D, D-1, N), (D-1, N)
         v = frame.normal.t() * frame.normal_speed
         for m in range(T.shape[1]):
-            v = torch.addcmul(v, T[:, m], a_cf[m])
+            v = fma(v, T[:, m], a_cf[m])
         v = torch.stack(v.unbind(0), dim=1)  # (N, D) contiguous (several times faster than .t().contiguous())
-    v = torch.where(frame.valid[:, None], v, torch.zeros_like(v))
+    v = torch.where(frame.valid[:, None], v, 0.0)
     # Determined: the primary rows alone have full rank under the rank rule (or an absolute ``tol``).
     first = system.priority_levels[0] if system.priority_levels else ()
     if rows.primary and (tuple(rows.primary) != tuple(first) or "rank" not in sinfo):

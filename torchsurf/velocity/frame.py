@@ -69,8 +69,8 @@ def surface_frame(j: SurfaceJet) -> SurfaceFrame:
     ok = j.valid & torch.isfinite(j.f_t)
     one = torch.ones_like(j.grad_norm)
     qn = torch.where(ok, j.grad_norm, one)
-    v_n = torch.where(ok, -j.f_t / qn, torch.zeros_like(qn))
+    v_n = torch.where(ok, -j.f_t / qn, 0.0)
     ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
-    length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), torch.zeros_like(qn))  # no 0/0 in backward
+    length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), 0.0)  # no 0/0 in backward
     T = tangent_basis_cf(j.normal.t().contiguous())
     return SurfaceFrame(normal=j.normal, tangents=T.movedim(-1, 0), normal_speed=v_n, length=length, valid=ok)

@@ -20,6 +20,8 @@ from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
 from ..geometry.jet import SurfaceJet
 from .curvature_invariance import curvature_rows
 from .frame import SurfaceFrame
@@ -79,8 +81,8 @@ class LinearSystem:
         Aw = A * self.w[:, None, None]
         Nm, r = Aw[0, :, None] * A[0], Aw[0] * b[0]  # multiply-add chains over the rows, a fixed order
         for i in range(1, m):
-            Nm = torch.addcmul(Nm, Aw[i, :, None], A[i])
-            r = torch.addcmul(r, Aw[i], b[i])
+            Nm = fma(Nm, Aw[i, :, None], A[i])
+            r = fma(r, Aw[i], b[i])
         return Nm, r
 
     def subset(self, names) -> "LinearSystem":
@@ -150,7 +152,7 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame,
     b = torch.cat([r.t() for r in bs])  # (m, N)
     w = torch.cat(ws)
     # Always masked (no value test: no host synchronisation, one graph for torch.compile and vmap).
-    ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
-    A = torch.where(ok, A, torch.zeros_like(A))
-    b = torch.where(ok, b, torch.zeros_like(b))
+    ok = frame.valid & torch.isfinite(A.sum(0).sum(0) + b.sum(0))  # (finite sums: see geometry.jet)
+    A = torch.where(ok, A, 0.0)
+    b = torch.where(ok, b, 0.0)
     return LinearSystem(A.movedim(-1, 0), b.t(), w, groups, levels)

@@ -10,6 +10,8 @@ from typing import Tuple
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
 from ..geometry.jet import SurfaceJet
 from .frame import SurfaceFrame
 
@@ -27,17 +29,17 @@ def total_velocity_rows(j: SurfaceJet, frame: SurfaceFrame) -> Tuple[Tensor, Ten
     H = j.hess.movedim(0, -1)  # (D, D, N)
     D = H.shape[0]
     qn = torch.where(frame.valid, j.grad_norm, torch.ones_like(j.grad_norm))  # always masked: no host sync
-    s = torch.where(frame.valid, frame.length / qn, torch.zeros_like(qn))
+    s = torch.where(frame.valid, frame.length / qn, 0.0)
     # Contractions as multiply-add chains over the D axes (no broadcast temporaries; a fixed order).
     HT = H[:, 0, None] * T[0]  # ∇²f T, (D, D-1, N)
     Hn = H[:, 0] * n[0]  # ∇²f n, (D, N)
     for i in range(1, D):
-        HT = torch.addcmul(HT, H[:, i, None], T[i])
-        Hn = torch.addcmul(Hn, H[:, i], n[i])
+        HT = fma(HT, H[:, i, None], T[i])
+        Hn = fma(Hn, H[:, i], n[i])
     rhs = torch.addcmul(j.grad_t.t(), Hn, frame.normal_speed)  # ∇f_t + v_n ∇²f n, (D, N)
     A = T[0, :, None] * HT[0]  # Tᵀ ∇²f T, (D-1, D-1, N)
     b = T[0] * rhs[0]  # Tᵀ rhs, (D-1, N)
     for i in range(1, D):
-        A = torch.addcmul(A, T[i, :, None], HT[i])
-        b = torch.addcmul(b, T[i], rhs[i])
+        A = fma(A, T[i, :, None], HT[i])
+        b = fma(b, T[i], rhs[i])
     return (A * s).movedim(-1, 0), (b * -s).t()
