@@ -1,9 +1,10 @@
-# Compare the three velocity models of the paper.  `method=all_isometric` adds the global edge-length
-# solve (beyond the paper).
-names: [normal, total, curvature]
+# Every velocity model: the paper's three (normal, total, curvature) and, beyond the paper, the global
+# as-isometric-as-possible solve (isometric).  `method=paper` runs the paper's three alone.
+names: [normal, total, curvature, isometric]
 # Weight of the Total-Velocity rows inside method "curvature": null (the library default) is prioritised
 # least squares, the TV rows only decide the directions the curvature rows leave free; a number gives the
 # weighted sum of eq 10 (1.0: the paper's plain sum, which lets the rotation-inconsistent TV rows pull the
 # solution everywhere).
-total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
-isometry_weight: 10.0  # used by "isometric" only (weight of its edge rows)
+total_weight: null
+isometry_weight: 10.0  # used by "isometric" only: weight of the edge rows e·(v_i − v_j) = 0
+preconditioner: multigrid  # of the isometric CG: multigrid, two_level or block_jacobi
