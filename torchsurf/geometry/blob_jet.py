@@ -36,9 +36,11 @@ Options (module dict :data:`OPTIONS`):
     chunk_pairs: points per chunk are chosen so a chunk holds about this many (point, particle) pairs
         (2**16: keeps the per-pair temporaries in cache; memory is O(chunk_pairs), not O(N · P)).
 
-``torch.compile`` of :func:`blob_kernel_jet` was tried (torch 2.13, CPU inductor): ~50 s of first-call
-compilation for at best ~1.2x on the dense 3-particle path and no gain on the grid path (where the
-gathers and the neighbour query dominate), so it is not used.
+``torch.compile`` of :func:`blob_kernel_jet` alone was tried (torch 2.13, CPU inductor): ~50 s of
+first-call compilation for at best ~1.2x on the dense 3-particle path and no gain on the grid path (where
+the gathers and the neighbour query dominate). The library does not compile anything itself; a user may
+compile the whole sync-free ``surface_velocity`` (checks off, dense path, one graph, dynamic point
+counts): ``benchmarks/compile.py`` measures that against eager.
 """
 from __future__ import annotations
 
