@@ -23,6 +23,8 @@ Each point only meets the particles whose support contains it: a uniform-grid ne
 (:class:`~torchsurf.geometry.neighbors.UniformGrid`) gives a padded ``(N, K)`` candidate list, points are
 processed in chunks, so memory grows with ``N · K``, never ``N · P``. Small problems (``N · P`` below
 ``OPTIONS["dense_max_pairs"]``, or at most ``OPTIONS["dense_max_particles"]`` particles) skip the search and use every particle.
+With value checks off (:func:`torchsurf.set_checks`) the dense path is always taken: it makes no host
+synchronisation, works under ``torch.func.vmap`` and compiles to one graph (its cost is ``O(N · P)``).
 
 Everything is plain torch arithmetic, so gradients flow to ``x``, ``t`` and to the centres, radii,
 weights and velocities (or keyframes) of the field.
@@ -34,9 +36,11 @@ Options (module dict :data:`OPTIONS`):
     chunk_pairs: points per chunk are chosen so a chunk holds about this many (point, particle) pairs
         (2**16: keeps the per-pair temporaries in cache; memory is O(chunk_pairs), not O(N · P)).
 
-``torch.compile`` of :func:`blob_kernel_jet` was tried (torch 2.13, CPU inductor): ~50 s of first-call
-compilation for at best ~1.2x on the dense 3-particle path and no gain on the grid path (where the
-gathers and the neighbour query dominate), so it is not used.
+``torch.compile`` of :func:`blob_kernel_jet` alone was tried (torch 2.13, CPU inductor): ~50 s of
+first-call compilation for at best ~1.2x on the dense 3-particle path and no gain on the grid path (where
+the gathers and the neighbour query dominate). The library does not compile anything itself; a user may
+compile the whole sync-free ``surface_velocity`` (checks off, dense path, one graph, dynamic point
+counts): ``benchmarks/compile.py`` measures that against eager.
 """
 from __future__ import annotations
 
@@ -45,6 +49,9 @@ from typing import Dict, Optional
 import torch
 from torch import Tensor
 
+from ..linalg.small import fma
+
+from .._checks import _transformed, checks_enabled
 from .jet import register_jet_backend
 from .neighbors import UniformGrid
 
@@ -107,7 +114,7 @@ def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[T
         for j in range(i, D):
             c3uu = C3U[i] * U[j]
             h = (C2U[i] * U[j]).sum(0)
-            ht = (Y[i] * U[j]).addcmul_(C2U[i], V[j]).sum(0)
+            ht = fma(Y[i] * U[j], C2U[i], V[j]).sum(0)
             if i == j:  # δ_ij Σ c1 and δ_ij Σ c2 u·ċ
                 h.add_(c1s)
                 ht.add_(c2uvs)
@@ -167,7 +174,11 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     like = dict(dtype=x.dtype, device=x.device)
     centers, vel = field.particles(t)
     centers, vel = centers.to(**like), vel.to(**like)
-    radii, weights = field.radii.to(**like), field.weights.to(**like)
+    weights = field.kernel_weights() if callable(getattr(field, "kernel_weights", None)) else field.weights
+    radii, weights = field.radii.to(**like), weights.to(**like)
+    if centers.dim() != 2:
+        raise ValueError(f"the 'blob' jet backend takes one scene (centers (P, D)); for a batch of scenes "
+                         f"(centers {tuple(centers.shape)}) call surface_velocity with points (B, N, D)")
     a = 1.0 / (radii * radii)
     N, D = x.shape
     P = centers.shape[0]
@@ -175,12 +186,21 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
     # Component-first (points last, contiguous) for _kernel_sums; the outputs are (N, ...) views of it.
     x_cf = torch.stack(x.unbind(1))  # (D, N) (several times faster than x.t().contiguous() on CPU)
     parts = []
-    if P <= int(OPTIONS["dense_max_particles"]) or N * P <= int(OPTIONS["dense_max_pairs"]):
+    # Dense when small, and always when checks are off: the neighbour search's candidate lists have
+    # data-dependent sizes (host synchronisations, graph breaks under torch.compile, no vmap); and under
+    # a torch.func transform (vmap over scenes), where those sizes cannot be read at all.
+    if (not checks_enabled() or _transformed(x) or _transformed(centers) or P <= int(OPTIONS["dense_max_particles"])
+            or N * P <= int(OPTIONS["dense_max_pairs"])):
         c_cf, v_cf = centers.t()[:, :, None], vel.t()[:, :, None]  # (D, P, 1)
         step = max(1, chunk_pairs // max(P, 1))
-        for i in range(0, max(N, 1), step):
-            u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
-            parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
+        if N <= step or torch.compiler.is_compiling():
+            # One chunk, no loop over N: under torch.compile a loop bound by N would specialise the graph
+            # on the point count (one recompilation per size); the compiled kernel fuses the temporaries.
+            parts.append(_kernel_sums((x_cf[:, None, :] - c_cf).contiguous(), v_cf, a[:, None], weights[:, None], None))
+        else:
+            for i in range(0, N, step):
+                u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
+                parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
     else:
         grid = UniformGrid(centers, radii)
         # (2D + 2, P), differentiable: [centre, velocity, a, w] per particle, gathered once per candidate.

@@ -20,7 +20,9 @@ from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
-from ..geometry.jet import SurfaceJet, all_finite
+from ..linalg.small import fma
+
+from ..geometry.jet import SurfaceJet
 from .curvature_invariance import curvature_rows
 from .frame import SurfaceFrame
 from .total_velocity import total_velocity_rows
@@ -79,8 +81,8 @@ class LinearSystem:
         Aw = A * self.w[:, None, None]
         Nm, r = Aw[0, :, None] * A[0], Aw[0] * b[0]  # multiply-add chains over the rows, a fixed order
         for i in range(1, m):
-            Nm.addcmul_(Aw[i, :, None], A[i])
-            r.addcmul_(Aw[i], b[i])
+            Nm = fma(Nm, Aw[i, :, None], A[i])
+            r = fma(r, Aw[i], b[i])
         return Nm, r
 
     def subset(self, names) -> "LinearSystem":
@@ -149,8 +151,8 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame,
     A = torch.cat([a.movedim(0, -1) for a in As])  # (m, k, N)
     b = torch.cat([r.t() for r in bs])  # (m, N)
     w = torch.cat(ws)
-    if not (bool(frame.valid.all()) and all_finite(A, b)):  # else every row is kept as it is
-        ok = frame.valid & torch.isfinite(A).flatten(0, 1).all(0) & torch.isfinite(b).all(0)
-        A = torch.where(ok, A, torch.zeros_like(A))
-        b = torch.where(ok, b, torch.zeros_like(b))
+    # Always masked (no value test: no host synchronisation, one graph for torch.compile and vmap).
+    ok = frame.valid & torch.isfinite(A.sum(0).sum(0) + b.sum(0))  # (finite sums: see geometry.jet)
+    A = torch.where(ok, A, 0.0)
+    b = torch.where(ok, b, 0.0)
     return LinearSystem(A.movedim(-1, 0), b.t(), w, groups, levels)
