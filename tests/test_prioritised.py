@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import torchsurf as ts
 from torchsurf import scenes
@@ -42,16 +42,22 @@ def family_scene(family, dim, seed, dtype=F64, n=150):
 @settings(max_examples=6, **SETTINGS)
 @given(seed=st.integers(0, 10_000), dim=st.sampled_from([2, 3]),
        family=st.sampled_from(["blob_cluster", "dense", "particles"]))
+@example(seed=3125, dim=3, family="dense")  # a point at λ_min/λ_max = 2e-9 with error 1.7e-8 (found by hypothesis)
 def test_determined_points_are_exact(seed, dim, family):
-    """Where the curvature rows determine the motion, the default curvature velocity is the rigid one."""
+    """Where the curvature rows determine the motion, the default curvature velocity is the rigid one: to
+    1e-8 where they are well conditioned (λ_min/λ_max ≥ 1e-8, i.e. σ_min/σ_max ≥ 1e-4), and to 1e-6 at every
+    determined point (the rows' round-off, ~1e-12 of their size, divided by σ_min/σ_max ≥ 1.5e-6)."""
     field, x = family_scene(family, dim, seed)
     vt = field.material_velocity(x, 0.0)
     v, info = ts.surface_velocity(field, x, 0.0, return_info=True)
     det = info["determined"]
-    e = velocity_error(v, vt)
+    well = det & (info["rcond"] >= 1e-8)
+    e = velocity_error(v, vt).nan_to_num(0.0)
     assert torch.isfinite(v).all()
     if det.any():
-        assert e[det].nan_to_num(0.0).max() < 1e-8, (family, dim, int(det.sum()))
+        assert e[det].max() < 1e-6, (family, dim, int(det.sum()))
+    if well.any():
+        assert e[well].max() < 1e-8, (family, dim, int(well.sum()))
     if family != "blob_cluster":  # bumpy fields: curvature decides (nearly) everywhere
         assert det.double().mean() > 0.5, float(det.double().mean())
 
