@@ -370,7 +370,7 @@ def test_surface_jet_properties(dim):
     (torch.zeros(4, 3, **D64), float("inf"), {}, ValueError, "t must be finite"),
     (torch.zeros(4, 3, **D64), torch.zeros(2), {}, ValueError, "t must be a float or a 0-dim tensor"),
     (torch.zeros(4, 3, **D64), "0", {}, TypeError, "t must be"),
-    (torch.zeros(4, 3, **D64), 0.0, dict(backend="nope"), ValueError, "backend must be"),
+    (torch.zeros(4, 3, **D64), 0.0, dict(backend="nope"), ValueError, "unknown jet backend 'nope'"),
 ])
 def test_jet_bad_inputs(x, t, kwargs, err, match):
     field = random_blob_cluster(3, 2, seed=0)

@@ -15,6 +15,7 @@ from torch import Tensor
 from torch.func import grad_and_value, jacfwd, vmap
 
 from .._checks import as_time, check_field_output, check_finite, check_points, checks_enabled
+from .._registry import Registry
 from ..fields.base import Field, check_field_time, field_dim
 from .curvature import CURVATURE_NAMES, curvature_rates_cf
 
@@ -91,15 +92,15 @@ class SurfaceJet:
 
 
 JetBackend = Callable[[Field, Tensor, Tensor], Dict[str, Tensor]]
-JET_BACKENDS: Dict[str, JetBackend] = {}
+#: Registry of jet backends: ``name -> fn(field, x (N, D), t ()) -> dict`` of the raw derivatives.
+JET_BACKENDS: Registry = Registry("jet backend")
 
 
 def register_jet_backend(name: str):
     """Register ``fn(field, x (N, D), t ()) -> dict`` of the raw derivatives :data:`RAW_KEYS`."""
 
     def deco(fn: JetBackend) -> JetBackend:
-        JET_BACKENDS[name] = fn
-        return fn
+        return JET_BACKENDS.register(name, fn)
 
     return deco
 
@@ -225,8 +226,7 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto") -> Su
     t = as_time(t, x)
     check_field_time(field, t)
     name = _auto_backend(field) if backend == "auto" else backend
-    if name not in JET_BACKENDS:
-        raise ValueError(f"backend must be 'auto' or one of {sorted(JET_BACKENDS)}, got {backend!r}")
+    JET_BACKENDS.get(name)  # an unknown name raises ValueError naming the closest one
     if name == "autodiff" and x.shape[0] and checks_enabled():
         # One point, outside the transforms, so that a field returning (N, 1), a scalar or a NumPy array
         # gets the documented error instead of a torch.func one (closed-form backends never call the field).

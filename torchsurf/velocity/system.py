@@ -20,6 +20,7 @@ from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
+from .._registry import Registry
 from ..linalg.small import fma
 
 from ..geometry.jet import SurfaceJet
@@ -30,17 +31,13 @@ from .total_velocity import total_velocity_rows
 __all__ = ["ROW_GROUPS", "register_row_group", "LinearSystem", "assemble"]
 
 RowBuilder = Callable[[SurfaceJet, SurfaceFrame], Tuple[Tensor, Tensor]]
-ROW_GROUPS: Dict[str, RowBuilder] = {"total": total_velocity_rows, "curvature": curvature_rows}
+#: Registry of row groups: ``name -> fn(jet, frame) -> (A (N, m, D-1), b (N, m))``.
+ROW_GROUPS: Registry = Registry("row group", {"total": total_velocity_rows, "curvature": curvature_rows})
 
 
 def register_row_group(name: str):
     """Register ``fn(jet, frame) -> (A (N, m, D-1), b (N, m))`` as a row group."""
-
-    def deco(fn: RowBuilder) -> RowBuilder:
-        ROW_GROUPS[name] = fn
-        return fn
-
-    return deco
+    return ROW_GROUPS.register(name)
 
 
 @dataclass
@@ -132,8 +129,7 @@ def assemble(j: SurfaceJet, frame: SurfaceFrame,
     As, bs, ws, groups, start = [], [], [], {}, 0
     N, k = j.f.shape[0], j.dim - 1
     for name, weight in flat.items():
-        if name not in ROW_GROUPS:
-            raise ValueError(f"unknown row group {name!r}; known: {sorted(ROW_GROUPS)}")
+        ROW_GROUPS.get(name)  # an unknown name raises ValueError naming the closest one
         if weight < 0:
             raise ValueError(f"weight of row group {name!r} must be >= 0, got {weight}")
         if weight == 0:
