@@ -9,7 +9,7 @@ For a particle with centre ``c``, velocity ``ċ``, radius σ and weight w, with 
     k_ijl  = −48 a³ w u_i u_j u_l + 24 a² w s (δ_ij u_l + δ_il u_j + δ_jl u_i)
 
 and, because the kernel depends on ``x − c(t)``, ``∂t`` of the m-th spatial derivative is minus the
-(m+1)-th contracted with ``ċ`` (DESIGN.md, eq 12 notes)::
+(m+1)-th contracted with ``ċ`` (docs/design.md, eq 12)::
 
     f_t = −Σ k_l ċ_l,   ∂t k_i = −Σ k_il ċ_l,   ∂t k_ij = −Σ k_ijl ċ_l.
 
