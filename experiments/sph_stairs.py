@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 import torchsurf as ts
 from torchsurf.mesh.projection import field_value_and_grad
 from torchsurf.sim import ParticleKeyframes, simulate, write_stairs_scene
-from torchsurf.sim.splishsplash import PIN
+from torchsurf.sim.splishsplash import DEFAULT_THREADS, PIN
 
 from torchsurf.metrics import bbox_diagonal
 
@@ -54,16 +54,24 @@ def scene_params(cfg: DictConfig) -> Dict:
 
 
 def cache_path(cfg: DictConfig, out_dir: Path) -> Path:
-    """``experiment.cache`` if set; else ``<cache_dir>/<hash of scene, frames, fps, engine pin>/keyframes.npz``
-    (``cache_dir`` null: ``<out_dir>/keyframes.npz``)."""
+    """``experiment.cache`` if set; else ``<cache_dir>/<hash of scene, frames, fps, engine pin, engine
+    threads>/keyframes.npz`` (``cache_dir`` null: ``<out_dir>/keyframes.npz``)."""
     e = cfg.experiment
     if e.get("cache"):
         return Path(str(e.cache)).resolve()
     if not e.get("cache_dir"):
         return Path(out_dir).resolve() / "keyframes.npz"
-    key = {"scene": scene_params(cfg), "frames": int(e.frames), "fps": float(e.fps), "engine": PIN}
+    key = {"scene": scene_params(cfg), "frames": int(e.frames), "fps": float(e.fps), "engine": PIN,
+           "threads": engine_threads(cfg)}
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     return Path(str(e.cache_dir)).resolve() / f"stairs_{digest}" / "keyframes.npz"
+
+
+def engine_threads(cfg: DictConfig):
+    """``experiment.threads``: the engine's OpenMP threads (default 1: deterministic, see
+    :func:`torchsurf.sim.simulate`); ``null`` lets the engine use every core (runs then differ)."""
+    th = cfg.experiment.get("threads", DEFAULT_THREADS)
+    return None if th is None else int(th)
 
 
 def keyframes_for(cfg: DictConfig, out_dir: Path) -> ParticleKeyframes:
@@ -75,7 +83,8 @@ def keyframes_for(cfg: DictConfig, out_dir: Path) -> ParticleKeyframes:
         kf.meta = dict(kf.meta, cache_file=str(cache), cache_hit=True)
         return kf
     scene = write_stairs_scene(cache.parent / "scene", frames=int(e.frames), fps=float(e.fps), **scene_params(cfg))
-    kf = simulate(scene, cache, frames=int(e.frames), fps=float(e.fps), timeout=float(e.get("timeout", 600)))
+    kf = simulate(scene, cache, frames=int(e.frames), fps=float(e.fps), timeout=float(e.get("timeout", 600)),
+                  threads=engine_threads(cfg))
     kf.meta = dict(kf.meta, cache_file=str(cache), cache_hit=False)
     return kf
 

@@ -50,7 +50,7 @@ from torch.func import grad, jacfwd, vmap
 from .._checks import as_time, check_tensor
 from ..fields.base import Field, check_field_time, field_dim
 from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curvature
-from .projection import project
+from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
 __all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES"]
@@ -246,7 +246,7 @@ class _Ctx:
         """``−∇f`` at ``x`` ``(N, D)``, times the mesh's orientation sign: the side the faces' normals
         (segments: their right-hand normals) point to. No gradient."""
         with torch.no_grad():
-            g = vmap(grad(lambda xi: self.field(xi, self.t)))(x.detach())
+            g = field_value_and_grad(self.field, x.detach(), self.t)[1]  # a field's own value_and_grad if it has one
         return -self.sign * g
 
     def orient(self, x: Tensor, faces: Tensor) -> None:
@@ -502,7 +502,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
     # the normal (field gradient, else area-weighted face normals) is part of the differentiable step
     if ctx.field is not None:
-        g = vmap(grad(lambda xi: ctx.field(xi, ctx.t)))(x)
+        g = field_value_and_grad(ctx.field, x, ctx.t)[1]
     else:
         g = torch.zeros_like(x).index_add(0, corner_v, fn[corner_f])
     nrm = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)

@@ -8,11 +8,14 @@ Example (needs ``pip install pysplishsplash==2.19.0`` and libglvnd)::
     keyframes = simulate(scene, "run/keyframes.npz", frames=10, fps=25.0)
     field = keyframes.to_field()          # torchsurf.KeyframedBlobField, σ = 4 particle radii
 """
+from .fluid import (SPH_SUPPORT_FACTOR, GridKeyframedBlobField, cubic_spline_kernel, fluid_velocity,
+                    grid_blob_value_and_grad, sph_interpolate)
 from .keyframes import (DEFAULT_RADIUS_FACTOR, ParticleKeyframes, interior_density, keyframe_field,
                         load_keyframes, save_keyframes)
 from .scene import stairs_scene, write_box_obj, write_stairs_scene
-from .splishsplash import load_splishsplash, probe_splishsplash, record_keyframes, simulate, splishsplash_version
+from .splishsplash import DEFAULT_THREADS, load_splishsplash, probe_splishsplash, record_keyframes, simulate, splishsplash_version
 
-__all__ = ["DEFAULT_RADIUS_FACTOR", "ParticleKeyframes", "interior_density", "keyframe_field", "load_keyframes",
+__all__ = ["SPH_SUPPORT_FACTOR", "GridKeyframedBlobField", "cubic_spline_kernel", "fluid_velocity",
+           "grid_blob_value_and_grad", "sph_interpolate", "DEFAULT_THREADS", "DEFAULT_RADIUS_FACTOR", "ParticleKeyframes", "interior_density", "keyframe_field", "load_keyframes",
            "save_keyframes", "stairs_scene", "write_box_obj", "write_stairs_scene", "load_splishsplash",
            "probe_splishsplash", "record_keyframes", "simulate", "splishsplash_version"]

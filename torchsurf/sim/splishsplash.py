@@ -29,7 +29,7 @@ import numpy as np
 
 from .keyframes import ParticleKeyframes
 
-__all__ = ["GL_DISPATCH", "PACKAGE", "load_splishsplash", "splishsplash_version", "probe_splishsplash",
+__all__ = ["DEFAULT_THREADS", "GL_DISPATCH", "PACKAGE", "load_splishsplash", "splishsplash_version", "probe_splishsplash",
            "record_keyframes", "simulate", "main"]
 
 GL_DISPATCH = "libGLdispatch.so.0"
@@ -209,14 +209,21 @@ def record_keyframes(scene_file, output_dir, frames: int, fps: float, fluid_inde
     if len(times) != frames + 1:
         raise RuntimeError(f"the simulation recorded {len(times)} of {frames + 1} keyframes")
     meta = {"engine": PACKAGE, "engine_version": splishsplash_version(), "scene_file": str(scene_file),
-            "frames": frames, "fps": float(fps), "time_steps": steps[0], "simulate_seconds": wall}
+            "frames": frames, "fps": float(fps), "time_steps": steps[0], "simulate_seconds": wall,
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
     return ParticleKeyframes(times=np.asarray(times), positions=np.stack(positions),
                              velocities=np.stack(velocities),
                              particle_radius=float(sim.getParticleRadius()), meta=meta)
 
 
+#: Engine threads of :func:`simulate` by default: one, so that a fresh simulation is bit-identical to the
+#: last (the engine's OpenMP reductions and neighbour search run in a thread-dependent order otherwise).
+DEFAULT_THREADS = 1
+
+
 def simulate(scene_file, cache_file, frames: int, fps: float, output_dir=None, timeout: Optional[float] = 600.0,
-             fluid_index: int = 0, python: str = sys.executable) -> ParticleKeyframes:
+             fluid_index: int = 0, python: str = sys.executable,
+             threads: Optional[int] = DEFAULT_THREADS) -> ParticleKeyframes:
     """Simulate a scene in a child process and cache its keyframes in ``cache_file`` (compressed ``.npz``).
 
     Args:
@@ -227,13 +234,23 @@ def simulate(scene_file, cache_file, frames: int, fps: float, output_dir=None, t
             stdout/stderr go to ``output_dir/simulate.log``.
         timeout: seconds before the child is killed (``None``: no limit).
         python: the interpreter of the child.
+        threads: OpenMP threads of the engine (``OMP_NUM_THREADS`` of the child; the wheel links libgomp).
+            ``1`` (default): deterministic, two fresh simulations give bit-identical keyframes. ``None``:
+            the child inherits this process's environment (the engine then uses every core and its
+            reductions make runs differ in the last bits, which grow over the run).
 
     Returns:
-        The keyframes read back from ``cache_file``.
+        The keyframes read back from ``cache_file``; ``meta["threads"]`` records ``threads``.
 
     Raises:
+        ValueError: ``threads`` not ``None`` or an int >= 1.
         RuntimeError: the child failed, crashed or timed out (the message gives the cause and the log tail).
     """
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"threads must be None or an int >= 1, got {threads!r}")
+    env = _child_env()
+    if threads is not None:
+        env["OMP_NUM_THREADS"] = str(threads)
     cache_file = Path(cache_file).resolve()
     cache_file.parent.mkdir(parents=True, exist_ok=True)
     output_dir = Path(output_dir).resolve() if output_dir is not None else cache_file.parent / "splishsplash"
@@ -244,14 +261,16 @@ def simulate(scene_file, cache_file, frames: int, fps: float, output_dir=None, t
            "--fluid-index", str(int(fluid_index))]
     with open(log_file, "w") as log:
         try:
-            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, env=_child_env())
+            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, env=env)
         except subprocess.TimeoutExpired as err:
             raise RuntimeError(f"the SPlisHSPlasH simulation did not finish within {timeout} s (log: {log_file})") from err
     if proc.returncode != 0:
         text = log_file.read_text(errors="replace")
         raise RuntimeError(_describe_failure(proc.returncode, text, what="the SPlisHSPlasH simulation")
                            + f" (log: {log_file})")
-    return ParticleKeyframes.load(cache_file)
+    kf = ParticleKeyframes.load(cache_file)
+    kf.meta = dict(kf.meta, threads=threads)
+    return kf
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
