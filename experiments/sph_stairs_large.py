@@ -104,9 +104,9 @@ def _peak_mb() -> Dict[str, float]:
             "children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0}
 
 
-def _remesher(e) -> ts.mesh.Remesher:
+def _remesher(e, target_length: float) -> ts.mesh.Remesher:
     r = e.remesh
-    return ts.mesh.Remesher(target_length=None if r.get("target_length") is None else float(r.target_length),
+    return ts.mesh.Remesher(target_length=float(target_length),
                             lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations), flip=str(r.flip),
                             relax_weight=float(r.relax_weight), relax=str(r.relax),
                             project_iterations=int(r.project_iterations), sliver_angle=float(r.sliver_angle),
@@ -151,9 +151,13 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     mc_angle = math.degrees(float(ts.mesh.triangle_angles(v0, f0).min()))
     diag = bbox_diagonal(v0)
     colors = checker_colors(v0, diag / 8.0)
+    # One target edge length for the whole run (the remesher's own default, the input's mean edge, would
+    # drift with every call): experiment.remesh.target_length, else the start mesh's mean edge length.
+    target = e.remesh.get("target_length")
+    target = float(target) if target is not None else float(ts.MeshTopology(f0, vertices=v0).edge_lengths(v0).mean())
     start_it = int(e.remesh.get("start_iterations", 0)) if e.remesh.get("enabled", True) else 0
     if start_it:  # marching cubes leaves slivers (~1°): the start mesh is remeshed once, shared by every method
-        opts = dict(_remesher(e).options, iterations=start_it)
+        opts = dict(_remesher(e, target).options, iterations=start_it)
         r0 = ts.mesh.remesh(v0, f0, field, t0, {"color": colors}, **opts)
         v0, f0, colors = r0.vertices.detach(), r0.faces, r0.attributes["color"]
     out.at(f"{e.name}: the zero set re-meshed at every frame")
@@ -168,7 +172,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                     "num_particles": kf.num_particles, "particle_radius": kf.particle_radius,
                     "radius_factor": float(e.radius_factor), "threshold": field.threshold,
                     "sph_support": support, "marching_cubes_min_angle_deg": mc_angle,
-                    "start_remesh_iterations": start_it, "num_vertices": int(v0.shape[0]), "num_faces": int(f0.shape[0]),
+                    "start_remesh_iterations": start_it, "remesh_target_length": target, "num_vertices": int(v0.shape[0]), "num_faces": int(f0.shape[0]),
                     "frames": n_track, "frame_times": frame_t, "tracker_steps": steps,
                     "zero_set_volume": ref_volume, "zero_set_min_angle_deg": ref_angle,
                     "simulation": kf.meta, "timing": timing, "methods": {}})
@@ -181,7 +185,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     meshes: Dict[str, list] = {}
     for name in method_iter(method_names(cfg), cfg):
         out.at(f"{name}: tracking {steps} steps with remeshing and topology repair")
-        remesher = Timed(_remesher(e)) if e.remesh.get("enabled", True) else None
+        remesher = Timed(_remesher(e, target)) if e.remesh.get("enabled", True) else None
         topo_repair = _topology(e)
         topology = Timed(topo_repair) if e.topology.get("enabled", True) else None
         tracker = make_tracker(cfg, field, name, callback=out.step_callback(f"{e.name}: {name}", steps, every=sub))
@@ -190,12 +194,17 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         repairs: List[str] = []
         if topology is not None:
             inner = topology.fn
+            after = dict(_remesher(e, target).options, iterations=int(e.topology.get("remesh_iterations", 0)))
 
-            def logged(*args, _inner=inner):
-                r = _inner(*args)
+            def repaired(v, f, fld, t, attrs, _inner=inner, _after=after):
+                # A repair re-extracts by marching cubes (slivers of ~1°): remesh it as the start mesh was.
+                v, f, attrs, events = _inner(v, f, fld, t, attrs)
                 repairs.append(_inner.last_repair)
-                return r
-            topology.fn = logged
+                if _inner.last_repair != "none" and _after["iterations"]:
+                    r = ts.mesh.remesh(v, f, fld, t, attrs, **_after)
+                    v, f, attrs = r.vertices, r.faces, r.attributes
+                return v, f, attrs, events
+            topology.fn = repaired
         t_start = time.perf_counter()
         with torch.no_grad():
             result = tracker.track(v0, f0, t0, t1, steps, attributes={"color": colors}, save_every=sub)

@@ -292,3 +292,175 @@ def test_sph_stairs_experiment_through_hydra(tiny_stairs, tmp_path):
     assert len(imageio.mimread(tmp_path / "fig9_stairs.gif")) == 2
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert set(on_disk["methods"]) == set(metrics["methods"])
+
+
+# --- the neighbour-grid field and the fluid's velocity (torchsurf.sim.fluid) ---------------------------
+
+from torchsurf.sim import (GridKeyframedBlobField, cubic_spline_kernel, fluid_velocity,  # noqa: E402
+                           grid_blob_value_and_grad, sph_interpolate)
+from torchsurf.fields import KeyframedBlobField  # noqa: E402
+
+
+def _random_keyframed(dtype, P=300, K=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    times = torch.linspace(0.0, 0.2, K, dtype=dtype)
+    c0 = torch.rand(P, 3, generator=g, dtype=dtype)
+    vel = torch.randn(K, P, 3, generator=g, dtype=dtype)
+    centers = c0 + vel.cumsum(0) * 0.1
+    return times, centers, vel
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_grid_field_equals_the_dense_field(dtype):
+    times, centers, vel = _random_keyframed(dtype)
+    grid = GridKeyframedBlobField(times, centers, vel, radii=0.15, threshold=0.3)
+    dense = KeyframedBlobField(times, centers, vel, radii=0.15, threshold=0.3)
+    x = torch.rand(500, 3, generator=torch.Generator().manual_seed(1), dtype=dtype)
+    tol = 50 * torch.finfo(dtype).eps
+    for t in (0.0, 0.07, 0.07, 0.2):  # the repeated time reuses the cached grid
+        tt = torch.tensor(t, dtype=dtype)
+        f = grid(x, tt)
+        assert f.dtype == dtype and f.shape == (500,)
+        assert torch.allclose(f, dense(x, tt), atol=tol, rtol=0)
+        fv, g = grid.value_and_grad(x, tt)
+        xr = x.clone().requires_grad_(True)
+        (gd,) = torch.autograd.grad(dense(xr, tt).sum(), xr)
+        assert torch.allclose(fv, f) and torch.allclose(g, gd, atol=tol * 10, rtol=0)
+    assert grid(x.reshape(50, 10, 3), 0.1).shape == (50, 10)
+    # from_field gives the same field; the dense twin round-trips
+    same = GridKeyframedBlobField.from_field(dense)
+    assert torch.equal(same(x, 0.1), grid(x, 0.1))
+    with pytest.raises(TypeError, match="KeyframedBlobField"):
+        GridKeyframedBlobField.from_field(object())
+    with pytest.raises(ValueError, match="x must have shape"):
+        grid(torch.zeros(3, 2, dtype=dtype), 0.0)
+
+
+def test_grid_value_and_grad_gradcheck():
+    times, centers, vel = _random_keyframed(torch.float64, P=40)
+    x = (0.3 + 0.4 * torch.rand(6, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64)).requires_grad_(True)
+    c, r, w = centers[0], torch.full((40,), 0.4, dtype=torch.float64), torch.ones(40, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda y: grid_blob_value_and_grad(y, c, r, w, 0.2), (x,))
+
+
+def test_cubic_spline_kernel_has_unit_integral_and_compact_support():
+    h = 0.3
+    r = torch.linspace(0.0, h, 20001, dtype=torch.float64)
+    integral = torch.trapezoid(4 * math.pi * r * r * cubic_spline_kernel(r, h), r)
+    assert abs(float(integral) - 1.0) < 1e-6
+    assert float(cubic_spline_kernel(torch.tensor([h, 1.5 * h], dtype=torch.float64), h).abs().max()) == 0.0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_sph_interpolate_reproduces_constant_and_linear_fields(dtype):
+    # A lattice of spacing 2r (as the engine samples the fluid), support 4r: constant exactly, linear to
+    # the lattice's symmetry inside.
+    r = 0.05
+    g = torch.arange(12, dtype=dtype) * 2 * r
+    p = torch.stack(torch.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    A = torch.tensor([[1.0, -2.0, 0.5], [0.0, 1.0, 3.0], [2.0, 0.0, -1.0]], dtype=dtype)
+    vals = p @ A.T + torch.tensor([0.3, -0.1, 2.0], dtype=dtype)
+    x = 0.4 + 0.3 * torch.rand(64, 3, generator=torch.Generator().manual_seed(3), dtype=dtype)
+    out, w = sph_interpolate(x, p, torch.ones(p.shape[0], 2, dtype=dtype), support=4 * r)
+    assert out.dtype == dtype and out.shape == (64, 2) and (w > 0).all()
+    assert torch.allclose(out, torch.ones_like(out), atol=100 * torch.finfo(dtype).eps)
+    lin, _ = sph_interpolate(x, p, vals, support=4 * r, chunk=7)  # chunking changes nothing
+    lin_one, _ = sph_interpolate(x, p, vals, support=4 * r)
+    assert torch.allclose(lin, lin_one, atol=100 * torch.finfo(dtype).eps)
+    exact = x @ A.T + torch.tensor([0.3, -0.1, 2.0], dtype=dtype)
+    assert float((lin - exact).abs().max()) < 0.05 * float(exact.abs().max())
+
+
+def test_sph_interpolate_marks_points_out_of_reach_and_checks_inputs():
+    c = torch.zeros(3, 3, dtype=torch.float64)
+    out, w = sph_interpolate(torch.tensor([[5.0, 5.0, 5.0], [0.01, 0, 0]], dtype=torch.float64), c,
+                             torch.ones(3, 1, dtype=torch.float64), support=0.1)
+    assert torch.isnan(out[0]).all() and w[0] == 0 and out[1, 0] == 1.0
+    with pytest.raises(ValueError, match="values must have shape"):
+        sph_interpolate(c, c, torch.ones(2, 1, dtype=torch.float64), support=0.1)
+    with pytest.raises(ValueError, match="support must be positive"):
+        sph_interpolate(c, c, c, support=0.0)
+    with pytest.raises(ValueError, match="chunk"):
+        sph_interpolate(c, c, c, support=0.1, chunk=0)
+    with pytest.raises(ValueError, match="finite"):
+        sph_interpolate(c, c, torch.full((3, 3), float("nan"), dtype=torch.float64), support=0.1)
+
+
+def test_fluid_velocity_of_a_translating_lattice():
+    kf = _lattice_keyframes(n=6)
+    field = kf.to_field()
+    x = torch.tensor([[0.3, 0.3, 0.3], [0.1, 0.5, 0.2]], dtype=torch.float64)
+    for t in (0.0, 0.05, 0.2):
+        u = fluid_velocity(field, x + torch.tensor([0.0, -0.5 * 9.81 * t * t, 0.0], dtype=torch.float64), t,
+                           support=4 * kf.particle_radius)
+        assert torch.allclose(u, torch.tensor([0.0, -9.81 * t, 0.0], dtype=torch.float64).expand(2, 3), atol=1e-9)
+    with pytest.raises(TypeError, match="KeyframedBlobField"):
+        fluid_velocity(object(), x, 0.0, 0.1)
+
+
+def test_simulate_rejects_bad_threads_and_the_cache_key_holds_them(tmp_path):
+    with pytest.raises(ValueError, match="threads"):
+        simulate(tmp_path / "scene.json", tmp_path / "kf.npz", frames=1, fps=10.0, threads=0)
+    with pytest.raises(ValueError, match="threads"):
+        simulate(tmp_path / "scene.json", tmp_path / "kf.npz", frames=1, fps=10.0, threads=True)
+    from hydra import compose, initialize_config_dir
+
+    from experiments.sph_stairs import cache_path
+
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "configs"), version_base="1.3"):
+        one = compose(config_name="config", overrides=["experiment=sph_stairs", f"experiment.cache_dir={tmp_path}"])
+        many = compose(config_name="config", overrides=["experiment=sph_stairs", f"experiment.cache_dir={tmp_path}",
+                                                        "experiment.threads=null"])
+    assert one.experiment.get("threads", 1) == 1
+    assert cache_path(one, tmp_path) != cache_path(many, tmp_path)
+
+
+def test_single_threaded_simulations_are_bit_identical(tmp_path):
+    engine_or_skip()
+    runs = []
+    for i in range(2):
+        scene = write_stairs_scene(tmp_path / f"s{i}", viscosity=0.05, particle_radius=0.02, num_steps=1, frames=2,
+                                   fps=10.0, map_resolution=10)
+        runs.append(simulate(scene, tmp_path / f"kf{i}.npz", frames=2, fps=10.0, timeout=120, threads=1))
+    assert runs[0].meta["threads"] == 1 and runs[0].meta["omp_num_threads"] == "1"
+    np.testing.assert_array_equal(runs[0].positions, runs[1].positions)
+    np.testing.assert_array_equal(runs[0].velocities, runs[1].velocities)
+
+
+def test_sph_stairs_large_module_tiny(tiny_stairs, tmp_path):
+    """The CI variant of experiment=sph_stairs_large: the tiny scene's keyframes, 1 frame, two methods."""
+    from hydra import compose, initialize_config_dir
+
+    from experiments.run import run_experiment
+
+    cfg, kf = tiny_stairs
+    try:
+        import imageio_ffmpeg  # noqa: F401
+        render = True
+    except ImportError:
+        render = False
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "configs"), version_base="1.3"):
+        big = compose(config_name="config", overrides=[
+            "experiment=sph_stairs_remesh", "progress=false", "experiment.frames=2", "experiment.fps=10.0",
+            "experiment.track_frames=1", "experiment.substeps=2", "experiment.scene.particle_radius=0.02",
+            "experiment.scene.num_steps=1", "experiment.scene.map_resolution=10", "mesh.resolution=10",
+            "fairing.iterations=1", "method.names=[curvature,isometric]", f"render={render}",
+            f"experiment.cache_dir={cfg.experiment.cache_dir}"])
+    metrics = run_experiment(big, tmp_path)
+    assert metrics["simulation"]["cache_hit"] is True and metrics["num_particles"] == kf.num_particles
+    assert metrics["start"]["min_angle_deg"] > metrics["marching_cubes_min_angle_deg"]
+    for name, m in metrics["methods"].items():
+        assert m["nan_vertices"] == 0 and m["velocity_nan"] == 0, name
+        assert len(m["frames"]) == 2 and m["remesh_calls"] == 2
+        assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg_per_frame"])
+        assert m["max_distance"] < 1e-2 * kf.particle_radius, name
+        for p in m["frames"]:
+            assert 0 <= p["determined"] <= p["num_vertices"]
+            te = p["tangential_error"]
+            assert te["nan_reference"] == 0 and math.isfinite(te["mean"]) and te["fluid_rms_speed"] > 0
+        assert m["tracking_seconds_per_frame"] > 0 and m["repair_seconds_per_frame"] > 0
+        assert m["peak_memory"]["self_mb"] > 0
+    if render:
+        import imageio.v2 as imageio
+
+        assert len(imageio.mimread(tmp_path / "sph_stairs.mp4", format="FFMPEG")) == 2

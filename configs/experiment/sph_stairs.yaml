@@ -28,6 +28,8 @@ experiment:
   cache: null         # explicit keyframe file (wins over cache_dir), e.g. a previous run's cache
   cache_dir: outputs/sph_cache  # relative to the working directory (Hydra does not chdir); null: <run dir>
   timeout: 600        # seconds before the engine's child process is killed
+  threads: 1          # engine OpenMP threads: 1 = two fresh simulations are bit-identical (null: every core,
+                      # runs differ in the last bits and the tracked table with them); part of the cache key
   gif_fps: 4.0        # playback rate of fig9_stairs.gif
   scene:
     viscosity: 0.05          # Weiler et al. 2018 kinematic viscosity coefficient: viscous enough to roll

@@ -27,9 +27,9 @@ experiment:
   video_fps: 12.0
   remesh:
     enabled: true
-    every: 1          # tracker steps between remeshes
+    every: 2          # tracker steps between remeshes (once a frame, after the topology repair)
     start_iterations: 5  # remesh the marching-cubes start mesh (min angle ~1°) once before tracking
-    target_length: null  # null: the start mesh's mean edge length (kept for the whole run)
+    target_length: null  # null: the marching-cubes start mesh's mean edge length, kept for the whole run
     lo: 0.8
     hi: 1.3333333333333333
     iterations: 3
@@ -41,8 +41,10 @@ experiment:
     max_volume_change: 0.001
   topology:
     enabled: true
-    every: 2          # once a frame (substeps)
+    every: 4          # every other frame: its field check (a marching-cubes mesh of the region) is the
+                      # dominant cost (measured: ~75 % of the normal run's wall time at every frame)
     mode: global      # Müller 2009: re-extract the whole mesh on an event; "local": Wojtan et al. 2009
+    remesh_iterations: 5  # remesh a repaired (re-extracted, marching-cubes) mesh with this many iterations
     contact_tolerance: 0.25
     max_resolution: 192
   scene:

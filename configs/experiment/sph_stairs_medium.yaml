@@ -1,6 +1,6 @@
 # @package _global_
-# The measured stand-in for sph_stairs_large: 3072 particles (particle radius 0.006), 30 frames at 25 fps
-# (1.2 s: the block lands on the top step, slides over it and falls to the second), mesh resolution 24
+# The measured stand-in for sph_stairs_large: 3072 particles (particle radius 0.006), 30 frames simulated at
+# 25 fps (1.2 s), 20 of them tracked (0.8 s), mesh resolution 24
 # (~2.5k vertices). Everything else as sph_stairs_large.
 defaults:
   - sph_stairs_large
@@ -10,7 +10,7 @@ experiment:
   name: sph_stairs_medium
   frames: 30
   fps: 25.0
-  track_frames: 30
+  track_frames: 20    # 0.8 s of the 1.2 s simulated (the time available on the shared machine)
   timeout: 3600
   video_fps: 8.0
   scene:
