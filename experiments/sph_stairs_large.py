@@ -115,7 +115,7 @@ def _remesher(e, target_length: float) -> ts.mesh.Remesher:
 
 def _topology(e) -> ts.mesh.TopologyRepair:
     tp = e.topology
-    return ts.mesh.TopologyRepair(mode=str(tp.mode), contact_tolerance=float(tp.contact_tolerance),
+    return ts.mesh.TopologyRepair(force=bool(tp.get("force", False)), mode=str(tp.mode), contact_tolerance=float(tp.contact_tolerance),
                                   max_resolution=int(tp.max_resolution))
 
 
@@ -296,3 +296,36 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         metrics["video"] = "sph_stairs.mp4"
         timing["render_seconds"] = time.perf_counter() - t_r
     return out.write()
+
+
+def join_videos(run_dirs, out_path: Path, fps: float) -> Path:
+    """Put the ``frames/frame_NNN.png`` of several runs (e.g. the methods split over parallel processes) side
+    by side and write them as one MP4; returns ``out_path``."""
+    import imageio.v2 as imageio
+
+    run_dirs = [Path(d) for d in run_dirs]
+    names = sorted(p.name for p in (run_dirs[0] / "frames").glob("frame_*.png"))
+    if not names:
+        raise ValueError(f"no frames/frame_*.png in {run_dirs[0]}")
+    out_path = Path(out_path)
+    tmp = out_path.parent / (out_path.stem + "_frames")
+    tmp.mkdir(parents=True, exist_ok=True)
+    pngs = []
+    for name in names:
+        imgs = [imageio.imread(d / "frames" / name)[..., :3] for d in run_dirs]
+        h = min(i.shape[0] for i in imgs)
+        pngs.append(tmp / name)
+        imageio.imwrite(pngs[-1], np.concatenate([i[:h] for i in imgs], axis=1))
+    write_mp4(out_path, pngs, fps)
+    return out_path
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="join the frames of sph_stairs_large runs into one MP4")
+    parser.add_argument("runs", nargs="+", help="run directories (their frames/ side by side, in this order)")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--fps", type=float, default=8.0)
+    args = parser.parse_args()
+    print(join_videos(args.runs, Path(args.out), args.fps))

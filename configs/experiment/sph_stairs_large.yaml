@@ -25,14 +25,21 @@ experiment:
   cache_dir: outputs/sph_cache
   timeout: 14400      # seconds for the engine's child process
   video_fps: 12.0
+  # Measured on sph_stairs_remesh (the default scene; min angle over the 5 frames, normal / total / curvature):
+  #   remesh every step (5 iterations), repair on events only, every other frame: 0° / 1.7° / 0.8°;
+  #   remesh every other step (3 iterations), same repair:                    4.4° / 0.9° / 0.6°;
+  #   the frames right after a repair (re-extraction + 5 remesh iterations): 28-38° for every method.
+  # The remesher does not untangle a mesh that a method has folded within a step or two (total after two
+  # unremeshed steps: 0.0°, enclosed volume off by 117 %), so the default re-extracts every frame (Müller
+  # 2009: force=true, the attributes go over by closest point) and remeshes the result.
   remesh:
     enabled: true
-    every: 2          # tracker steps between remeshes (once a frame, after the topology repair)
+    every: 2          # tracker steps between remeshes (once a frame, after the repair)
     start_iterations: 5  # remesh the marching-cubes start mesh (min angle ~1°) once before tracking
     target_length: null  # null: the marching-cubes start mesh's mean edge length, kept for the whole run
     lo: 0.8
     hi: 1.3333333333333333
-    iterations: 3
+    iterations: 2
     flip: delaunay
     relax_weight: 0.5
     relax: all
@@ -41,15 +48,15 @@ experiment:
     max_volume_change: 0.001
   topology:
     enabled: true
-    every: 4          # every other frame: its field check (a marching-cubes mesh of the region) is the
-                      # dominant cost (measured: ~75 % of the normal run's wall time at every frame)
-    mode: global      # Müller 2009: re-extract the whole mesh on an event; "local": Wojtan et al. 2009
+    every: 2          # once a frame (substeps)
+    force: true       # re-extract even without a detected event (false: only on events)
+    mode: global      # Müller 2009: re-extract the whole mesh; "local": Wojtan et al. 2009 (events only)
     remesh_iterations: 5  # remesh a repaired (re-extracted, marching-cubes) mesh with this many iterations
     contact_tolerance: 0.25
     max_resolution: 192
   scene:
     viscosity: 0.05
-    particle_radius: 0.0032  # 19.9k particles in the 0.2 x 0.15 x 0.2 block (3072 at 0.006, scaled by r^-3)
+    particle_radius: 0.0031  # ~24.6k particles expected (r = 0.0032 gave 19,800, measured)
     num_steps: 3
     step_width: 0.3
     step_height: 0.12
