@@ -451,7 +451,8 @@ def test_sph_stairs_large_module_tiny(tiny_stairs, tmp_path):
     assert metrics["start"]["min_angle_deg"] > metrics["marching_cubes_min_angle_deg"]
     for name, m in metrics["methods"].items():
         assert m["nan_vertices"] == 0 and m["velocity_nan"] == 0, name
-        assert len(m["frames"]) == 2 and m["remesh_calls"] == 2
+        assert len(m["frames"]) == 2 and m["remesh_calls"] == 2 // int(big.experiment.remesh.every)
+        assert m["repairs"]["global"] == 1  # forced re-extraction once a frame (experiment.topology.force)
         assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg_per_frame"])
         assert m["max_distance"] < 1e-2 * kf.particle_radius, name
         for p in m["frames"]:
