@@ -12,7 +12,11 @@ particles, 30 frames: what was measured), ``experiment=sph_stairs_remesh`` (the 
 3. Every method tracks the start zero set with :meth:`torchsurf.SurfaceTracker.track`, with
    :class:`torchsurf.mesh.TopologyRepair` every ``experiment.topology.every`` steps and
    :class:`torchsurf.mesh.Remesher` every ``experiment.remesh.every`` steps; the vertices carry a checker
-   colour of their start positions.
+   colour of their start positions. By default the repair re-extracts the zero set every frame
+   (``topology.force``, Müller 2009; colours go over by closest point) and remeshes it
+   (``topology.remesh_iterations``): the remesher alone did not keep the minimum angle (see the config).
+   Then the frame meshes hardly depend on the method; the method shows in its velocity (item 4), in the
+   colours it carries, and within each frame.
 4. At every frame (``substeps`` tracker steps) the method's velocity (``tracker.velocity``, with its info)
    gives the number of determined vertices, and its tangential part is compared with the fluid's own
    velocity, the SPH particle velocities interpolated to the vertices with SPlisHSPlasH's cubic kernel
