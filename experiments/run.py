@@ -28,7 +28,7 @@ from omegaconf import DictConfig
 from .config import setup
 from .output import RunInterrupted, RunOutput
 
-EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs")  # modules; fairing_sweep runs rotation3
+EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs", "enright")  # modules; fairing_sweep runs rotation3
 #: Exit status of an interrupted run (128 + SIGINT, as a shell reports it).
 EXIT_INTERRUPTED = 130
 log = logging.getLogger("experiments")

@@ -1,0 +1,47 @@
+# @package _global_
+# Issue 18 §3: the Enright test (LeVeque's 3D deformation of a sphere on the unit cube, T = 3), tracked by
+# material (the oracle: exact tangential velocity), normal, total, curvature and isometric, each with
+# remeshing every step (experiments/enright.py). Anchor: El Topo with ~3.3k start vertices, mean edge
+# 0.010, dt 0.01 (300 steps).
+#
+# Cost: the field integrates back to t = 0 at every evaluation (RK4 steps of at most max_step in
+# G(t) = (T/π) sin(πt/T): up to 48 at T/2), and the estimators request the full third-order jet. Measured
+# on this shared 2-core machine at ~3.1k vertices: ~25-40 s per tracker step near T/4..T/2 (without the
+# remesh), so the default (300 steps x 5 methods) runs for many hours; see the report of issue 18.
+defaults:
+  - override /fairing: none   # the remesher keeps the mesh; fairing would move X off the material
+
+method:
+  names: [material, normal, total, curvature, isometric]
+
+experiment:
+  name: enright
+  module: enright
+  radius: 0.15
+  center: [0.35, 0.35, 0.35]
+  period: 3.0
+  profile: cos          # g(t) = cos(πt/T) (LeVeque, Enright et al.); "sin": El Topo's sin(2πt/T)
+  max_step: 0.02        # RK4 step of the field's flow map (in G); 1.1e-5 of the diameter at T/2
+  end_fraction: 1.0     # track to end_fraction * T
+  steps: 300            # dt = 0.01, El Topo's; a multiple of 4 (frames at T/4, T/2, 3T/4)
+  save_every: null      # saved frames (material error, figures): default steps/4; must divide steps/4
+  box: null             # marching-cubes box [[lo x, y, z], [hi x, y, z]]; null: the sphere's box ± 0.04
+  start_remesh: true    # one remesh at t = 0 (marching cubes leaves ~2° slivers)
+  checker_cell: 0.2     # checker cell of the texture of X, in sphere diameters
+  remesh:
+    enabled: true
+    every: 1
+    target_length: null # null: the start mesh's mean edge
+    lo: 0.8
+    hi: 1.3333333333333333
+    iterations: 2
+    adaptive: false
+    curvature_factor: 1.0
+    relax: touched      # untouched vertices keep their carried X exact (material error)
+    max_volume_change: 0.001
+  gif_fps: 4.0
+  view: {elev: 25.0, azim: -50.0}
+
+mesh:
+  resolution: 28        # cells per axis of the box: 3270 marching-cubes vertices, ~3.1k after the start remesh
+  project_iterations: 5

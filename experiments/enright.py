@@ -1,0 +1,296 @@
+"""The Enright test (issue 18 §3): LeVeque's 3D deformation of a sphere, tracked with remeshing per method.
+
+The field is :func:`torchsurf.fields.enright` (``f(x, t) = f₀(Φ(x; t → 0))``, exact zero set; profile
+``experiment.profile``, default ``"cos"``: ``g(t) = cos(πt/T)``). The start mesh is
+:func:`torchsurf.from_field` on the box ``experiment.box`` (tight around the sphere) at ``mesh.resolution``
+cells per axis, then (``experiment.start_remesh``) one remesh at ``t = 0`` to the target edge length so the
+marching-cubes slivers do not count against the methods. Every method in ``method.names`` tracks it from
+0 to T in ``experiment.steps`` steps with ``SurfaceTracker.track`` and a :class:`torchsurf.mesh.Remesher`
+(``experiment.remesh``; target length: the start mesh's mean edge unless set) every
+``experiment.remesh.every`` steps. Each vertex carries its material start position ``X`` as an attribute
+(interpolated by the remesher); its material error at ``t`` is ``|x − Φ(X; 0 → t)|``
+(``field.material_position``), at ``T`` where the flow map is the identity ``|x − X|``.
+
+Per method, ``metrics.json`` has the issue's keys (volume change against the start mesh at T/2 and T, the
+volume error against the exact, incompressible sphere volume, the minimum angle over every step and per saved
+frame, the fraction of triangles below 20° per frame, vertices per frame, material error rms/max at T/2 and
+T relative to the sphere's diameter and ``_abs``, NaN and lost-vertex counts, wall seconds) plus per-step
+curves (``steps``: t, min angle, volume change, vertices).
+Figures: ``enright_shapes.png`` (t = 0, T/4, T/2, 3T/4, T per method, the checker texture of ``X``),
+``enright.gif`` (every saved frame), ``enright_min_angle.png``, ``enright_volume.png``,
+``enright_material_error.png``.
+
+Through Hydra: ``python -m experiments.run experiment=enright``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Dict, List
+
+import torch
+from omegaconf import DictConfig
+
+import torchsurf as ts
+
+from .config import device_of, dtype_of, make_fairing, method_names, method_options
+from .output import current_run, log, save_ply
+from .render import checker_colors, method_label, plot_lines
+from .rigid import method_iter
+from .sph_stairs import render_frame, signed_volume, write_gif
+
+__all__ = ["make_field", "start_mesh", "make_remesher", "mesh_stats", "run"]
+
+
+def make_field(cfg: DictConfig) -> ts.FlowMapField:
+    e = cfg.experiment
+    return ts.fields.enright(radius=float(e.radius), center=tuple(float(c) for c in e.center),
+                             period=float(e.period), profile=str(e.profile), max_step=float(e.max_step),
+                             dtype=dtype_of(cfg), device=device_of(cfg))
+
+
+def start_mesh(cfg: DictConfig, field):
+    """``(vertices, faces, target_length)``: marching cubes on ``experiment.box`` (default: the sphere's
+    box padded by 0.04), eq-11 projection, and (``experiment.start_remesh``) one remesh at ``t = 0``."""
+    e, dtype, device = cfg.experiment, dtype_of(cfg), device_of(cfg)
+    if e.get("box") is not None:
+        box = torch.tensor([list(e.box[0]), list(e.box[1])], dtype=dtype, device=device)
+    else:
+        c = torch.tensor([float(x) for x in e.center], dtype=dtype, device=device)
+        r = float(e.radius) + 0.04
+        box = torch.stack([c - r, c + r])
+    v, f = ts.from_field(field, 0.0, resolution=int(cfg.mesh.resolution), bounds=box,
+                         project_iterations=int(cfg.mesh.project_iterations), dtype=dtype, device=device)
+    L = e.remesh.get("target_length")
+    L = float(L) if L is not None else float(mean_edge(v, f))
+    if bool(e.get("start_remesh", True)):
+        r = ts.mesh.remesh(v, f, field, 0.0, target_length=L, iterations=int(e.remesh.iterations),
+                           lo=float(e.remesh.lo), hi=float(e.remesh.hi), relax="all")
+        v, f = r.vertices, r.faces
+    return v, f, L
+
+
+def mean_edge(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    e = ts.MeshTopology(f, num_vertices=v.shape[0]).edges
+    return torch.linalg.vector_norm(v[e[:, 0]] - v[e[:, 1]], dim=-1).mean()
+
+
+def make_remesher(cfg: DictConfig, target_length: float):
+    r = cfg.experiment.remesh
+    if not bool(r.enabled):
+        return None
+    return ts.mesh.Remesher(target_length=target_length, lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations),
+                            adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
+                            relax=str(r.relax), max_volume_change=r.get("max_volume_change"))
+
+
+def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:
+    extra = {"remesh": remesher, "remesh_every": int(cfg.experiment.remesh.every)} if remesher is not None else {}
+    return ts.SurfaceTracker(field, method=method, fairing_iterations=0, fairing=make_fairing(cfg, method),
+                             integrator=str(cfg.integrator.name),
+                             projection_iterations=int(cfg.integrator.projection_iterations),
+                             anchor_determined=bool(cfg.fairing.get("anchor_determined", False)),
+                             progress=bool(cfg.progress), **extra, **method_options(cfg, method))
+
+
+def mesh_stats(v: torch.Tensor, f: torch.Tensor) -> Dict[str, float]:
+    """Min angle (degrees), fraction of triangles with a smallest angle below 20°, volume, NaN count."""
+    nan = int((~torch.isfinite(v)).any(-1).sum())
+    ang = ts.mesh.triangle_angles(v, f).min(-1).values
+    ang = ang[torch.isfinite(ang)]
+    return {"min_angle_deg": math.degrees(float(ang.min())) if ang.numel() else float("nan"),
+            "fraction_below_20deg": float((ang < math.radians(20.0)).double().mean()) if ang.numel() else float("nan"),
+            "volume": signed_volume(v, f), "nan_vertices": nan, "vertices": int(v.shape[0])}
+
+
+def material_error(field, x: torch.Tensor, X: torch.Tensor, t: float) -> torch.Tensor:
+    """``|x − Φ(X; 0 → t)|`` ``(V,)``."""
+    with torch.no_grad():
+        return torch.linalg.vector_norm(x - field.material_position(X, t), dim=-1)
+
+
+def run(cfg: DictConfig, out_dir: Path) -> Dict:
+    out = current_run(out_dir, cfg)
+    out_dir = out.out_dir
+    e, dtype, device = cfg.experiment, dtype_of(cfg), device_of(cfg)
+    field = make_field(cfg)
+    T = float(e.period)
+    t1 = T * float(e.get("end_fraction", 1.0))
+    steps = int(e.steps)
+    if steps % 4:
+        raise ValueError(f"experiment.steps must be a multiple of 4 (frames at T/4, T/2, 3T/4), got {steps}")
+    save_every = int(e.save_every) if e.get("save_every") else steps // 4
+    if steps % save_every or (steps // 4) % save_every:
+        raise ValueError(f"experiment.save_every must divide steps/4 = {steps // 4}, got {save_every}")
+    out.at("enright: start mesh")
+    t_start = time.perf_counter()
+    v0, f0, L = start_mesh(cfg, field)
+    start_seconds = time.perf_counter() - t_start
+    diameter = 2.0 * float(e.radius)
+    vol0 = signed_volume(v0, f0)
+    vol_exact = 4.0 / 3.0 * math.pi * float(e.radius) ** 3  # the flow is divergence-free
+    start = mesh_stats(v0, f0)
+    metrics = out.metrics
+    metrics.update({"experiment": str(e.name), "dtype": str(dtype).replace("torch.", ""), "device": str(device),
+                    "profile": str(e.profile), "period": T, "t1": t1, "steps": steps, "dt": t1 / steps,
+                    "num_vertices": int(v0.shape[0]), "num_faces": int(f0.shape[0]),
+                    "mean_edge": float(mean_edge(v0, f0)), "target_length": L, "diameter": diameter,
+                    "start_volume": vol0, "exact_volume": vol_exact, "start": start,
+                    "start_mesh_seconds": start_seconds, "methods": {}})
+    colors_cell = float(e.checker_cell) * diameter
+    results = {}
+    for name in method_iter(method_names(cfg), cfg):
+        label = f"enright: {name}"
+        out.at(f"{label}, tracking {steps} steps")
+        tracker = make_tracker(cfg, field, name, make_remesher(cfg, L))
+        curve: Dict[str, List[float]] = {"t": [0.0], "min_angle_deg": [start["min_angle_deg"]],
+                                         "volume_change": [0.0], "vertices": [int(v0.shape[0])],
+                                         "nan_vertices": [start["nan_vertices"]]}
+        every = max(1, steps // 10)
+
+        def callback(step, state, curve=curve, label=label):
+            s = mesh_stats(state.vertices, state.faces)
+            curve["t"].append(float(state.t))
+            curve["min_angle_deg"].append(s["min_angle_deg"])
+            curve["volume_change"].append((s["volume"] - vol0) / abs(vol0))
+            curve["vertices"].append(s["vertices"])
+            curve["nan_vertices"].append(s["nan_vertices"])
+            out.where = f"{label}, step {step}/{steps} (t = {state.t:.4g})"
+            if step % every == 0 or step == steps:
+                log.info("%s: %d vertices, min angle %.2f°, volume change %.3g", out.where, s["vertices"],
+                         s["min_angle_deg"], curve["volume_change"][-1])
+
+        m: Dict = {"complete": False, "steps": curve}
+        metrics["methods"][name] = m
+        t_run = time.perf_counter()
+        with torch.no_grad():
+            res = tracker.track(v0, f0, 0.0, t1, steps, attributes={"X": v0.clone()}, save_every=save_every,
+                                callback=callback)
+        wall = time.perf_counter() - t_run
+        out.at(f"{label}: frame metrics")
+        per = []
+        for fr in res.frames:
+            s = mesh_stats(fr.vertices, fr.faces)
+            err = material_error(field, fr.vertices, fr.attributes["X"], fr.t)
+            s.update({"t": fr.t, "step": fr.step, "volume_change": (s["volume"] - vol0) / abs(vol0),
+                      "volume_error_vs_exact": (s["volume"] - vol_exact) / vol_exact,
+                      "material_error_rms_abs": float(err.pow(2).mean().sqrt()), "material_error_max_abs": float(err.max())})
+            per.append(s)
+        per_frames = list(zip(res.frames, per))
+        half_fr, half = min(per_frames, key=lambda p: abs(p[0].t - t1 / 2))
+        end_fr, end = per_frames[-1]
+        m.update({
+            "volume_change_half": half["volume_change"], "volume_change_end": end["volume_change"],
+            "volume_error_vs_exact": {"start": (vol0 - vol_exact) / vol_exact, "half": half["volume_error_vs_exact"],
+                                      "end": end["volume_error_vs_exact"]},
+            "min_angle_deg": min(curve["min_angle_deg"]),
+            "min_angle_deg_per_frame": [p["min_angle_deg"] for p in per],
+            "fraction_below_20deg": [p["fraction_below_20deg"] for p in per],
+            "vertices_per_frame": [p["vertices"] for p in per],
+            "frame_times": [p["t"] for p in per],
+            "material_error_rms_half": half["material_error_rms_abs"] / diameter,
+            "material_error_max_half": half["material_error_max_abs"] / diameter,
+            "material_error_rms_end": end["material_error_rms_abs"] / diameter,
+            "material_error_max_end": end["material_error_max_abs"] / diameter,
+            "material_error_rms_half_abs": half["material_error_rms_abs"],
+            "material_error_max_half_abs": half["material_error_max_abs"],
+            "material_error_rms_end_abs": end["material_error_rms_abs"],
+            "material_error_max_end_abs": end["material_error_max_abs"],
+            "half_time": half["t"], "end_time": end["t"],
+            "wall_seconds": wall,
+            "nan_vertices": max(max(curve["nan_vertices"]), max(p["nan_vertices"] for p in per)),
+            # A lost vertex: one that left the zero set (more than 1 % of the target edge) or is not finite.
+            "lost_vertices": lost_vertices(field, res.vertices, t1, L),
+            "lost_vertices_half": lost_vertices(field, half_fr.vertices, half_fr.t, L),
+            "frames": per,
+            "speed_guard_fallbacks_total": int(sum(int(x) for x in torch.as_tensor(res.info["fallback"]).tolist()))
+            if "fallback" in res.info else None,
+            "remesh_operations": {k: int(sum(r.get(k, 0) for r in res.info.get("remesh", [])))
+                                  for k in ("splits", "collapses", "flips")},
+            "complete": True})
+        log.info("%s done in %.1f s: volume change %.3g (T/2) %.3g (T), min angle %.2f°, material error rms %.3g (T/2) "
+                 "%.3g (T) of the diameter", label, wall, m["volume_change_half"], m["volume_change_end"],
+                 m["min_angle_deg"], m["material_error_rms_half"], m["material_error_rms_end"])
+        results[name] = res
+        if cfg.save_meshes:
+            (out_dir / "meshes").mkdir(exist_ok=True)
+            for fr in res.frames:
+                save_ply(out_dir / "meshes" / f"{name}_step{fr.step:04d}.ply", fr.vertices, fr.faces,
+                         checker_colors(fr.attributes["X"], colors_cell))
+    if cfg.render and results:
+        out.at("enright: rendering")
+        render_all(cfg, out_dir, results, metrics, colors_cell)
+    return out.write()
+
+
+def lost_vertices(field, x: torch.Tensor, t: float, L: float) -> int:
+    """Vertices not finite or farther than ``0.01 L`` from the zero set (first order, ``|f|/|∇f|``)."""
+    from torchsurf.mesh.projection import field_value_and_grad
+
+    good = torch.isfinite(x).all(-1)
+    with torch.no_grad():
+        val, g = field_value_and_grad(field, x[good], torch.as_tensor(t, dtype=x.dtype, device=x.device))
+        dist = val.abs() / torch.linalg.vector_norm(g, dim=-1).clamp_min(torch.finfo(x.dtype).tiny)
+    return int((~good).sum()) + int((dist > 0.01 * L).sum())
+
+
+def render_all(cfg: DictConfig, out_dir: Path, results: Dict, metrics: Dict, cell: float) -> None:
+    e = cfg.experiment
+    view = e.view
+    lim = [(0.0, 1.0)] * 3 if e.get("full_cube_axes", False) else _limits(results)
+    names = list(results)
+    n_frames = len(results[names[0]].frames)
+    pngs = []
+    frame_dir = out_dir / "frames"
+    frame_dir.mkdir(exist_ok=True)
+    for k in range(n_frames):
+        panels = []
+        for n in names:
+            fr = results[n].frames[k]
+            panels.append({"v": fr.vertices, "f": fr.faces, "colors": checker_colors(fr.attributes["X"], cell),
+                           "title": f"{method_label(n)}\nmin ∠ {metrics['methods'][n]['min_angle_deg_per_frame'][k]:.1f}°, "
+                                    f"err {metrics['methods'][n]['frames'][k]['material_error_rms_abs'] / metrics['diameter']:.1e}"})
+        pngs.append(frame_dir / f"frame_{k:03d}.png")
+        t = results[names[0]].frames[k].t
+        render_frame(pngs[-1], panels, view, lim, suptitle=f"Enright test, t = {t:.3f} (T = {float(e.period):g}); "
+                                                           f"checker texture of the material start position X")
+    write_gif(out_dir / "enright.gif", pngs, fps=float(e.get("gif_fps", 4.0)))
+    # The shapes at 0, T/4, T/2, 3T/4, T: rows = methods, columns = times.
+    T = float(e.period)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from .render import ax3d
+
+    times = [q * T for q in (0.0, 0.25, 0.5, 0.75, 1.0)]
+    fig = plt.figure(figsize=(3.0 * len(times), 3.0 * len(names)))
+    for i, n in enumerate(names):
+        for j, tq in enumerate(times):
+            fr = min(results[n].frames, key=lambda fr: abs(fr.t - tq))
+            ax = ax3d(fig, (len(names), len(times), i * len(times) + j + 1), f"{n}, t = {fr.t:.2f}", view, lim)
+            v, f = fr.vertices.detach().cpu().numpy(), fr.faces.cpu().numpy()
+            fc = checker_colors(fr.attributes["X"], cell).cpu().numpy()[f].mean(1)
+            ax.add_collection3d(Poly3DCollection(v[f], facecolors=fc, edgecolors=(0, 0, 0, 0.1), linewidths=0.1))
+    fig.suptitle("Enright test with remeshing (checker texture carried by X)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(out_dir / "enright_shapes.png", dpi=100)
+    plt.close(fig)
+    ms = metrics["methods"]
+    plot_lines(out_dir / "enright_min_angle.png", {n: (ms[n]["steps"]["t"], ms[n]["steps"]["min_angle_deg"]) for n in names},
+               "t", "min triangle angle (°)", "Enright: smallest angle per step (target >= 15°)", logy=False)
+    plot_lines(out_dir / "enright_volume.png",
+               {n: (ms[n]["steps"]["t"], [100.0 * x for x in ms[n]["steps"]["volume_change"]]) for n in names},
+               "t", "volume change vs start mesh (%)", "Enright: enclosed volume (target |Δ| <= 0.03 %)", logy=False)
+    plot_lines(out_dir / "enright_material_error.png",
+               {n: (ms[n]["frame_times"], [p["material_error_rms_abs"] / metrics["diameter"] for p in ms[n]["frames"]])
+                for n in names}, "t", "material error rms / diameter", "Enright: |x − Φ(X; 0 → t)|")
+
+
+def _limits(results: Dict):
+    from .render import robust_limits
+
+    return robust_limits([fr.vertices for r in results.values() for fr in r.frames])

@@ -1,0 +1,77 @@
+"""The Enright experiment (experiments/enright.py) at a CI size, through Hydra's compose API.
+
+The fast variant: a coarse start mesh (~150 vertices), a shorter period (T = 0.6, so the sphere is deformed
+less than at T = 3 and few RK4 steps back to t = 0 are needed), 24 tracker steps, remeshing every step.
+It checks the outputs and the metrics' keys, no NaN and no lost vertex, the minimum angle that the remesher
+keeps, and that the oracle ``material`` follows the material better than ``normal`` at T/2.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from experiments.run import run_experiment  # noqa: E402
+
+KEYS = ("volume_change_half", "volume_change_end", "volume_error_vs_exact", "min_angle_deg",
+        "min_angle_deg_per_frame", "fraction_below_20deg", "vertices_per_frame", "material_error_rms_half",
+        "material_error_max_half", "material_error_rms_end", "material_error_max_end",
+        "material_error_rms_half_abs", "material_error_max_half_abs", "material_error_rms_end_abs",
+        "material_error_max_end_abs", "wall_seconds", "nan_vertices", "lost_vertices")
+
+FAST = ["progress=false", "experiment=enright", "mesh.resolution=8", "experiment.period=0.6",
+        "experiment.steps=24", "experiment.save_every=3", "experiment.max_step=0.04"]
+
+
+def compose_cfg(overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_config_defaults_match_the_anchor():
+    cfg = compose_cfg(["experiment=enright"])
+    assert list(cfg.method.names) == ["material", "normal", "total", "curvature", "isometric"]
+    assert cfg.experiment.steps == 300 and cfg.experiment.period == 3.0  # El Topo's dt = 0.01
+    assert cfg.experiment.remesh.enabled and cfg.fairing.iterations == 0
+
+
+def test_fast_variant(tmp_path):
+    out = tmp_path / "run"
+    metrics = run_experiment(compose_cfg(FAST + ["method.names=[material,normal]", "save_meshes=false"]), out)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["complete"] is True and set(on_disk["methods"]) == {"material", "normal"}
+    for name in ("enright_shapes.png", "enright.gif", "enright_min_angle.png", "enright_volume.png"):
+        assert (out / name).stat().st_size > 0, name
+    T = metrics["period"]
+    for name, m in metrics["methods"].items():
+        assert set(KEYS) <= set(m), (name, set(KEYS) - set(m))
+        assert m["nan_vertices"] == 0 and m["lost_vertices"] == 0 and m["lost_vertices_half"] == 0, name
+        assert m["half_time"] == pytest.approx(T / 2) and m["end_time"] == pytest.approx(T)
+        n = len(m["frame_times"])
+        assert n == 9 and len(m["min_angle_deg_per_frame"]) == n and len(m["vertices_per_frame"]) == n
+        assert len(m["steps"]["min_angle_deg"]) == metrics["steps"] + 1
+        # the remesher keeps the mesh healthy (the start mesh after its remesh has ~30°)
+        assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg"])
+        assert all(np.isfinite(m[k]) for k in ("volume_change_half", "volume_change_end", "material_error_rms_half"))
+        assert m["material_error_rms_half"] == pytest.approx(m["material_error_rms_half_abs"] / metrics["diameter"])
+    mat, nor = metrics["methods"]["material"], metrics["methods"]["normal"]
+    # the oracle follows the material; normal only moves along the normal
+    assert mat["material_error_rms_half"] < 0.5 * nor["material_error_rms_half"]
+    assert mat["material_error_max_half"] < nor["material_error_max_half"]
+
+
+@pytest.mark.slow
+def test_fast_variant_every_method(tmp_path):
+    metrics = run_experiment(compose_cfg(FAST + ["render=false", "save_meshes=false"]), tmp_path / "run")
+    for name, m in metrics["methods"].items():
+        assert m["nan_vertices"] == 0 and m["lost_vertices"] == 0, name
+        assert math.isfinite(m["material_error_rms_half"]), name
