@@ -156,6 +156,10 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             curve["volume_change"].append((s["volume"] - vol0) / abs(vol0))
             curve["vertices"].append(s["vertices"])
             curve["nan_vertices"].append(s["nan_vertices"])
+            if step % save_every == 0:  # as the run goes, so an interrupted run keeps them
+                err = material_error(field, state.vertices, state.attributes["X"], float(state.t))
+                curve.setdefault("material_error_t", []).append(float(state.t))
+                curve.setdefault("material_error_rms", []).append(float(err.pow(2).mean().sqrt()) / diameter)
             out.where = f"{label}, step {step}/{steps} (t = {state.t:.4g})"
             if step % every == 0 or step == steps:
                 log.info("%s: %d vertices, min angle %.2f°, volume change %.3g", out.where, s["vertices"],
@@ -294,3 +298,46 @@ def _limits(results: Dict):
     from .render import robust_limits
 
     return robust_limits([fr.vertices for r in results.values() for fr in r.frames])
+
+
+TABLE_KEYS = ("volume_change_half", "volume_change_end", "min_angle_deg", "material_error_rms_half",
+              "material_error_rms_end", "material_error_max_half", "nan_vertices", "lost_vertices", "wall_seconds")
+
+
+def combine(run_dirs, out_dir: Path) -> Dict[str, Dict]:
+    """Merge the ``metrics.json`` of runs with one method each (e.g. one process per method, run side by
+    side) into the curves of every method (``enright_min_angle.png``, ``enright_volume.png``,
+    ``enright_material_error.png`` in ``out_dir``); returns ``{method: metrics}``."""
+    import json
+
+    ms: Dict[str, Dict] = {}
+    diameter = None
+    for d in run_dirs:
+        m = json.loads((Path(d) / "metrics.json").read_text())
+        diameter = m["diameter"]
+        ms.update(m["methods"])
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = list(ms)
+    plot_lines(out_dir / "enright_min_angle.png", {n: (ms[n]["steps"]["t"], ms[n]["steps"]["min_angle_deg"]) for n in names},
+               "t", "min triangle angle (°)", "Enright: smallest angle per step (target >= 15°)", logy=False)
+    plot_lines(out_dir / "enright_volume.png",
+               {n: (ms[n]["steps"]["t"], [100.0 * x for x in ms[n]["steps"]["volume_change"]]) for n in names},
+               "t", "volume change vs start mesh (%)", "Enright: enclosed volume (target |Δ| <= 0.03 %)", logy=False)
+    plot_lines(out_dir / "enright_material_error.png",
+               {n: (ms[n]["frame_times"], [p["material_error_rms_abs"] / diameter for p in ms[n]["frames"]])
+                for n in names}, "t", "material error rms / diameter", "Enright: |x − Φ(X; 0 → t)|")
+    return ms
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="merge one-method Enright runs into the curves of every method")
+    parser.add_argument("runs", nargs="+", help="run directories holding metrics.json")
+    parser.add_argument("--out", default="docs/figures")
+    args = parser.parse_args()
+    merged = combine(args.runs, Path(args.out))
+    print("method | " + " | ".join(TABLE_KEYS))
+    for n, m in merged.items():
+        print(n + " | " + " | ".join(f"{m[k]:.4g}" for k in TABLE_KEYS))
