@@ -52,13 +52,13 @@ def make_field(cfg: DictConfig) -> ts.FlowMapField:
 
 def start_mesh(cfg: DictConfig, field):
     """``(vertices, faces, target_length)``: marching cubes on ``experiment.box`` (default: the sphere's
-    box padded by 0.04), eq-11 projection, and (``experiment.start_remesh``) one remesh at ``t = 0``."""
+    box padded by ``experiment.box_pad``), eq-11 projection, and (``experiment.start_remesh``) one remesh at ``t = 0``."""
     e, dtype, device = cfg.experiment, dtype_of(cfg), device_of(cfg)
     if e.get("box") is not None:
         box = torch.tensor([list(e.box[0]), list(e.box[1])], dtype=dtype, device=device)
     else:
         c = torch.tensor([float(x) for x in e.center], dtype=dtype, device=device)
-        r = float(e.radius) + 0.04
+        r = float(e.radius) + float(e.get("box_pad", 0.01))
         box = torch.stack([c - r, c + r])
     v, f = ts.from_field(field, 0.0, resolution=int(cfg.mesh.resolution), bounds=box,
                          project_iterations=int(cfg.mesh.project_iterations), dtype=dtype, device=device)

@@ -1,6 +1,6 @@
 """The Enright experiment (experiments/enright.py) at a CI size, through Hydra's compose API.
 
-The fast variant: a coarse start mesh (~150 vertices), a shorter period (T = 0.6, so the sphere is deformed
+The fast variant: a coarse start mesh (137 vertices, mean edge 0.049), a shorter period (T = 0.6, so the sphere is deformed
 less than at T = 3 and few RK4 steps back to t = 0 are needed), 24 tracker steps, remeshing every step.
 It checks the outputs and the metrics' keys, no NaN and no lost vertex, the minimum angle that the remesher
 keeps, and that the oracle ``material`` follows the material better than ``normal`` at T/2.
@@ -28,7 +28,7 @@ KEYS = ("volume_change_half", "volume_change_end", "volume_error_vs_exact", "min
         "material_error_rms_half_abs", "material_error_max_half_abs", "material_error_rms_end_abs",
         "material_error_max_end_abs", "wall_seconds", "nan_vertices", "lost_vertices")
 
-FAST = ["progress=false", "experiment=enright", "mesh.resolution=8", "experiment.period=0.6",
+FAST = ["progress=false", "experiment=enright", "mesh.resolution=8", "experiment.box_pad=0.04", "experiment.period=0.6",
         "experiment.steps=24", "experiment.save_every=3", "experiment.max_step=0.04"]
 
 

@@ -25,7 +25,8 @@ experiment:
   end_fraction: 1.0     # track to end_fraction * T
   steps: 300            # dt = 0.01, El Topo's; a multiple of 4 (frames at T/4, T/2, 3T/4)
   save_every: null      # saved frames (material error, figures): default steps/4; must divide steps/4
-  box: null             # marching-cubes box [[lo x, y, z], [hi x, y, z]]; null: the sphere's box ± 0.04
+  box: null             # marching-cubes box [[lo x, y, z], [hi x, y, z]]; null: the sphere's box ± box_pad
+  box_pad: 0.01         # tight box [0.19, 0.51]^3: at resolution 28 the anchor's size (below)
   start_remesh: true    # one remesh at t = 0 (marching cubes leaves ~2° slivers)
   checker_cell: 0.2     # checker cell of the texture of X, in sphere diameters
   remesh:
@@ -43,5 +44,6 @@ experiment:
   view: {elev: 25.0, azim: -50.0}
 
 mesh:
-  resolution: 28        # cells per axis of the box: 3270 marching-cubes vertices, ~3.1k after the start remesh
+  resolution: 28        # cells per axis of the box: 3029 vertices, mean edge 0.0106, min angle 31.9°
+                        # after the start remesh (El Topo's start: 3296, 0.0100, 33.3°)
   project_iterations: 5
