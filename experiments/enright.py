@@ -82,7 +82,8 @@ def make_remesher(cfg: DictConfig, target_length: float):
         return None
     return ts.mesh.Remesher(target_length=target_length, lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations),
                             adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
-                            relax=str(r.relax), max_volume_change=r.get("max_volume_change"))
+                            relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
+                            max_volume_change=r.get("max_volume_change"))
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

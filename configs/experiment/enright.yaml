@@ -39,6 +39,7 @@ experiment:
     adaptive: false
     curvature_factor: 1.0
     relax: touched      # untouched vertices keep their carried X exact (material error)
+    relax_weight: 0.5   # fraction of the tangential relaxation step (0: no relaxation)
     max_volume_change: 0.001
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
