@@ -33,7 +33,8 @@ from .checkpoint import resume_dir
 from .config import setup
 from .output import RunInterrupted, RunOutput
 
-EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs", "sph_stairs_large")  # modules; fairing_sweep runs rotation3
+EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs", "sph_stairs_large",
+               "enright")  # modules; fairing_sweep runs rotation3
 #: Exit status of an interrupted run (128 + SIGINT, as a shell reports it).
 EXIT_INTERRUPTED = 130
 log = logging.getLogger("experiments")
