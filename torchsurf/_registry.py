@@ -8,6 +8,7 @@ callable's signature, so that a misspelled option raises instead of being silent
 from __future__ import annotations
 
 import difflib
+import functools
 import inspect
 from typing import Any, Callable, Dict, Iterable, Iterator, Mapping, Optional, TypeVar
 
@@ -83,8 +84,10 @@ class Registry(Mapping[str, T]):
         return f"Registry({self.kind!r}, {sorted(self._entries)})"
 
 
+@functools.lru_cache(maxsize=None)
 def option_names(fn: Callable, skip: int = 0) -> tuple:
-    """Names of the keyword options ``fn`` accepts, after its first ``skip`` positional parameters."""
+    """Names of the keyword options ``fn`` accepts, after its first ``skip`` positional parameters (cached:
+    ``inspect.signature`` costs a tenth of a millisecond, on every velocity call)."""
     params = list(inspect.signature(fn).parameters.values())[skip:]
     return tuple(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 

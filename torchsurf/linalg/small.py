@@ -111,15 +111,18 @@ def _quad(M: Tensor, u: Tensor) -> Tensor:
     return (u * _matvec(M, u)).sum(0)
 
 
-def rank_aware_solve_cf(Nm: Tensor, r: Tensor, tau: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+def rank_aware_solve_cf(Nm: Tensor, r: Tensor, tau: Tensor, eig: Optional[Tensor] = None
+                        ) -> Tuple[Tensor, Tensor, Tensor]:
     """Minimal-norm least-squares solution of ``Nm a = r`` with eigenvalues ``≤ tau`` treated as zero, with
-    the point index last: ``Nm`` ``(k, k, N)``, ``r`` ``(k, N)``, ``tau`` ``(N,)``.
+    the point index last: ``Nm`` ``(k, k, N)``, ``r`` ``(k, N)``, ``tau`` ``(N,)`` (``eig``: the eigenvalues of
+    ``Nm`` if the caller has them).
 
     Returns ``a`` ``(k, N)``, the rank ``(N,)`` (int64) and the eigenvalues ``(k, N)`` (ascending).
     """
     k = Nm.shape[0]
-    with torch.no_grad():
-        eig = sym_eigvalsh_cf(Nm)
+    if eig is None:
+        with torch.no_grad():
+            eig = sym_eigvalsh_cf(Nm)
     if k == 0:
         return r, torch.zeros(r.shape[-1], dtype=torch.long, device=r.device), eig
     if k == 1:
@@ -142,7 +145,8 @@ def _mm(A: Tensor, B: Tensor) -> Tensor:
     return (A[:, :, None] * B[None]).sum(1)
 
 
-def fixed_directions_cf(N1: Tensor, r1: Tensor, tau1: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+def fixed_directions_cf(N1: Tensor, r1: Tensor, tau1: Tensor, eig: Optional[Tensor] = None
+                        ) -> Tuple[Tensor, Tensor, Tensor]:
     """What the rows with normal equations ``N1 a = r1`` fix: the part ``a₁`` ``(k, N)`` of the solution in
     the directions they determine (eigenvalues above ``tau1`` ``(N,)``), the projector ``P`` ``(k, k, N)`` on
     the remaining (free) directions, and the rank ``(N,)``; the point index last, k ≤ 2.
@@ -151,8 +155,9 @@ def fixed_directions_cf(N1: Tensor, r1: Tensor, tau1: Tensor) -> Tuple[Tensor, T
     """
     k, N = r1.shape
     eye = torch.eye(k, dtype=r1.dtype, device=r1.device)[:, :, None].expand(k, k, N)
-    with torch.no_grad():
-        eig = sym_eigvalsh_cf(N1)
+    if eig is None:
+        with torch.no_grad():
+            eig = sym_eigvalsh_cf(N1)
     if k == 1:
         full = eig[0] > tau1
         a = torch.where(full, r1[0] / _safe(N1[0, 0], full), torch.zeros_like(r1[0])).unsqueeze(0)
@@ -220,19 +225,37 @@ def prioritised_solve_cf(N1: Tensor, r1: Tensor, N2: Optional[Tensor] = None, r2
         if want_reduced:
             info["reduced"] = (N1, r1)
         return a, info
-    a1, P, rank = fixed_directions_cf(N1, r1, tau1)
-    if tau2 is None:
-        with torch.no_grad():
-            tau2 = rank_threshold(sym_eigvalsh_cf(N2)[-1])
-    # The secondary rows on the free directions: P N2 P z = P (r2 − N2 a₁), minimal norm, rank rule.
-    N2f = _mm(P, _mm(N2, P))
-    r2f = _pvec(P, r2 - _pvec(N2, a1))
-    z, rank2, _ = rank_aware_solve_cf(N2f, r2f, tau2)
-    info.update(rank=rank, secondary_rank=rank2)
-    if want_reduced:
-        Q = torch.eye(k, dtype=r1.dtype, device=r1.device)[:, :, None] - P
-        info["reduced"] = (_mm(Q, _mm(N1, Q)) + N2f, _pvec(Q, r1) + r2f)
-    return a1 + _pvec(P, z), info
+    with torch.no_grad():
+        eig2 = sym_eigvalsh_cf(N2)
+        if tau2 is None:
+            tau2 = rank_threshold(eig2[-1])
+    if want_reduced or k == 1:
+        a1, P, rank = fixed_directions_cf(N1, r1, tau1, eig1)
+        # The secondary rows on the free directions: P N2 P z = P (r2 − N2 a₁), minimal norm, rank rule.
+        N2f = _mm(P, _mm(N2, P))
+        r2f = _pvec(P, r2 - _pvec(N2, a1))
+        z, rank2, _ = rank_aware_solve_cf(N2f, r2f, tau2)
+        info.update(rank=rank, secondary_rank=rank2)
+        if want_reduced:
+            Q = torch.eye(k, dtype=r1.dtype, device=r1.device)[:, :, None] - P
+            info["reduced"] = (_mm(Q, _mm(N1, Q)) + N2f, _pvec(Q, r1) + r2f)
+        return a1 + _pvec(P, z), info
+    # k = 2, the hot path: the same solution case by case, without forming P (half the work).
+    full = eig1[0] > tau1
+    rank1 = ~full & (eig1[1] > tau1)
+    none = ~(full | rank1)
+    a_full = solve2_cf(N1, r1, full)  # rank 2: the primary rows alone
+    u, w = _top_eigenvector(N1, rank1)  # rank 1: primary along u, secondary along w ⊥ u
+    a1 = u * ((u * r1).sum(0) / _safe(_quad(N1, u), rank1))
+    ww = _quad(N2, w)
+    ok_w = rank1 & (ww > tau2)
+    z = torch.where(ok_w, (w * (r2 - _matvec(N2, a1))).sum(0) / _safe(ww, ok_w), torch.zeros_like(ww))
+    a_none, rank2, _ = rank_aware_solve_cf(N2, r2, tau2, eig2)  # rank 0: the secondary rows alone
+    a = torch.where(full, a_full, torch.where(rank1, a1 + w * z, torch.where(none, a_none, torch.zeros_like(a_full))))
+    zero = torch.zeros_like(rank2)
+    info.update(rank=full.long() + (full | rank1).long(),
+                secondary_rank=torch.where(rank1, ok_w.long(), torch.where(none, rank2, zero)))
+    return a, info
 
 
 def _pvec(M: Tensor, u: Tensor) -> Tensor:
