@@ -284,14 +284,19 @@ def render_all(cfg: DictConfig, out_dir: Path, results: Dict, metrics: Dict, cel
     fig.tight_layout()
     fig.savefig(out_dir / "enright_shapes.png", dpi=100)
     plt.close(fig)
-    ms = metrics["methods"]
+    plot_curves(out_dir, metrics["methods"], metrics["diameter"])
+
+
+def plot_curves(out_dir: Path, ms: Dict[str, Dict], diameter: float) -> None:
+    """The min-angle, volume and material-error curves of every method in ``ms`` (``{method: metrics}``)."""
+    names = list(ms)
     plot_lines(out_dir / "enright_min_angle.png", {n: (ms[n]["steps"]["t"], ms[n]["steps"]["min_angle_deg"]) for n in names},
                "t", "min triangle angle (°)", "Enright: smallest angle per step (target >= 15°)", logy=False)
     plot_lines(out_dir / "enright_volume.png",
                {n: (ms[n]["steps"]["t"], [100.0 * x for x in ms[n]["steps"]["volume_change"]]) for n in names},
                "t", "volume change vs start mesh (%)", "Enright: enclosed volume (target |Δ| <= 0.03 %)", logy=False)
     plot_lines(out_dir / "enright_material_error.png",
-               {n: (ms[n]["frame_times"], [p["material_error_rms_abs"] / metrics["diameter"] for p in ms[n]["frames"]])
+               {n: (ms[n]["frame_times"], [p["material_error_rms_abs"] / diameter for p in ms[n]["frames"]])
                 for n in names}, "t", "material error rms / diameter", "Enright: |x − Φ(X; 0 → t)|")
 
 
@@ -319,15 +324,7 @@ def combine(run_dirs, out_dir: Path) -> Dict[str, Dict]:
         ms.update(m["methods"])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    names = list(ms)
-    plot_lines(out_dir / "enright_min_angle.png", {n: (ms[n]["steps"]["t"], ms[n]["steps"]["min_angle_deg"]) for n in names},
-               "t", "min triangle angle (°)", "Enright: smallest angle per step (target >= 15°)", logy=False)
-    plot_lines(out_dir / "enright_volume.png",
-               {n: (ms[n]["steps"]["t"], [100.0 * x for x in ms[n]["steps"]["volume_change"]]) for n in names},
-               "t", "volume change vs start mesh (%)", "Enright: enclosed volume (target |Δ| <= 0.03 %)", logy=False)
-    plot_lines(out_dir / "enright_material_error.png",
-               {n: (ms[n]["frame_times"], [p["material_error_rms_abs"] / diameter for p in ms[n]["frames"]])
-                for n in names}, "t", "material error rms / diameter", "Enright: |x − Φ(X; 0 → t)|")
+    plot_curves(out_dir, ms, diameter)
     return ms
 
 
