@@ -363,7 +363,7 @@ def _without_wall(out):
 def test_cli_multirun_gathers_under_basic_and_joblib_launchers(tmp_path):
     """``python -m experiments.run -m experiment=fairing_sweep ...`` runs the sweep and the gather callback,
     one job at a time and as a 2-job joblib sweep (``sweep=local``), with the same gathered numbers."""
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    import hydra_plugins.hydra_joblib_launcher  # noqa: F401  (a test dependency: setup.cfg, extra "test")
     basic, _ = _sweep(tmp_path / "basic", "threads=1")
     joblib, res = _sweep(tmp_path / "joblib", "sweep=local", "hydra.launcher.n_jobs=2")
     assert "Joblib.Parallel(n_jobs=2," in res.stdout + res.stderr
@@ -376,7 +376,7 @@ def test_cli_multirun_gathers_under_basic_and_joblib_launchers(tmp_path):
 
 
 def test_slurm_sweep_config_composes_with_fields_to_fill():
-    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    import hydra_plugins.hydra_submitit_launcher  # noqa: F401  (a test dependency: setup.cfg, extra "test")
     cfg = compose_cfg(["experiment=fairing_sweep", "sweep=slurm"], hydra_cfg=True)
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher")
