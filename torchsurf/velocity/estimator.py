@@ -111,8 +111,9 @@ def _isometric(total_weight: float = 0.0, prioritised: bool = False) -> MethodRo
 METHOD_OPTIONS = ("total_weight", "prioritised")
 
 
-def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[Dict, Dict, str]:
-    """Bind ``options`` to the method's and the solver's keyword parameters; unknown ones raise TypeError."""
+def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[Dict, Dict, str, MethodRows]:
+    """Bind ``options`` to the method's and the solver's keyword parameters (unknown ones raise TypeError);
+    returns the method's options, the solver's, the solver's name and the method's rows."""
     method_fn = METHODS.get(method)
     m_names = option_names(method_fn)
     method_opts = {k: v for k, v in options.items() if k in m_names}
@@ -122,7 +123,7 @@ def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[D
         raise ValueError(f"method {method!r} is solved by solver {rows.solver!r}, got solver={solver!r}")
     s_names = option_names(SOLVERS.get(solver), skip=2)
     bind_options(options, set(m_names) | set(s_names), f"surface_velocity(method={method!r}, solver={solver!r})")
-    return method_opts, {k: v for k, v in options.items() if k not in method_opts}, solver
+    return method_opts, {k: v for k, v in options.items() if k not in method_opts}, solver, rows
 
 
 def valid_options(method: str = "curvature", solver: Optional[str] = None) -> Tuple[str, ...]:
@@ -142,8 +143,7 @@ def valid_options(method: str = "curvature", solver: Optional[str] = None) -> Tu
 def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: Optional[str],
            options: Dict, want_info: bool = True) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
-    method_opts, solver_opts, solver = _split_options(method, solver, options)
-    rows = METHODS.get(method)(**method_opts)
+    _, solver_opts, solver, rows = _split_options(method, solver, options)
     system = assemble(j, frame, rows.levels)
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options, want_info=want_info)
     a, sinfo = SOLVERS.get(solver)(system, ctx, **solver_opts)
