@@ -154,10 +154,11 @@ def test_scenes_run_in_both_dtypes(tmp_path, dtype):
 
 
 def test_isometric_runs_in_float32(tmp_path):
-    """The isometric experiments in float32 (the PCG used to break down there with rz = 0)."""
+    """The isometric experiments in float32. The PCG used to break down there with rz = 0, and then on the
+    translating sphere, whose rotations float32 cannot hold (the run ended 3.8e4 of the diagonal off)."""
     over = ["render=false", "save_meshes=false", "dtype=float32", "method=isometric"]
-    _, m = run(tmp_path, ["experiment=translation", "mesh.resolution=8", "time.steps=4"] + over, "tr")
-    assert m["dtype"] == "float32" and np.isfinite(m["methods"]["isometric"]["mean_vertex_error"])
+    _, m = run(tmp_path, ["experiment=translation", "mesh.resolution=16", "time.steps=4"] + over, "tr")
+    assert m["dtype"] == "float32" and m["methods"]["isometric"]["mean_vertex_error_rel"] < 1e-5
     _, m = run(tmp_path, ["experiment=rotation3"] + TINY_ROTATION + over, "rot")
     assert m["methods"]["isometric"]["mean_vertex_error_rel"] < 1e-2
 

@@ -402,6 +402,29 @@ def test_float32_rotation_converges_in_few_iterations_and_is_accurate():
     assert rel(v.double(), exact).median() < 1e-5
 
 
+@pytest.mark.parametrize("preconditioner", ["multigrid", "two_level", "block_jacobi"])
+def test_translating_sphere_in_float32(preconditioner):
+    """The translating sphere in float32: its three rotations are held by ε = 1.2e-9 of the diagonal, below
+    float32's round-off (the assembled operator's smallest eigenvalues came out −2.7e-7), so PCG used to
+    stop with ``breakdown`` at a relative residual of 3e-4 and a velocity 1.5 off (of 2). The rotations
+    are now projected out as null modes: converged, every velocity within 1e-5, and a finite gradient."""
+    u = torch.tensor([2.0, 0.0, 0.0])
+    field = ts.RigidMotion(ts.BlobField(torch.tensor([[-1.0, 0.0, 0.0]]), radii=1.0), torch.zeros(3), u)
+    x, f = ts.from_field(field, 0.0, resolution=16, dtype=torch.float32)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    xg = x.clone().requires_grad_(True)
+    v, info = ts.surface_velocity(field, xg, 0.0, method="isometric", edges=edges, preconditioner=preconditioner,
+                                  return_info=True)
+    assert v.dtype == torch.float32
+    assert info["cg_status"] in ("converged", "attainable") and info["null_modes"] == 3
+    assert rel(v.double(), u.double().expand_as(v)).max() < 1e-5
+    v.square().sum().backward()
+    assert torch.isfinite(xg.grad).all()
+    # float64 keeps its deflation (the same modes are far above its round-off).
+    _, i64 = ts.surface_velocity(field.double(), x.double(), 0.0, method="isometric", edges=edges, return_info=True)
+    assert i64["null_modes"] == 0 and i64["cg_status"] == "converged"
+
+
 def deforming_blobs(dtype):
     """Three blobs moving apart and around between keyframes (C¹ Hermite): a deforming, not rigid, surface."""
     times = torch.tensor([0.0, 0.5, 1.0], dtype=dtype)

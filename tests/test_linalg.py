@@ -139,6 +139,40 @@ def test_deflated_pcg_solves_along_a_near_null_mode():
     assert deflation(torch.zeros(0, 1, n, dtype=F64), mv) is None
 
 
+def test_deflation_projects_modes_at_round_off_level_in_float32():
+    """Modes held only by a regularisation below the dtype's resolution (a sphere's rigid rotations in
+    float32, Tikhonov 1e-9 of the diagonal): their computed energy is round-off, possibly negative, so
+    :func:`deflation` classes them as null and :func:`pcg` solves on their orthogonal complement (the
+    minimal-norm solution) instead of breaking down or dividing by round-off."""
+    g = torch.Generator().manual_seed(5)
+    n = 90
+    Q = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=F64))[0]
+    lam = torch.linspace(0.5, 70.0, n, dtype=F64)
+    lam[:3] = 1e-9 * 30.0
+    K32 = ((Q * lam) @ Q.T).float()
+    x_true = torch.randn(n, generator=g, dtype=F64)
+    x_true -= Q[:, :3] @ (Q[:, :3].T @ x_true)  # no part along the null modes
+    b = (K32.double() @ x_true).float()
+    mv = lambda v: K32 @ v  # noqa: E731
+    W = Q[:, :3].T.float().contiguous()
+    d = deflation(W, mv)
+    assert d.N is not None and d.N.shape == (3, n) and d.W.shape == (0, n)
+    assert torch.allclose(d.N @ d.N.T, torch.eye(3), atol=1e-5)  # orthonormal, spanning W
+    assert torch.allclose((d.N.T @ d.N) @ W.T, W.T, atol=1e-5)
+    res = pcg(mv, b, deflation=d)
+    assert res.status == "converged", res
+    assert (res.x.double() - x_true).norm() < 1e-4 * x_true.norm()
+    # In float64 the same modes (energy 3e-8, far above float64's round-off) are deflated, not projected.
+    d64 = deflation(Q[:, :3].T.contiguous(), lambda v: ((Q * lam) @ Q.T) @ v)
+    assert d64.N is None and d64.W.shape == (3, n)
+    # A mixed subspace: the null modes projected, a genuine mode deflated.
+    dm = deflation(Q[:, [0, 1, 2, 40]].T.float().contiguous(), mv)
+    assert dm.N.shape == (3, n) and dm.W.shape == (1, n)
+    assert float(torch.linalg.inv(dm.Einv)) == pytest.approx(float(lam[40]), rel=1e-4)
+    res = pcg(mv, b, deflation=dm)
+    assert res.status == "converged" and (res.x.double() - x_true).norm() < 1e-4 * x_true.norm()
+
+
 def test_galerkin_start_is_energy_optimal():
     K, g = spd(30, 6)
     x_true = torch.randn(30, generator=g, dtype=F64)

@@ -63,11 +63,14 @@ class PCGResult(NamedTuple):
 class Deflation(NamedTuple):
     """A deflation subspace for :func:`pcg` (build it with :func:`deflation`): ``W`` ``(g, *shape)`` g
     vectors shaped like the right-hand side, ``KW`` their products with K, ``Einv`` ``(g, g)`` the inverse of
-    ``E = Wᵀ K W``."""
+    ``E = Wᵀ K W``; ``N`` ``(m, *shape)`` (or None): orthonormal modes that K annihilates in this precision
+    (their energy is at round-off level), which :func:`pcg` projects out instead of dividing by that
+    round-off: the solution has no part along them beyond the start's."""
 
     W: Tensor
     KW: Tensor
     Einv: Tensor
+    N: Optional[Tensor] = None
 
 
 def identity_preconditioner(r: Tensor) -> Tensor:
@@ -75,35 +78,82 @@ def identity_preconditioner(r: Tensor) -> Tensor:
     return r.clone()
 
 
-def deflation(W: Tensor, matvec: Operator) -> Optional[Deflation]:
+def _norm_estimate(matvec: Operator, like: Tensor, steps: int = 8) -> float:
+    """A lower estimate of ‖K‖₂ by a few power iterations from a fixed (deterministic) start."""
+    n = like.numel()
+    v = torch.cos(torch.arange(n, dtype=like.dtype, device=like.device) * 0.7 + 0.3).reshape(like.shape)
+    est = 0.0
+    for _ in range(steps):
+        nv = float(torch.linalg.vector_norm(v))
+        if not nv > 0:
+            break
+        v = matvec(v / nv)
+        est = float(torch.linalg.vector_norm(v))
+    return est
+
+
+def deflation(W: Tensor, matvec: Operator, null_tol: Optional[float] = None) -> Optional[Deflation]:
     """The deflation subspace spanned by ``W`` for :func:`pcg`.
+
+    A mode of ``span(W)`` whose energy ``wᵀKw / wᵀw`` is at most ``null_tol`` is numerically null: in this
+    precision, ``Kw`` is round-off (e.g. the rigid rotations of a sphere in float32, held only by a Tikhonov
+    term below float32's resolution), so dividing by ``wᵀKw`` would amplify round-off. Such modes go to
+    :attr:`Deflation.N` and :func:`pcg` projects them out (the minimal-norm choice); the others are deflated.
 
     Args:
         W: ``(g, *shape)`` g linearly independent vectors shaped like the right-hand side (orthonormal ones
             give the best-conditioned ``E``).
         matvec: ``K``, on tensors of ``shape``.
+        null_tol: energy at or below which a mode counts as null (default ``100·eps·‖K‖``, ``eps`` of the dtype,
+            ``‖K‖`` from a few power iterations: the round-off level of ``wᵀKw``).
 
     Returns:
-        :class:`Deflation`, or None if ``g = 0`` or ``E = WᵀKW`` is not positive definite in floating point.
+        :class:`Deflation`, or None if ``g = 0`` or ``W`` is zero.
 
     Example:
         >>> import torch
         >>> from torchsurf.linalg import deflation
         >>> K = torch.diag(torch.tensor([1e-8, 1.0, 2.0], dtype=torch.float64))
         >>> d = deflation(torch.eye(3, dtype=torch.float64)[:1], lambda x: K @ x)
-        >>> d.W.shape, round(float(d.Einv), 3)
-        (torch.Size([1, 3]), 100000000.0)
+        >>> d.W.shape, round(float(d.Einv), 3), d.N is None
+        (torch.Size([1, 3]), 100000000.0, True)
+        >>> d32 = deflation(torch.eye(3)[:1], lambda x: K.float() @ x, null_tol=1e-6)  # below the tolerance
+        >>> d32.W.shape, d32.N.shape
+        (torch.Size([0, 3]), torch.Size([1, 3]))
     """
     g = W.shape[0]
     if g == 0:
         return None
     with torch.no_grad():
         KW = torch.stack([matvec(w) for w in W])  # g: a handful of products
-        E = W.reshape(g, -1) @ KW.reshape(g, -1).t()
-        L, info = torch.linalg.cholesky_ex(0.5 * (E + E.t()))
-        if int(info) != 0:
+        Wf, KWf = W.reshape(g, -1), KW.reshape(g, -1)
+        # Energies of the orthonormalised modes: Qᵀ K Q with W = Rᵀ Qᵀ (QR of Wᵀ).
+        Q, R = torch.linalg.qr(Wf.t())
+        d = R.diagonal().abs()
+        keep = d > max(1e-10, 1000.0 * torch.finfo(W.dtype).eps) * d.max().clamp_min(torch.finfo(W.dtype).tiny)
+        if not bool(keep.any()):
             return None
-        return Deflation(W, KW, torch.cholesky_inverse(L))
+        if not bool(keep.all()):  # drop the dependent vectors, then the basis of the rest
+            Q, R = torch.linalg.qr(Wf[keep].t())
+        KQ = torch.linalg.solve_triangular(R.t(), KWf[keep], upper=False)  # rows (K Q)ᵀ = R⁻ᵀ (K W)ᵀ
+        EQ = Q.t() @ KQ.t()
+        lam, V = torch.linalg.eigh(0.5 * (EQ + EQ.t()))
+        if null_tol is None:
+            null_tol = 100.0 * torch.finfo(W.dtype).eps * _norm_estimate(matvec, W[0])
+        null = lam <= float(null_tol)
+        if not bool(null.any()):  # every mode has energy above round-off: deflate W as given
+            E = Wf @ KWf.t()
+            L, info = torch.linalg.cholesky_ex(0.5 * (E + E.t()))
+            if int(info) == 0:
+                return Deflation(W, KW, torch.cholesky_inverse(L))
+        # The modes' eigenbasis: QV (orthonormal) with energies lam; null ones projected, the rest deflated.
+        B = (Q @ V).t()  # (g', n)
+        KB = V.t() @ KQ  # (g', n): K applied to each row of B
+        shape = W.shape[1:]
+        live = ~null
+        Wd = B[live].reshape(-1, *shape)
+        return Deflation(Wd, KB[live].reshape(-1, *shape), torch.diag(1.0 / lam[live]),
+                         B[null].reshape(-1, *shape))
 
 
 def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: Optional[Tensor] = None,
@@ -126,7 +176,11 @@ def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: O
 
     ``deflation`` (deflated PCG, Saad, Yeung, Erhel & Guyomarc'h 2000): the solution's part in span(W) is
     solved exactly and every search direction is made K-orthogonal to W, so a preconditioner cannot leave
-    an uncontrolled component there (e.g. near-null modes held only by a tiny regularisation).
+    an uncontrolled component there (e.g. near-null modes held only by a tiny regularisation). Its null
+    modes :attr:`Deflation.N` (energy at round-off level) are projected out of the right-hand side, the
+    residual and every search direction: CG then solves the system on their orthogonal complement (the
+    minimal-norm solution along them; ``x0``'s part along them is kept), and ``relative_residual`` is that
+    of the projected system.
 
     Args:
         matvec: ``K``, a callable on tensors shaped like ``rhs``.
@@ -167,15 +221,27 @@ def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: O
     precond = identity_preconditioner if precond is None else precond
     with torch.no_grad():
         dot = lambda u, v: float(torch.dot(u.reshape(-1), v.reshape(-1)))  # noqa: E731
+        Nf = None
         if deflation is not None:
-            W, KW, Einv = deflation
-            Wf, KWf = W.reshape(W.shape[0], -1), KW.reshape(KW.shape[0], -1)  # (g, n)
+            W, KW, Einv = deflation.W, deflation.KW, deflation.Einv
+            Wf, KWf = W.reshape(W.shape[0], rhs.numel()), KW.reshape(KW.shape[0], rhs.numel())  # (g, n)
+            if deflation.N is not None and deflation.N.shape[0] > 0:
+                Nf = deflation.N.reshape(deflation.N.shape[0], -1)  # (m, n), orthonormal
+                KWf = KWf - (KWf @ Nf.t()) @ Nf  # the projected operator's K W
+                if W.shape[0] == 0:
+                    deflation = None
 
             def deflate(z):  # z − W E⁻¹ (KW)ᵀ z: z made K-orthogonal to W
                 return z - (Wf.t() @ (Einv @ (KWf @ z.reshape(-1)))).reshape(z.shape)
+
+        def project(z):  # z − Nᵀ N z: z orthogonal to the null modes (identity without them)
+            return z if Nf is None else z - (Nf.t() @ (Nf @ z.reshape(-1))).reshape(z.shape)
+
+        op = matvec if Nf is None else (lambda v: project(matvec(v)))  # noqa: E731
         x = torch.zeros_like(rhs) if x0 is None else x0.detach().clone()
-        r = rhs - matvec(x)
-        bnorm = float(torch.linalg.vector_norm(rhs))
+        rhs_p = project(rhs)
+        r = project(rhs - matvec(x))
+        bnorm = float(torch.linalg.vector_norm(rhs_p))
         if bnorm == 0.0:
             return PCGResult(torch.zeros_like(rhs), 0, 0.0, "converged")
         it = 0
@@ -191,7 +257,7 @@ def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: O
             res = float(torch.linalg.vector_norm(r)) / bnorm
             if res <= rtol:
                 return PCGResult(x, it, res, "converged")
-        z = precond(r)
+        z = project(precond(r))
         p = z if deflation is None else deflate(z)
         # (r, z) with the deflated z: the same in exact arithmetic (Wᵀ r = 0), and it keeps round-off in Wᵀ r
         # (which no deflated direction can reduce) out of the recursions.
@@ -204,7 +270,7 @@ def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: O
             if not (rz > 0.0 and math.isfinite(rz)):  # M⁻¹ not SPD here in floating point, or r at round-off
                 status = "breakdown"
                 break
-            Ap = matvec(p)
+            Ap = op(p)
             pAp = dot(p, Ap)
             if not (pAp > 0.0 and math.isfinite(pAp)):  # K not SPD along p in floating point
                 status = "breakdown"
@@ -231,7 +297,7 @@ def pcg(matvec: Operator, rhs: Tensor, precond: Optional[Operator] = None, x0: O
             elif it - best_it >= stagnation_window and res <= 100.0 * attainable:
                 status = "stagnated"  # near the attainable accuracy and no longer converging
                 break
-            z = precond(r)
+            z = project(precond(r))
             if deflation is not None:
                 z = deflate(z)
             rz_new = dot(r, z)

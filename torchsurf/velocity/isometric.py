@@ -24,7 +24,11 @@ growing much with the resolution (``benchmarks/isometric.py`` measures it agains
 of a sphere about its centre keep every edge length), ε alone holds them and round-off decides the
 solution along them. CG deflates the global rotations (:func:`global_rotations`: solves along them exactly
 and keeps every search direction K-orthogonal to them), so no preconditioner leaves an uncontrolled
-component there (``tests/test_isometric.py::test_translating_sphere_has_no_spurious_spin``). For deforming
+component there (``tests/test_isometric.py::test_translating_sphere_has_no_spurious_spin``). Where ε is
+below the dtype's resolution (float32: a sphere's rotations, energy 1e-9 of the diagonal, against round-off
+of 1e-7), the computed ``WᵀKW`` is round-off and can be negative; those modes are projected out instead
+(:func:`torchsurf.linalg.deflation`'s null modes, ``info["null_modes"]``): the solution has no part along
+them, which is what ε selects in exact arithmetic for data that do not excite them. For deforming
 surfaces the edge rows are a preference, not a truth: they pick the least-distorting tangential motion that
 satisfies eq 2.
 
@@ -439,7 +443,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
 
     Returns:
         ``(a, info)``: ``a`` ``(V, D−1)`` tangential coordinates; ``info`` with ``determined``, ``tangential``,
-        ``cg_iterations``, ``cg_relative_residual``, ``cg_status`` (see :class:`torchsurf.linalg.PCGResult`)
+        ``cg_iterations``, ``cg_relative_residual``, ``cg_status`` (see :class:`torchsurf.linalg.PCGResult`),
+        ``null_modes`` (global rotations this precision cannot hold: projected out, not divided by round-off)
         and, when asked for, ``eigenvalues`` and ``edge_residual``.
 
     Raises:
@@ -510,7 +515,8 @@ def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Ten
     info = {"determined": fr.valid.clone(), "tangential": a.detach(),
             "cg_iterations": torch.tensor(stats.get("iterations", 0)),
             "cg_relative_residual": torch.tensor(stats.get("relative_residual", 0.0)),
-            "cg_status": stats.get("status", "converged")}
+            "cg_status": stats.get("status", "converged"),
+            "null_modes": 0 if defl is None or defl.N is None else int(defl.N.shape[0])}
     if ctx.want_info:  # diagnostics only the caller's info dict reports
         with torch.no_grad():
             info["eigenvalues"] = sym_eigvalsh(Nm)
