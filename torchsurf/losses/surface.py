@@ -2,7 +2,9 @@ r"""Distances to a surface: exact point-to-mesh distance and the implicit residu
 
 :func:`closest_point_on_mesh` finds, for every point, the nearest point on a triangle mesh (or polyline)
 with the standard closest-point-on-triangle region test (Ericson, *Real-Time Collision Detection*, §5.1.5)
-evaluated for blocks of ``chunk_size`` points × ``chunk_size`` faces under ``torch.no_grad``; then the
+evaluated under ``torch.no_grad`` for the candidate faces of a uniform-grid broad phase over the faces'
+bounding balls (``search="grid"``, the default for large inputs) or for blocks of ``chunk_size`` points ×
+``chunk_size`` faces (``search="brute"``), which select the same face; then the
 closest point on the selected face is recomputed with autograd, so the result is differentiable with
 respect to the points and the mesh vertices (piecewise: the formula of the Voronoi region the point is in).
 """
@@ -23,6 +25,16 @@ __all__ = ["closest_point_on_triangles", "closest_point_on_segments", "closest_p
            "point_to_mesh_distance", "implicit_residual", "PointToMeshDistance", "ImplicitResidual"]
 
 
+def _dot(a: Tensor, b: Tensor) -> Tensor:
+    """``Σ_d a_d b_d`` over the last dimension (broadcasting), summed in a fixed order: the same bits for a
+    pair whatever the layout of the batch it is computed in (the grid and the blocked search must agree to
+    the last bit, ties included), and several times faster than ``(a * b).sum(-1)`` over 3 elements on CPU."""
+    out = a[..., 0] * b[..., 0]
+    for d in range(1, a.shape[-1]):
+        out = out + a[..., d] * b[..., d]
+    return out
+
+
 def _safe_div(a: Tensor, b: Tensor) -> Tensor:
     ok = b > 0
     return torch.where(ok, a / torch.where(ok, b, torch.ones_like(b)), torch.zeros_like(a))
@@ -36,11 +48,11 @@ def _triangle_coeffs(ap: Tensor, ab: Tensor, ac: Tensor) -> Tuple[Tensor, Tensor
     NaN that ``torch.where`` would pass on to the gradient. Degenerate (zero-area) triangles fall into an
     edge or vertex region, or get clamped interior coefficients, i.e. a point on the triangle.
     """
-    d1 = (ab * ap).sum(-1)
-    d2 = (ac * ap).sum(-1)
-    aa = (ab * ab).sum(-1)
-    bc = (ab * ac).sum(-1)
-    cc = (ac * ac).sum(-1)
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
+    aa = _dot(ab, ab)
+    bc = _dot(ab, ac)
+    cc = _dot(ac, ac)
     d3, d4 = d1 - aa, d2 - bc  # ab·bp, ac·bp
     d5, d6 = d1 - bc, d2 - cc  # ab·cp, ac·cp
     vc = d1 * d4 - d3 * d2
@@ -95,7 +107,7 @@ def closest_point_on_triangles(p: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Te
 
 
 def _segment_coeff(ap: Tensor, ab: Tensor) -> Tensor:
-    return _safe_div((ap * ab).sum(-1), (ab * ab).sum(-1)).clamp(0, 1)
+    return _safe_div(_dot(ap, ab), _dot(ab, ab)).clamp(0, 1)
 
 
 @strict_options
@@ -124,15 +136,112 @@ def _residual(p: Tensor, corners: Tensor) -> Tensor:
     return ap - v.unsqueeze(-1) * ab - w.unsqueeze(-1) * ac
 
 
-def _nearest_face(p: Tensor, tri: Tensor, chunk_size: int) -> Tensor:
-    """Index ``(B, N)`` of the nearest face for points ``(B, N, D)`` and face corners ``(B, F, k, D)``."""
+#: Searches of :func:`closest_point_on_mesh`: ``"brute"`` (every point against every face, in blocks),
+#: ``"grid"`` (uniform-grid broad phase, the same answer) and ``"auto"`` (the grid from
+#: :data:`_GRID_MIN_PAIRS` point–face pairs on).
+SEARCHES = ("auto", "grid", "brute")
+#: Point–face pairs from which ``search="auto"`` takes the grid. Below it the blocked search, which has no
+#: set-up, is as fast or faster. Measured (``benchmarks/closest_point.py``, float64, one thread of a shared
+#: 2-core CPU, vertices of a re-extraction of a blob field against the old mesh's faces): brute/grid time
+#: 0.61 at 1.8·10^4 pairs, 1.16 at 9.2·10^4, 2.4 at 3.0·10^5, 5.9 at 1.4·10^6.
+_GRID_MIN_PAIRS = 1 << 16
+#: Points per neighbour query of the grid search (its temporaries are O(points · candidates)).
+_GRID_CHUNK = 2048
+
+
+def _check_search(search: object) -> str:
+    if not isinstance(search, str) or search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    return search
+
+
+def _nearest_face_brute(p: Tensor, tri: Tensor, chunk_size: int) -> Tensor:
+    """Index ``(B, N)`` of the nearest face for points ``(B, N, D)`` and face corners ``(B, F, k, D)``: every
+    pair, in blocks of ``chunk_size²`` (ties go to the lowest face index)."""
     p, tri = p.detach(), tri.detach()
 
     def sq_distance(i0, i1, j0, j1):  # (B, c, cf)
         r = _residual(p[:, i0:i1, None, :], tri[:, None, j0:j1])
-        return (r * r).sum(-1)
+        return _dot(r, r)
 
     return chunked_argmin(sq_distance, p.shape[1], tri.shape[1], chunk_size, p)
+
+
+def _nearest_face_grid(p: Tensor, tri: Tensor, chunk_size: int) -> Tensor:
+    r"""Index ``(N,)`` of the nearest face for points ``(N, D)`` (D = 2 or 3) and face corners ``(F, k, D)``,
+    with a uniform-grid broad phase; the same index as :func:`_nearest_face_brute`.
+
+    Every face lies in the ball of radius ``R_j`` about its centroid ``c_j``. A face that is not a candidate,
+    ``|p − c_j| >= R_j + r`` (the exact test of :class:`~torchsurf.geometry.neighbors.UniformGrid`), is at
+    distance ``>= |p − c_j| − R_j >= r`` from ``p``; so when the nearest candidate is closer than ``r`` no
+    other face is as close, and the candidate with the smallest squared distance (the lowest index among
+    equal ones) is the blocked search's answer. The comparison is made against ``r − δ_p``, ``δ_p`` a bound
+    on the rounding of the centroids, radii, distance test and residuals (a few ulps of the coordinates), so
+    the argument holds for the computed distances too; the candidates' squared distances are the blocked
+    search's expressions (:func:`_dot`, fixed summation order), so equal pairs give equal bits. Points not
+    settled (farther than about ``r`` from the mesh) try a radius 4 times larger, then the blocked search
+    over all faces. The few faces larger than 4 median sizes (they would make every cell as large as they
+    are) are searched against every point directly.
+    """
+    from ..geometry.neighbors import UniformGrid
+
+    p, tri = p.detach(), tri.detach()
+    N, D = p.shape
+    dev = p.device
+    c = tri.mean(1)  # (F, D)
+    R = torch.linalg.vector_norm(tri - c[:, None], dim=-1).amax(1)
+    # Rounding bound per point: 64 D ulps of the largest coordinate involved (the mesh's or the point's).
+    eps = torch.finfo(p.dtype).eps
+    delta = 64 * D * eps * (p.abs().amax(-1) + tri.abs().amax())  # (N,)
+    large = R > 4 * R.median()
+    small, big = torch.nonzero(~large).flatten(), torch.nonzero(large).flatten()
+    best = torch.full((N,), float("inf"), dtype=p.dtype, device=dev)
+    idx = torch.zeros(N, dtype=torch.long, device=dev)
+    if big.numel():  # the large faces against every point
+        j = _nearest_face_brute(p[None], tri[big][None], chunk_size)[0]
+        r = _residual(p, tri[big[j]])
+        best, idx = _dot(r, r), big[j]
+    todo = torch.arange(N, device=dev)
+    radius = 2 * float(R[small].median()) if small.numel() else 0.0
+    if radius > 0:
+        c_s, R_s, tri_s = c[small], R[small], tri[small]
+        for rnd in range(2):  # radius, then 4 · radius
+            grid = UniformGrid(c_s, R_s + radius)
+            step = _GRID_CHUNK if rnd == 0 else max(1, _GRID_CHUNK // 16)  # 4x the radius: ~16x the candidates
+            left = []
+            for s in range(0, todo.numel(), step):  # chunks of points bound the (n, K) temporaries
+                ids = todo[s:s + step]
+                cand, mask = grid.query(p[ids])  # (n, K), each row sorted by face index, padding last
+                b, bi = best[ids], idx[ids]
+                if cand.shape[1]:
+                    r = _residual(p[ids, None, :], tri_s[cand])
+                    d2 = torch.where(mask, _dot(r, r), torch.full_like(b[:, None], float("inf")))
+                    k = d2.argmin(-1, keepdim=True)  # the first of equal minima: the lowest face index
+                    dk, jk = d2.gather(-1, k)[:, 0], small[cand.gather(-1, k)[:, 0]]
+                    better = (dk < b) | ((dk == b) & (jk < bi))
+                    b, bi = torch.where(better, dk, b), torch.where(better, jk, bi)
+                    best[ids], idx[ids] = b, bi
+                margin = (radius - delta[ids]).clamp_min(0)
+                left.append(ids[~(b < margin * margin)])
+            todo = torch.cat(left)
+            if todo.numel() == 0:
+                break
+            radius *= 4.0
+    if todo.numel():  # far from the mesh (or no usable grid): every face
+        idx[todo] = _nearest_face_brute(p[todo][None], tri[None], chunk_size)[0]
+    return idx
+
+
+def _nearest_face(p: Tensor, tri: Tensor, chunk_size: int, search: str = "auto") -> Tensor:
+    """Index ``(B, N)`` of the nearest face for points ``(B, N, D)`` and face corners ``(B, F, k, D)`` (ties
+    go to the lowest face index); ``search`` as :func:`closest_point_on_mesh`."""
+    B, N, D = p.shape
+    F = tri.shape[1]
+    grid = search == "grid" or (search == "auto" and N * F >= _GRID_MIN_PAIRS)
+    if not grid or D not in (2, 3) or N == 0 or F == 0:
+        return _nearest_face_brute(p, tri, chunk_size)
+    with torch.no_grad():
+        return torch.stack([_nearest_face_grid(p[b], tri[b], chunk_size) for b in range(B)])  # loop over the batch
 
 
 def _prepare(points, vertices, faces) -> Tuple[Tensor, Tensor, Tensor, bool]:
@@ -152,9 +261,9 @@ def _prepare(points, vertices, faces) -> Tuple[Tensor, Tensor, Tensor, bool]:
     return p3, v3, f, bp
 
 
-def _closest(p3: Tensor, v3: Tensor, f: Tensor, chunk_size: int) -> Tuple[Tensor, Tensor]:
+def _closest(p3: Tensor, v3: Tensor, f: Tensor, chunk_size: int, search: str = "auto") -> Tuple[Tensor, Tensor]:
     tri = v3[:, f]  # (B, F, k, D)
-    idx = _nearest_face(p3, tri, chunk_size)
+    idx = _nearest_face(p3, tri, chunk_size, search)
     sel = tri.gather(1, idx[:, :, None, None].expand(-1, -1, tri.shape[2], tri.shape[3]))  # (B, N, k, D)
     return _residual(p3, sel), idx
 
@@ -175,7 +284,7 @@ def _barycentric_weights(p3: Tensor, v3: Tensor, f: Tensor, idx: Tensor) -> Tens
 
 @strict_options
 def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
-                          chunk_size: int = 512, return_weights: bool = False):
+                          chunk_size: int = 512, return_weights: bool = False, search: str = "auto"):
     r"""Nearest point on a triangle mesh (or polyline) for every point.
 
     Args:
@@ -185,6 +294,12 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
         faces: ``(F, 3)`` triangles (D = 3) or ``(F, 2)`` segments; need not be manifold.
         chunk_size: block side of the search (``chunk_size²`` point–face pairs per block).
         return_weights: also return the barycentric weights of the closest point in its face's corners.
+        search: ``"brute"``: every point against every face, ``O(N · F)``; ``"grid"``: a uniform-grid broad
+            phase over the faces' bounding balls (:class:`~torchsurf.geometry.neighbors.UniformGrid`), about
+            ``O((N + F) · K)`` for points near the mesh, ``K`` the faces within reach; points farther than
+            about 8 median face radii from the mesh fall back to every face. Both give the same nearest face
+            (ties to the lowest index) and so the same outputs, to the bit. ``"auto"`` (default): the grid
+            from 2^16 point–face pairs on, where D is 2 or 3 (other D: the blocked search).
 
     Returns:
         ``(closest, sq_dist, face_index)``: ``(N, D)``, ``(N,)``, ``(N,)`` (batched: leading ``B``).
@@ -202,8 +317,8 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
     """
     p3, v3, f, bp = _prepare(points, vertices, faces)
     chunk_size = check_chunk_size(chunk_size)
-    r, idx = _closest(p3, v3, f, chunk_size)
-    q, d2 = p3 - r, (r * r).sum(-1)
+    r, idx = _closest(p3, v3, f, chunk_size, _check_search(search))
+    q, d2 = p3 - r, _dot(r, r)
     out = (q, d2, idx) + ((_barycentric_weights(p3, v3, f, idx),) if return_weights else ())
     return out if bp else tuple(o[0] for o in out)
 
@@ -211,7 +326,7 @@ def closest_point_on_mesh(points: Tensor, vertices: Tensor, faces: Tensor,
 @strict_options
 def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Union[Tensor, Sequence[Tensor]],
                            faces: Union[Tensor, Sequence[Tensor]], squared: bool = False, reduction: str = "mean",
-                           chunk_size: int = 512):
+                           chunk_size: int = 512, search: str = "auto"):
     r"""Exact distance from every point to a target triangle mesh (or polyline), reduced.
 
     ``d_i = min_f |x_i − Π_f(x_i)|`` with ``Π_f`` the closest point on face ``f`` (see
@@ -225,6 +340,7 @@ def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Un
         squared: squared distances instead of distances (default ``False``).
         reduction: ``"mean"`` (over points, then over the batch), ``"sum"`` or ``"none"``.
         chunk_size: block side of the search.
+        search: ``"auto"``, ``"grid"`` or ``"brute"``, as :func:`closest_point_on_mesh` (same result).
 
     Returns:
         0-dim tensor, or per-point distances ``(N,)`` / ``(B, N)`` / a list for ``reduction="none"``.
@@ -244,20 +360,21 @@ def point_to_mesh_distance(points: Union[Tensor, Sequence[Tensor]], vertices: Un
     """
     reduction = check_reduction(reduction)
     chunk_size = check_chunk_size(chunk_size)
+    search = _check_search(search)
     if is_list(points) or is_list(vertices):
         if not (is_list(points) and is_list(vertices)) or len(points) != len(vertices) or len(points) == 0:
             raise ValueError("points and vertices must both be non-empty lists of the same length, or both tensors")
         fs = list(faces) if is_list(faces) else [faces] * len(points)
         if len(fs) != len(points):
             raise ValueError(f"faces must be a tensor or a list of length {len(points)}, got {len(fs)}")
-        out = [point_to_mesh_distance(p, v, fb, squared, "none", chunk_size) for p, v, fb in zip(points, vertices, fs)]
+        out = [point_to_mesh_distance(p, v, fb, squared, "none", chunk_size, search) for p, v, fb in zip(points, vertices, fs)]
         if reduction == "none":
             return out
         return torch.stack([reduce(d, reduction) for d in out]).mean() if reduction == "mean" else \
             torch.stack([d.sum() for d in out]).sum()
     p3, v3, f, bp = _prepare(points, vertices, faces)
-    r, _ = _closest(p3, v3, f, chunk_size)
-    d = (r * r).sum(-1)
+    r, _ = _closest(p3, v3, f, chunk_size, search)
+    d = _dot(r, r)
     if not squared:
         d = safe_sqrt(d)
     if not bp:
@@ -330,7 +447,7 @@ class PointToMeshDistance(nn.Module):
     r"""Module form of :func:`point_to_mesh_distance`: ``PointToMeshDistance(...)(points, vertices, faces)``.
 
     Args:
-        squared, reduction, chunk_size: as :func:`point_to_mesh_distance`.
+        squared, reduction, chunk_size, search: as :func:`point_to_mesh_distance`.
 
     Example:
         >>> import torch
@@ -341,17 +458,21 @@ class PointToMeshDistance(nn.Module):
         torch.Size([1])
     """
 
-    def __init__(self, squared: bool = False, reduction: str = "mean", chunk_size: int = 512) -> None:
+    def __init__(self, squared: bool = False, reduction: str = "mean", chunk_size: int = 512,
+                 search: str = "auto") -> None:
         super().__init__()
         self.squared = bool(squared)
         self.reduction = check_reduction(reduction)
         self.chunk_size = check_chunk_size(chunk_size)
+        self.search = _check_search(search)
 
     def forward(self, points, vertices, faces):
-        return point_to_mesh_distance(points, vertices, faces, self.squared, self.reduction, self.chunk_size)
+        return point_to_mesh_distance(points, vertices, faces, self.squared, self.reduction, self.chunk_size,
+                                      self.search)
 
     def extra_repr(self) -> str:
-        return f"squared={self.squared}, reduction={self.reduction!r}, chunk_size={self.chunk_size}"
+        return (f"squared={self.squared}, reduction={self.reduction!r}, chunk_size={self.chunk_size}, "
+                f"search={self.search!r}")
 
 
 @strict_options

@@ -609,12 +609,13 @@ def _from_dict(out: Dict[str, Tensor], kind: str) -> Attributes:
 
 
 def transfer_attributes(old_vertices: Tensor, old_faces: Tensor, attributes: Attributes, new_vertices: Tensor,
-                        chunk_size: int = 512) -> Attributes:
+                        chunk_size: int = 512, search: str = "auto") -> Attributes:
     r"""Per-vertex attributes of an old mesh at new vertices: barycentric interpolation at the closest point.
 
     Each new vertex ``x'`` takes ``Σ_j w_j a[faces[k, j]]``, where face ``k`` holds the closest point of the old
-    mesh to ``x'`` and ``w`` are its barycentric weights (:func:`torchsurf.losses.closest_point_on_mesh`,
-    exact point-to-triangle search in blocks of ``chunk_size²`` point–face pairs, ``O(V' · F)`` work).
+    mesh to ``x'`` and ``w`` are its barycentric weights (:func:`torchsurf.losses.closest_point_on_mesh`:
+    exact point-to-triangle distances, with a uniform-grid broad phase by default, so the work is about
+    ``O((V' + F) · K)`` for new vertices near the old surface instead of ``O(V' · F)``).
     Floating attributes are interpolated (differentiable with respect to the attributes and the old
     vertices); integer or bool attributes (labels) take the value of the corner with the largest weight.
 
@@ -624,6 +625,8 @@ def transfer_attributes(old_vertices: Tensor, old_faces: Tensor, attributes: Att
         attributes: ``dict[str, (V, ...)]``, one ``(V, ...)`` tensor, or ``None``.
         new_vertices: ``(V', 3)``, same dtype and device as ``old_vertices``.
         chunk_size: block side of the closest-point search.
+        search: ``"auto"`` (default), ``"grid"`` or ``"brute"``, as :func:`~torchsurf.losses.closest_point_on_mesh`
+            (the same closest faces, so the same output).
 
     Returns:
         the same kind as ``attributes``: ``dict[str, (V', ...)]``, a ``(V', ...)`` tensor, or ``None``. Each
@@ -642,8 +645,9 @@ def transfer_attributes(old_vertices: Tensor, old_faces: Tensor, attributes: Att
         >>> bool(torch.allclose(out["X"], 2 * q + 1))  # a linear attribute: exact at the closest point
         True
     """
-    from ..losses.surface import closest_point_on_mesh
+    from ..losses.surface import _check_search, closest_point_on_mesh
 
+    _check_search(search)
     v, f = _check_mesh(old_vertices, old_faces)
     nv = validate_vertices(new_vertices, "new_vertices")
     if nv.shape[-1] != 3:
@@ -654,7 +658,8 @@ def transfer_attributes(old_vertices: Tensor, old_faces: Tensor, attributes: Att
     attrs, kind = _as_dict(attributes, v.shape[0])
     if not attrs:
         return _from_dict({}, kind)
-    _, _, idx, w = closest_point_on_mesh(nv.detach(), v, f, chunk_size=chunk_size, return_weights=True)
+    _, _, idx, w = closest_point_on_mesh(nv.detach(), v, f, chunk_size=chunk_size, return_weights=True,
+                                        search=search)
     corners = f[idx]  # (V', 3)
     best = corners.gather(1, w.detach().argmax(-1, keepdim=True))[:, 0]
     out = {}
@@ -679,17 +684,20 @@ class AttributeTransfer(nn.Module):
         torch.Size([5, 1])
     """
 
-    def __init__(self, chunk_size: int = 512) -> None:
+    def __init__(self, chunk_size: int = 512, search: str = "auto") -> None:
+        from ..losses.surface import _check_search
+
         super().__init__()
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
         self.chunk_size = chunk_size
+        self.search = _check_search(search)
 
     def forward(self, old_vertices: Tensor, old_faces: Tensor, attributes: Attributes, new_vertices: Tensor) -> Attributes:
-        return transfer_attributes(old_vertices, old_faces, attributes, new_vertices, self.chunk_size)
+        return transfer_attributes(old_vertices, old_faces, attributes, new_vertices, self.chunk_size, self.search)
 
     def extra_repr(self) -> str:
-        return f"chunk_size={self.chunk_size}"
+        return f"chunk_size={self.chunk_size}, search={self.search!r}"
 
 
 # -------------------------------------------------------------------------------------------- repair
