@@ -14,6 +14,8 @@ import contextlib
 import json
 import logging
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import Callable, Dict, Iterator, Optional
 
@@ -26,6 +28,35 @@ import torchsurf as ts
 __all__ = ["RunOutput", "RunInterrupted", "current_run", "write_metrics", "save_ply", "jsonable"]
 
 log = logging.getLogger("experiments")
+
+
+#: Set by the SIGINT handler of :func:`sigint_latched`; the step callbacks re-raise from it.
+_SIGINT = threading.Event()
+
+
+@contextlib.contextmanager
+def sigint_latched() -> Iterator[None]:
+    """While the block runs, Ctrl-C raises ``KeyboardInterrupt`` as usual and is also remembered: the next
+    tracker step (:meth:`RunOutput.step_callback`) raises it again. An interrupt that lands in a finaliser or a
+    C callback is only printed ("Exception ignored in ...") and lost; without the latch the run would then go
+    on to the end and exit 0. A process that ignores SIGINT (``SIG_IGN``), or a thread that is not the main
+    one, is left as it is."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield
+        return
+
+    def handler(signum, frame):
+        _SIGINT.set()
+        raise KeyboardInterrupt
+
+    _SIGINT.clear()
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _SIGINT.clear()
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -75,6 +106,8 @@ class RunOutput:
         every = max(1, int(every) if every else int(steps) // 10)
 
         def callback(step: int, t: float, x: Tensor) -> None:
+            if _SIGINT.is_set():  # a Ctrl-C that was swallowed on its way up (see sigint_latched)
+                raise KeyboardInterrupt
             self.where = f"{label}, step {step}/{steps} (t = {t:.4g})"
             if step % every == 0 or step == steps:
                 log.info("%s", self.where)

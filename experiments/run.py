@@ -31,7 +31,7 @@ from omegaconf import DictConfig
 
 from .checkpoint import resume_dir
 from .config import setup
-from .output import RunInterrupted, RunOutput
+from .output import RunInterrupted, RunOutput, sigint_latched
 
 EXPERIMENTS = ("rotation3", "translation", "orbit30", "circle2d", "inverse", "sph_stairs", "sph_stairs_large",
                "enright")  # modules; fairing_sweep runs rotation3
@@ -63,7 +63,8 @@ def run_experiment(cfg: DictConfig, out_dir) -> Dict:
         if checkpoint is not None:
             log.info("%s: resuming in %s from its checkpoint (%s)", cfg.experiment.name, out_dir, checkpoint["where"])
         try:
-            return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
+            with sigint_latched():
+                return importlib.import_module(f"experiments.{module}").run(cfg, out.out_dir)
         except KeyboardInterrupt:
             with _sigint_ignored():  # a second Ctrl-C must not leave a half-written metrics.json
                 out.checkpoint.write_pending()  # the last finished step: resuming loses nothing

@@ -187,6 +187,34 @@ def test_config_mismatch_finished_runs_and_resume_modes(tmp_path, monkeypatch, f
     assert built["n"] == 2 and comparable(read(out)) == comparable(fast_reference)
 
 
+def test_a_swallowed_ctrl_c_still_stops_the_run(tmp_path, monkeypatch, fast_reference):
+    """A real SIGINT whose KeyboardInterrupt is lost on its way up (as in a finaliser, where Python only prints
+    "Exception ignored"): the latch stops the run at the next tracker step, as an interrupted run, and
+    resuming gives the uninterrupted metrics."""
+    n = {"n": 0}
+    original = ts.SurfaceTracker.guarded_velocity
+
+    def patched(self, *args, **kwargs):
+        n["n"] += self.method == "total"
+        if n["n"] == 10:
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:
+                pass  # swallowed
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(ts.SurfaceTracker, "guarded_velocity", patched)
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted) as exc:
+        run_experiment(compose_cfg(FAST), out)
+    monkeypatch.undo()
+    assert exc.value.checkpoint == "total, step 2/8"  # the step in which it arrived finished, the next did not
+    assert read(out)["complete"] is False
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    assert run_experiment(compose_cfg(FAST), out)["complete"] is True
+    assert comparable(read(out)) == comparable(fast_reference)
+
+
 def test_interrupted_line_says_how_to_resume(tmp_path):
     exc = RunInterrupted("translation: total, step 3/30 (t = 0.1)", tmp_path / "run dir", "total, step 3/30", 3)
     line = interrupted_line(exc, ["experiment=translation", "resume=false", "hydra.run.dir=old"])
