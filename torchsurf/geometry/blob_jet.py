@@ -64,7 +64,8 @@ OPTIONS = {
 }
 
 
-def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None) -> Dict[str, Tensor]:
+def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None,
+                 order: int = 3) -> Dict[str, Tensor]:
     """Component-first core of :func:`blob_kernel_jet`: the point index is the last (contiguous) dimension.
 
     On CPU, tiny per-point tensor products (bmm/einsum over ``N`` batches of 3×3) and reductions over a
@@ -78,10 +79,13 @@ def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[T
         a: ``(K, N)`` or broadcastable: ``1/σ²``.
         w: ``(K, N)`` or broadcastable: weights.
         valid: ``(K, N)`` bool or ``None``: candidates to use (padding is False).
+        order: 3 for every entry; 1 for ``f, grad, f_t`` only, 2 adds ``hess, grad_t`` (the entries it
+            computes are the same operations as order 3's, so they are equal bit for bit).
 
     Returns:
         dict with f ``(N,)`` (the kernel sum, no threshold), grad ``(D, N)``, hess ``(D, D, N)``, third
-        ``(D, D, D, N)``, f_t ``(N,)``, grad_t ``(D, N)``, hess_t ``(D, D, N)``, all contiguous.
+        ``(D, D, D, N)``, f_t ``(N,)``, grad_t ``(D, N)``, hess_t ``(D, D, N)``, all contiguous (those of
+        :data:`~torchsurf.geometry.jet.ORDER_KEYS` ``[order]``).
     """
     D = u.shape[0]
     s = 1.0 - a * (u * u).sum(0)  # (K, N)
@@ -94,31 +98,41 @@ def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[T
     ws = w * s
     ws2 = ws * s
     c1 = (-6.0 * a) * ws2  # k_i = c1 u_i
-    c2 = (24.0 * a * a) * ws  # k_ij = c2 u_i u_j + c1 δ_ij
-    c3 = (-48.0 * a * a * a) * w  # k_ijl = c3 u_i u_j u_l + c2 (δ u)_sym
     uv = (u * vel).sum(0)  # u·ċ, (K, N)
-    c2u, c2uv = c2 * u, c2 * uv
-    # ∂t k_ij = −(c3 (u·ċ) u_i u_j + c2 (u_i ċ_j + ċ_i u_j)) = −(y_i u_j + c2 u_i ċ_j), y = c3 (u·ċ) u + c2 ċ
-    y = torch.addcmul(c2 * vel, c3 * uv, u)  # (D, K, N)
 
     f = (ws2 * s).sum(0)
     grad = (c1 * u).sum(1)
     f_t = -(c1 * uv).sum(0)
+    if order == 1:  # eq 4 only: no second or third kernel derivative is formed
+        return dict(f=f, grad=grad, f_t=f_t)
+    c2 = (24.0 * a * a) * ws  # k_ij = c2 u_i u_j + c1 δ_ij
+    c2u, c2uv = c2 * u, c2 * uv
     grad_t = -torch.addcmul(c1 * vel, c2uv, u).sum(1)
-    g2, c1s, c2uvs = c2u.sum(1), c1.sum(0), c2uv.sum(0)  # Σ c2 u, Σ c1, Σ c2 u·ċ
+    c1s = c1.sum(0)  # Σ c1
+    full = order >= 3
+    if full:
+        c3 = (-48.0 * a * a * a) * w  # k_ijl = c3 u_i u_j u_l + c2 (δ u)_sym
+        # ∂t k_ij = −(c3 (u·ċ) u_i u_j + c2 (u_i ċ_j + ċ_i u_j)) = −(y_i u_j + c2 u_i ċ_j), y = c3 (u·ċ) u + c2 ċ
+        y = torch.addcmul(c2 * vel, c3 * uv, u)  # (D, K, N)
+        g2, c2uvs = c2u.sum(1), c2uv.sum(0)  # Σ c2 u, Σ c2 u·ċ
+        C3U, Y, V, G2 = (c3 * u).unbind(0), y.unbind(0), vel.unbind(0), g2.unbind(0)
     # The symmetric tensors entry by entry, only i ≤ j (≤ l): (K, N) products summed over the candidates,
     # about a third of the work of full broadcast products (and no (D, D, D, K, N) temporary).
-    U, C2U, C3U, Y, V, G2 = u.unbind(0), c2u.unbind(0), (c3 * u).unbind(0), y.unbind(0), vel.unbind(0), g2.unbind(0)
+    U, C2U = u.unbind(0), c2u.unbind(0)
     hess_u, hess_t_u, third_u = {}, {}, {}
     for i in range(D):
         for j in range(i, D):
-            c3uu = C3U[i] * U[j]
             h = (C2U[i] * U[j]).sum(0)
-            ht = fma(Y[i] * U[j], C2U[i], V[j]).sum(0)
-            if i == j:  # δ_ij Σ c1 and δ_ij Σ c2 u·ċ
+            if i == j:  # δ_ij Σ c1
                 h.add_(c1s)
+            hess_u[i, j] = h
+            if not full:
+                continue
+            c3uu = C3U[i] * U[j]
+            ht = fma(Y[i] * U[j], C2U[i], V[j]).sum(0)
+            if i == j:  # δ_ij Σ c2 u·ċ
                 ht.add_(c2uvs)
-            hess_u[i, j], hess_t_u[i, j] = h, ht.neg_()
+            hess_t_u[i, j] = ht.neg_()
             for l in range(j, D):
                 t3 = (c3uu * U[l]).sum(0)
                 # (δ_ij g_l + δ_il g_j + δ_jl g_i) with g = Σ c2 u
@@ -128,12 +142,15 @@ def _kernel_sums(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[T
                 third_u[i, j, l] = t3
     idx = lambda *ix: tuple(sorted(ix))  # noqa: E731
     hess = torch.stack([hess_u[idx(i, j)] for i in range(D) for j in range(D)]).view(D, D, -1)
+    if not full:
+        return dict(f=f, grad=grad, hess=hess, f_t=f_t, grad_t=grad_t)
     hess_t = torch.stack([hess_t_u[idx(i, j)] for i in range(D) for j in range(D)]).view(D, D, -1)
     third = torch.stack([third_u[idx(i, j, l)] for i in range(D) for j in range(D) for l in range(D)]).view(D, D, D, -1)
     return dict(f=f, grad=grad, hess=hess, third=third, f_t=f_t, grad_t=grad_t, hess_t=hess_t)
 
 
-def blob_kernel_jet(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None) -> Dict[str, Tensor]:
+def blob_kernel_jet(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optional[Tensor] = None,
+                    order: int = 3) -> Dict[str, Tensor]:
     """Sums over candidate particles of the kernel derivatives (the raw jet, without the threshold).
 
     Args:
@@ -142,19 +159,22 @@ def blob_kernel_jet(u: Tensor, vel: Tensor, a: Tensor, w: Tensor, valid: Optiona
         a: ``(N, K)`` or broadcastable: ``1/σ²``.
         w: ``(N, K)`` or broadcastable: weights.
         valid: ``(N, K)`` bool or ``None``: candidates to use (padding is False).
+        order: 1, 2 or 3 (default): only the entries of :data:`~torchsurf.geometry.jet.ORDER_KEYS` ``[order]``.
 
     Returns:
-        dict with f (the kernel sum, no threshold), grad, hess, third, f_t, grad_t, hess_t, shaped
-        ``(N, ...)`` (views of component-first storage, see :func:`_kernel_sums`).
+        dict with f (the kernel sum, no threshold), grad, hess, third, f_t, grad_t, hess_t (at ``order``
+        3), shaped ``(N, ...)`` (views of component-first storage, see :func:`_kernel_sums`).
     """
+    if order not in (1, 2, 3):
+        raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
     N, K, D = u.shape
     out = _kernel_sums(u.permute(2, 1, 0).contiguous(), vel.expand(N, K, D).permute(2, 1, 0), a.expand(N, K).t(),
-                       w.expand(N, K).t(), None if valid is None else valid.t())
+                       w.expand(N, K).t(), None if valid is None else valid.t(), order)
     return {k: v.movedim(-1, 0) for k, v in out.items()}
 
 
 @register_jet_backend("blob")
-def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
+def blob_derivatives(field, x: Tensor, t: Tensor, order: int = 3) -> Dict[str, Tensor]:
     """Raw jet of a :class:`~torchsurf.fields.BlobField` (or subclass) in closed form.
 
     Args:
@@ -162,13 +182,19 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
             ``weights (P,)``, ``threshold``.
         x: ``(N, D)`` points; outputs take its dtype and device.
         t: 0-dim time.
+        order: 3 (default) for every raw derivative; 1 or 2 for those of
+            :data:`~torchsurf.geometry.jet.ORDER_KEYS` ``[order]`` only (``jet(..., order=)``), equal bit for
+            bit to the full jet's.
 
     Returns:
-        dict of :data:`~torchsurf.geometry.jet.RAW_KEYS` tensors.
+        dict of :data:`~torchsurf.geometry.jet.RAW_KEYS` tensors (:data:`~torchsurf.geometry.jet.ORDER_KEYS`
+        ``[order]``).
 
     Raises:
-        TypeError: ``field`` is not a blob field.
+        TypeError: ``field`` is not a blob field. ValueError: ``order`` not 1, 2 or 3.
     """
+    if order not in (1, 2, 3):
+        raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
     if not (callable(getattr(field, "particles", None)) and hasattr(field, "radii") and hasattr(field, "weights")):
         raise TypeError(f"the 'blob' jet backend needs a BlobField, got {type(field).__name__}")
     like = dict(dtype=x.dtype, device=x.device)
@@ -196,11 +222,12 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
         if N <= step or torch.compiler.is_compiling():
             # One chunk, no loop over N: under torch.compile a loop bound by N would specialise the graph
             # on the point count (one recompilation per size); the compiled kernel fuses the temporaries.
-            parts.append(_kernel_sums((x_cf[:, None, :] - c_cf).contiguous(), v_cf, a[:, None], weights[:, None], None))
+            parts.append(_kernel_sums((x_cf[:, None, :] - c_cf).contiguous(), v_cf, a[:, None], weights[:, None], None,
+                                      order))
         else:
             for i in range(0, N, step):
                 u = (x_cf[:, None, i:i + step] - c_cf).contiguous()  # (D, P, n)
-                parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None))
+                parts.append(_kernel_sums(u, v_cf, a[:, None], weights[:, None], None, order))
     else:
         grid = UniformGrid(centers, radii)
         # (2D + 2, P), differentiable: [centre, velocity, a, w] per particle, gathered once per candidate.
@@ -223,13 +250,14 @@ def blob_derivatives(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
                     sel = perm[j:min(j + step, end)]
                     ii, mm = idx[sel, :K].t(), mask[sel, :K].t()  # (K, n)
                     g = table.index_select(1, ii.reshape(-1)).view(table.shape[0], *ii.shape)  # (2D + 2, K, n)
-                    sub_parts.append(_kernel_sums(xs[:, None, sel] - g[:D], g[D:2 * D], g[2 * D], g[2 * D + 1], mm))
+                    sub_parts.append(_kernel_sums(xs[:, None, sel] - g[:D], g[D:2 * D], g[2 * D], g[2 * D + 1], mm,
+                                                  order))
                 start = end
             inv = torch.argsort(perm)
             parts.append({k: torch.cat([p[k] for p in sub_parts], dim=-1).index_select(-1, inv) for k in sub_parts[0]})
     if not parts:  # N == 0 on the grid path
         parts.append(_kernel_sums(x_cf[:, None, :] - centers.t()[:, :0, None], vel.t()[:, :0, None], a[:0, None],
-                                  weights[:0, None]))
+                                  weights[:0, None], None, order))
     out = {k: (torch.cat([p[k] for p in parts], dim=-1) if len(parts) > 1 else parts[0][k]).movedim(-1, 0)
            for k in parts[0]}
     out["f"] = out["f"] - field.threshold

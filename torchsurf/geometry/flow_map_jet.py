@@ -43,7 +43,7 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value, hessian, jacfwd, vmap
 
-from .jet import JET_BACKENDS, register_jet_backend
+from .jet import _TAKES_ORDER, JET_BACKENDS, register_jet_backend
 
 __all__ = ["flow_map_derivatives", "flow_map_variations", "initial_spatial_jet"]
 
@@ -107,14 +107,17 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
 
 def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
     """``f₀ (N,)``, ``∇f₀ (N, D)``, ``∇²f₀ (N, D, D)``, ``∇³f₀ (N, D, D, D)`` at ``X (N, D)``, time ``t0``, in
-    ``X``'s dtype. ``order=1`` may return ``None`` for the second and third derivatives."""
+    ``X``'s dtype. ``order`` 1 or 2 may return ``None`` for the derivatives above that order (a closed-form
+    ``spatial_jet`` always gives all four; a jet backend that takes ``order`` is asked for that much only)."""
     own = getattr(initial, "spatial_jet", None)
     if callable(own):
         return tuple(a.to(X.dtype) for a in own(X, t0))
     name = getattr(initial, "jet_backend", None)
     if name in JET_BACKENDS and name not in ("autodiff", "flow_map"):
-        d = JET_BACKENDS[name](initial, X, t0)
-        return tuple(d[k].to(X.dtype) for k in ("f", "grad", "hess", "third"))
+        fn = JET_BACKENDS[name]
+        d = fn(initial, X, t0, order=order) if order < 3 and _TAKES_ORDER.get(name, False) else fn(initial, X, t0)
+        keys = ("f", "grad", "hess", "third")
+        return tuple(d[k].to(X.dtype) if i <= order else None for i, k in enumerate(keys))
     if order == 1:
         g, v = vmap(grad_and_value(lambda xi: initial(xi, t0)))(X)
         return v.to(X.dtype), g.to(X.dtype), None, None
@@ -124,6 +127,13 @@ def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple
 
     def order2(xi):
         return hessian(f)(xi), (jacfwd(f)(xi), f(xi))
+
+    if order == 2:
+        def first2(xi):
+            h, (g, v) = order2(xi)
+            return v, g, h
+
+        return tuple(a.to(X.dtype) for a in vmap(first2)(X)) + (None,)
 
     def order3(xi):
         third, (h, (g, v)) = jacfwd(order2, has_aux=True)(xi)
@@ -182,5 +192,6 @@ def _spatial(d: Dict[str, Tensor]) -> Dict[str, Tensor]:
 
 
 @register_jet_backend("flow_map")
-def _flow_map_backend(field, x: Tensor, t: Tensor) -> Dict[str, Tensor]:
-    return flow_map_derivatives(field, x, t, order=3)
+def _flow_map_backend(field, x: Tensor, t: Tensor, order: int = 3) -> Dict[str, Tensor]:
+    # jet(order=k) carries only J (k = 1) or J, H (k = 2) along the characteristics.
+    return flow_map_derivatives(field, x, t, order=order)
