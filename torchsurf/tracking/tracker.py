@@ -18,7 +18,7 @@ from ..fields.base import Field, field_dim
 from ..geometry.jet import jet as compute_jet
 from ..mesh.projection import check_on_surface, field_value_and_grad, project
 from ..mesh.topology import MeshTopology, validate_vertices
-from ..velocity.estimator import METHODS, VelocityEstimator, surface_velocity
+from ..velocity.estimator import METHODS, VelocityEstimator, jet_order, surface_velocity
 from ..velocity.frame import surface_frame
 from ..velocity.solvers import SOLVERS
 from .integrators import INTEGRATORS
@@ -417,6 +417,12 @@ class SurfaceTracker(nn.Module):
         self._remember(out[0] if return_info else out, x)
         return out
 
+    @property
+    def jet_order(self) -> int:
+        """The jet order the tracker's method reads (:func:`torchsurf.velocity.jet_order`)."""
+        est = self.estimator  # not cached: method and options may be reassigned between steps
+        return jet_order(self.method, est.solver, **est.options)
+
     def guarded_velocity(self, x: Tensor, t: float, max_speed: Optional[float], return_info: bool = False):
         """The velocity with the speed guard: ``(v, fallback (N,) bool[, info])``.
 
@@ -429,7 +435,8 @@ class SurfaceTracker(nn.Module):
             bad = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
             return (v, bad, out[1]) if return_info else (v, bad)
         est = self.estimator
-        j = compute_jet(self.field, x, t, backend=est.backend)
+        # The jet of the method's order only (an order-1 flow-map jet for "material" carries ∂Φ/∂x alone).
+        j = compute_jet(self.field, x, t, backend=est.backend, order=self.jet_order)
         out = surface_velocity(self.field, x, t, method=self.method, solver=est.solver, return_info=return_info,
                                jet=j, **self._options(x))
         v = out[0] if return_info else out

@@ -18,7 +18,7 @@ from .solvers import SOLVERS, SolveContext
 from .system import LinearSystem, assemble
 
 __all__ = ["METHODS", "MethodRows", "register_method", "surface_velocity", "VelocityEstimator", "DEFAULT_TOTAL_WEIGHT",
-           "valid_options"]
+           "valid_options", "jet_order", "ROW_GROUP_JET_ORDERS", "SOLVER_JET_ORDERS"]
 
 #: The weight of the Total-Velocity rows in ``method="curvature"`` before prioritised least squares became
 #: the default (``total_weight=DEFAULT_TOTAL_WEIGHT`` gives that weighted sum back).
@@ -39,6 +39,27 @@ class MethodRows:
     solver: Optional[str] = None
     #: Whether the method needs the mesh's ``edges`` (a global solve over the mesh).
     needs_edges: bool = False
+    #: The jet order the method needs (:func:`~torchsurf.geometry.jet`'s ``order``); ``None``: from its row
+    #: groups (:data:`ROW_GROUP_JET_ORDERS`) and its solver (:data:`SOLVER_JET_ORDERS`).
+    jet_order: Optional[int] = None
+
+
+#: The jet order each row group reads: ``"total"`` ``∇²f, ∇f_t`` (2), ``"curvature"`` the curvature rates
+#: (3). A row group registered without an entry here gets the full jet.
+ROW_GROUP_JET_ORDERS: Dict[str, int] = {"total": 2, "curvature": 3}
+#: Solvers that read more of the jet than the rows: ``"finite_step"`` re-evaluates the curvature.
+SOLVER_JET_ORDERS: Dict[str, int] = {"finite_step": 3}
+
+
+def _rows_jet_order(rows: "MethodRows", solver: str) -> int:
+    if rows.jet_order is not None:
+        return int(rows.jet_order)
+    order = SOLVER_JET_ORDERS.get(solver, 1)  # 1: the frame (normal, eq-4 speed) alone
+    for level in rows.levels:
+        for name, w in level.items():
+            if w != 0:
+                order = max(order, ROW_GROUP_JET_ORDERS.get(name, 3))
+    return order
 
 
 MethodFn = Callable[..., MethodRows]
@@ -140,10 +161,27 @@ def valid_options(method: str = "curvature", solver: Optional[str] = None) -> Tu
     return tuple(sorted(set(option_names(method_fn)) | set(option_names(SOLVERS.get(solver), skip=2))))
 
 
+def jet_order(method: str = "curvature", solver: Optional[str] = None, **options) -> int:
+    """The jet order (1, 2 or 3) :func:`surface_velocity` computes for ``method`` with these options: the
+    highest order any of its row groups with a non-zero weight, or its solver, reads.
+
+    ``"normal"`` and ``"material"``: 1 (``f, ∇f, f_t``: eq 4 and the tangent plane); ``"total"``: 2
+    (``∇²f, ∇f_t``); ``"curvature"``, ``"paper"`` and ``"isometric"`` (its curvature rows): 3.
+    ``"curvature"`` with ``total_weight=0`` is still 3, ``solver="finite_step"`` always 3.
+
+    Example:
+        >>> import torchsurf as ts
+        >>> [ts.velocity.jet_order(m) for m in ("normal", "material", "total", "curvature", "isometric")]
+        [1, 1, 2, 3, 3]
+    """
+    _, _, solver, rows = _split_options(method, solver, options)
+    return _rows_jet_order(rows, solver)
+
+
 def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solver: Optional[str],
-           options: Dict, want_info: bool = True) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
+           options: Dict, want_info: bool = True, split=None) -> Tuple[Tensor, Dict[str, Tensor], LinearSystem, SurfaceFrame]:
     frame = surface_frame(j)
-    _, solver_opts, solver, rows = _split_options(method, solver, options)
+    _, solver_opts, solver, rows = split if split is not None else _split_options(method, solver, options)
     system = assemble(j, frame, rows.levels)
     ctx = SolveContext(field=field, x=x, t=t, jet=j, frame=frame, options=options, want_info=want_info)
     a, sinfo = SOLVERS.get(solver)(system, ctx, **solver_opts)
@@ -206,7 +244,8 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         solver: a name in :data:`~torchsurf.velocity.solvers.SOLVERS` (``"lstsq"``, ``"adam"``, ``"lbfgs"``,
             ``"finite_step"``); default: the method's own (``"isometric"`` for that method), else ``"lstsq"``.
         return_info: also return per-point diagnostics.
-        jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse.
+        jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse, of at least the
+            method's :func:`jet_order`. Without it, the jet of exactly that order is computed.
         backend: jet backend (see :func:`torchsurf.jet`).
         **options: the method's (``total_weight``) and the solver's keyword options (:func:`valid_options`
             lists them): ``tol`` — ``None`` (default) for the rank rule of
@@ -253,10 +292,16 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
     x = check_points(x, "x")
     check_finite(x, "x")
     t = as_time(t, x)
-    j = jet if jet is not None else compute_jet(field, x, t, backend=backend)
+    split = _split_options(method, solver, options)
+    order = _rows_jet_order(split[3], split[2])
+    # Only the derivatives the method reads: an order-1 flow-map jet carries ∂Φ/∂x alone along the
+    # characteristics instead of its second and third derivatives too.
+    j = jet if jet is not None else compute_jet(field, x, t, backend=backend, order=order)
     if j.f.shape[0] != x.shape[0]:
         raise ValueError(f"jet has {j.f.shape[0]} points but x has {x.shape[0]}")
-    v, sinfo, system, frame = _solve(field, x, t, j, method, solver, options, want_info=return_info)
+    if getattr(j, "order", 3) < order:
+        raise ValueError(f"method {method!r} needs a jet of order {order}, got jet= of order {j.order}")
+    v, sinfo, system, frame = _solve(field, x, t, j, method, solver, options, want_info=return_info, split=split)
     if not return_info:
         return v
     with torch.no_grad():
