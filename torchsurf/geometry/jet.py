@@ -295,7 +295,8 @@ def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto", order
         order: 3 (default) for the full jet; 1 for ``f, ∇f, f_t`` (what eq 4 and ``method="normal"`` or
             ``"material"`` read), 2 adds ``∇²f, ∇f_t`` (``method="total"``). Backends that take an ``order``
             (``"flow_map"``, ``"autodiff"``, ``"blob"``) compute only that much; the entries a lower-order
-            jet has equal the full jet's bit for bit (the same operations). Each method's order: :func:`torchsurf.velocity.jet_order`.
+            jet has equal the full jet's bit for bit (the same operations). Each method's order:
+            :func:`torchsurf.velocity.jet_order`.
 
     Returns:
         :class:`SurfaceJet`. Gradients flow to ``x``, ``t`` and the field's parameters.
