@@ -53,13 +53,19 @@ from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curva
 from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
-__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES"]
+__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES", "COLLAPSE_MODES", "SPLIT_ATTRIBUTES"]
 
 #: Flip criteria accepted by ``flip=`` (``None`` disables flips).
 FLIP_CRITERIA = ("delaunay", "valence")
 #: Which vertices tangential relaxation moves (``relax=``): every one, those whose star an operation of
 #: this call changed, or those and their one-ring neighbours.
 RELAX_MODES = ("all", "touched", "touched_ring")
+#: How a collapse places the merged vertex (``collapse=``): at the projected edge midpoint with averaged
+#: attributes, or at one endpoint, whose position and attributes are kept exactly (half-edge collapse).
+COLLAPSE_MODES = ("midpoint", "half_edge")
+#: Where a split interpolates the new vertex's attributes (``split_attributes=``): at the chord midpoint
+#: (the average of the endpoints), or at the projected midpoint, barycentric in the old face that holds it.
+SPLIT_ATTRIBUTES = ("midpoint", "projected")
 _RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
@@ -214,6 +220,19 @@ def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tenso
     return out
 
 
+def _bary(q: Tensor, p0: Tensor, p1: Tensor, p2: Tensor, tiny: float) -> Tensor:
+    """Barycentric coordinates ``(N, 3)`` of the orthogonal projection of ``q`` onto the plane of the
+    triangles ``(p0, p1, p2)`` (least squares; unclamped, so negative outside)."""
+    e0, e1, r = p1 - p0, p2 - p0, q - p0
+    d00, d01, d11 = (e0 * e0).sum(-1), (e0 * e1).sum(-1), (e1 * e1).sum(-1)
+    d20, d21 = (r * e0).sum(-1), (r * e1).sum(-1)
+    den = d00 * d11 - d01 * d01
+    den = torch.where(den.abs() > tiny, den, torch.ones_like(den))
+    w1 = (d11 * d20 - d01 * d21) / den
+    w2 = (d00 * d21 - d01 * d20) / den
+    return torch.stack([1 - w1 - w2, w1, w2], 1)
+
+
 def _append(x: Tensor, attrs: Dict[str, Tensor], xn: Tensor, an: Dict[str, Tensor]):
     return torch.cat([x, xn]), {k: torch.cat([v, an[k]]) for k, v in attrs.items()}
 
@@ -323,6 +342,18 @@ def _split3(x, faces, attrs, tgt, ctx):
     w = torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)
     idx = torch.stack([ea, eb], 1)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
+    if ctx.split == "projected" and attrs and ctx.field is not None and ctx.project_iterations:
+        # attributes at the projected point: barycentric in the old face on the edge (a, b, c) or (b, a, d)
+        # that holds its orthogonal projection best (clamped), instead of the chord midpoint
+        h0, h1 = he.h0[se], he.h1[se]
+        c, d = he.opp[h0], he.opp[h1.clamp_min(0)]
+        w0 = _bary(xm, x[ea], x[eb], x[c], ctx.tiny)
+        w1 = _bary(xm, x[eb], x[ea], x[d], ctx.tiny)
+        s0, s1 = w0.detach().min(1).values, w1.detach().min(1).values
+        use1 = ((h1 >= 0) & (s1 > s0))[:, None]
+        w = torch.where(use1, w1, w0).clamp_min(0)
+        w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
+        idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
     am = _interp(attrs, idx, w)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
@@ -346,9 +377,16 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     ci = torch.nonzero(cand).squeeze(1)
     if ci.numel() == 0:
         return x, faces, attrs, tgt, 0, 0
-    a, b, le = a[ci], b[ci], le[ci]
+    a, b, le, ln = a[ci], b[ci], le[ci], length[ci]
     c, d = he.opp[he.h0[ci]], he.opp[he.h1[ci]]
-    n = ci.shape[0]
+    n_edges = ci.shape[0]
+    half = ctx.collapse == "half_edge"
+    if half:
+        # both half-edges a → b and b → a are candidates (the first endpoint is kept, the second removed);
+        # every guard runs on both and each edge keeps the one allowed orientation with the smaller volume change
+        a, b = torch.cat([a, b]), torch.cat([b, a])
+        c, d, le, ln = torch.cat([c, c]), torch.cat([d, d]), torch.cat([le, le]), torch.cat([ln, ln])
+    n = a.shape[0]
     ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
     # link condition: the endpoints' one-rings share exactly the two opposite vertices
     und = he.edges
@@ -358,7 +396,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     common = torch.zeros(n, dtype=torch.long, device=x.device).index_add(0, i, he.has_edge(nbr[item], b[i]).long())
     ok &= common == 2
     with torch.no_grad():
-        m = ctx.project(0.5 * (xd[a] + xd[b]))
+        m = xd[a] if half else ctx.project(0.5 * (xd[a] + xd[b]))
     # the star of the edge: faces around a and around b (the two faces on the edge appear twice)
     frow, forder = _csr(faces.reshape(-1), V)
     ia, ca = _expand(frow, forder, a)
@@ -398,21 +436,32 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     badn = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), bad_face, accumulate=True)
     ok &= ~badn & ~long_new & (new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver)))
     ok &= dvol.abs() <= ctx.max_dvol
-    rejected = int((~ok).sum())
+    if half:
+        # keep the endpoint whose removal changes the enclosed volume least (ties: the smaller index a of
+        # the edge is kept); an edge is rejected only when neither orientation passes the guards
+        o1, o2 = ok[:n_edges], ok[n_edges:]
+        second = o2 & (~o1 | (dvol[n_edges:].abs() < dvol[:n_edges].abs()))
+        ok = torch.cat([o1 & ~second, second])
+        rejected = int((~(o1 | o2)).sum())
+    else:
+        rejected = int((~ok).sum())
     oi = torch.nonzero(ok).squeeze(1)
     if oi.numel() == 0:
         return x, faces, attrs, tgt, 0, rejected
     rank = torch.full((n,), -1, dtype=torch.long, device=x.device)
-    rank[oi] = _rank(-(length[ci][oi] / le[oi]))
+    rank[oi] = _rank(-(ln[oi] / le[oi]))
     claim_ops = ok[op]
     sel_ok = _claim(fc[claim_ops], op[claim_ops], rank, F)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
-    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-    am = _interp(attrs, torch.stack([sa, sb], 1), w)
-    x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
+    if half:  # the kept vertex a keeps its position and attributes exactly
+        tgt = tgt.index_copy(0, sa, _touched(tgt[sa]))
+    else:
+        w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
+        xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
+        am = _interp(attrs, torch.stack([sa, sb], 1), w)
+        x, attrs = _assign(x, attrs, sa, xm, am)
+        tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
     faces = remap[faces]
     s = torch.sort(faces, dim=1).values
@@ -514,15 +563,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     if attrs:
         q = y[corner_v]
         f = faces[corner_f]
-        p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
-        e0, e1, r = p1 - p0, p2 - p0, q - p0
-        d00, d01, d11 = (e0 * e0).sum(-1), (e0 * e1).sum(-1), (e1 * e1).sum(-1)
-        d20, d21 = (r * e0).sum(-1), (r * e1).sum(-1)
-        den = d00 * d11 - d01 * d01
-        den = torch.where(den.abs() > ctx.tiny, den, torch.ones_like(den))
-        w1 = (d11 * d20 - d01 * d21) / den
-        w2 = (d00 * d21 - d01 * d20) / den
-        w = torch.stack([1 - w1 - w2, w1, w2], 1)
+        w = _bary(q, x[f[:, 0]], x[f[:, 1]], x[f[:, 2]], ctx.tiny)
         score = w.detach().min(1).values
         score = torch.where(area[corner_f].detach() > ctx.tiny, score, torch.full_like(score, -math.inf))
         o1 = torch.argsort(score, descending=True, stable=True)
@@ -609,14 +650,23 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     sp, sq = in_seg[a], out_seg[b]
     p, q = faces[sp, 0], faces[sq, 1]
     ok = (p != b) & (q != a) & (p != q)  # loops of 2 or 3 vertices cannot lose one
-    with torch.no_grad():
-        m = ctx.project(0.5 * (xd[a] + xd[b]))
     xp, xq, xa, xb = xd[p], xd[q], xd[a], xd[b]
+    o = ctx.origin
+    half = ctx.collapse == "half_edge"
+    if half:
+        # keep the endpoint whose removal changes the enclosed area least (ties: keep a); its position and
+        # attributes are copied exactly into the slot of a, b is removed
+        dA_a = _cross2(xa - o, xq - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o)
+        dA_b = _cross2(xp - o, xb - o) - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o)
+        keep_b = dA_b.abs() < dA_a.abs()
+        m = torch.where(keep_b[:, None], xb, xa)
+    else:
+        with torch.no_grad():
+            m = ctx.project(0.5 * (xd[a] + xd[b]))
     ok &= ((m - xp) * (xa - xp)).sum(-1) > 0
     ok &= ((xq - m) * (xq - xb)).sum(-1) > 0
     ok &= torch.linalg.vector_norm(m - xp, dim=-1) <= ctx.hi * le
     ok &= torch.linalg.vector_norm(xq - m, dim=-1) <= ctx.hi * le
-    o = ctx.origin
     dA = (_cross2(xp - o, m - o) + _cross2(m - o, xq - o)
           - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o))
     ok &= dA.abs() <= ctx.max_dvol
@@ -631,10 +681,15 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     sel_ok = _claim(segs, oi.repeat_interleave(3), rank, E)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-    am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
-    x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
+    if half:
+        src = torch.where(keep_b[sel], sb, sa)  # exact copies: index_copy of the kept endpoint's rows
+        x, attrs = _assign(x, attrs, sa, x[src], {k: v[src] for k, v in attrs.items()})
+        tgt = tgt.index_copy(0, sa, _touched(tgt[src]))
+    else:
+        xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
+        am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
+        x, attrs = _assign(x, attrs, sa, xm, am)
+        tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
     faces = faces[faces[:, 0] != faces[:, 1]]
     alive = torch.ones(V, dtype=torch.bool, device=x.device)
@@ -702,7 +757,8 @@ def _check_unit(value, name, lo=None, hi=None, allow_none=False):
 
 
 def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
-                   relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes):
+                   relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes,
+                   collapse="midpoint", split_attributes="midpoint"):
     if target_length is not None:
         if isinstance(target_length, Tensor):
             if target_length.numel() != 1:
@@ -724,6 +780,10 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
     _check_unit(relax_weight, "relax_weight", -1e-300, 1.0 + 1e-12)
     if relax not in RELAX_MODES:
         raise ValueError(f"relax must be one of {RELAX_MODES}, got {relax!r}")
+    if collapse not in COLLAPSE_MODES:
+        raise ValueError(f"collapse must be one of {COLLAPSE_MODES}, got {collapse!r}")
+    if split_attributes not in SPLIT_ATTRIBUTES:
+        raise ValueError(f"split_attributes must be one of {SPLIT_ATTRIBUTES}, got {split_attributes!r}")
     _check_unit(sliver_angle, "sliver_angle", -1e-300, 60.0)
     _check_unit(max_normal_change, "max_normal_change", 0.0, 180.0 + 1e-12)
     _check_unit(max_volume_change, "max_volume_change", 0.0, None, allow_none=True)
@@ -784,7 +844,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
            relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
-           max_passes: int = 4) -> RemeshResult:
+           max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint") -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -827,6 +887,16 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         max_volume_change: largest change of the enclosed volume (2D: area) one operation may cause, as a
             fraction of the volume at the start of the call; ``None`` disables it; ignored on open meshes.
         max_passes: largest number of conflict-free passes per stage and iteration.
+        collapse: :data:`COLLAPSE_MODES`. ``"midpoint"`` (default, the behaviour before this option): the
+            merged vertex goes to the projected edge midpoint and gets the average of both endpoints'
+            attributes. ``"half_edge"``: one endpoint is removed and the other kept with its position and
+            attributes bit for bit (no averaging, no projection); every guard is evaluated for both
+            orientations and the allowed one with the smaller enclosed-volume (2D: area) change is taken.
+            For carried attributes such as ``X`` a collapse then adds no interpolation error.
+        split_attributes: :data:`SPLIT_ATTRIBUTES`. ``"midpoint"`` (default): the new vertex gets the
+            average of the endpoints' attributes, although its position is then projected off the chord.
+            ``"projected"``: the attributes are interpolated (barycentric, clamped) at the projected
+            position in whichever old face on the edge holds it best; only differs with a field.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -837,7 +907,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     Raises:
         TypeError: non-tensor or non-floating inputs, non-floating attributes, ``adaptive`` not a bool.
         ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
-            number of rows, an option out of range, an unknown ``flip``.
+            number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse`` or
+            ``split_attributes``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -850,7 +921,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
                                            flip, relax_weight, relax, project_iterations, sliver_angle,
-                                           max_normal_change, max_volume_change, max_passes)
+                                           max_normal_change, max_volume_change, max_passes, collapse, split_attributes)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     tt = None
@@ -872,6 +943,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
+    ctx.collapse, ctx.split = collapse, split_attributes
     ctx.orient(x, faces)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
@@ -923,7 +995,8 @@ class Remesher(nn.Module):
         field: optional default field (``forward``'s ``field`` overrides it; it is not registered as a
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
-        project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes: as :func:`remesh`.
+        project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
+        split_attributes: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -937,16 +1010,19 @@ class Remesher(nn.Module):
                  iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
                  flip: Optional[str] = "delaunay", relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
-                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, field: Optional[Field] = None) -> None:
+                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
+                 split_attributes: str = "midpoint", field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
-                                               max_normal_change, max_volume_change, max_passes)
+                                               max_normal_change, max_volume_change, max_passes, collapse,
+                                               split_attributes)
         self.options = dict(target_length=target_length, lo=lo, hi=hi, iterations=iterations, adaptive=adaptive,
                             curvature_factor=curvature_factor, min_scale=min_scale, flip=flip,
                             relax_weight=relax_weight, relax=relax, project_iterations=project_iterations,
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
-                            max_volume_change=max_volume_change, max_passes=max_passes)
+                            max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
+                            split_attributes=split_attributes)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
