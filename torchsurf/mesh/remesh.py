@@ -53,7 +53,8 @@ from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curva
 from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
-__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES", "COLLAPSE_MODES", "SPLIT_ATTRIBUTES"]
+__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES", "COLLAPSE_MODES", "SPLIT_ATTRIBUTES",
+           "INTERPOLATIONS"]
 
 #: Flip criteria accepted by ``flip=`` (``None`` disables flips).
 FLIP_CRITERIA = ("delaunay", "valence")
@@ -66,6 +67,9 @@ COLLAPSE_MODES = ("midpoint", "half_edge")
 #: Where a split interpolates the new vertex's attributes (``split_attributes=``): at the chord midpoint
 #: (the average of the endpoints), or at the projected midpoint, barycentric in the old face that holds it.
 SPLIT_ATTRIBUTES = ("midpoint", "projected")
+#: How attributes are interpolated at a new or moved vertex (``interpolation=``): linearly (weights of the
+#: edge or face), or with a gradient correction that follows the vertex's projection off the chord.
+INTERPOLATIONS = ("linear", "gradient")
 _RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
@@ -220,6 +224,68 @@ def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tenso
     return out
 
 
+def _vertex_normals(x: Tensor, faces: Tensor, ctx) -> Tensor:
+    """Unit normals ``(V, 3)``: the field's gradient when there is a field, else area-weighted face normals."""
+    if ctx.field is not None:
+        g = field_value_and_grad(ctx.field, x, ctx.t)[1]
+    else:
+        p = x[faces]
+        fn = _tri_normal(p[:, 0], p[:, 1], p[:, 2])
+        g = torch.zeros_like(x).index_add(0, faces.reshape(-1), fn.repeat_interleave(3, 0))
+    return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+
+
+def _attr_gradients(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm: Optional[Tensor] = None):
+    """Tangential gradients ``(V, C, 3)`` of every attribute (flattened to ``C`` channels): the least-squares
+    fit ``A_j − A_i ≈ G_i P_i (x_j − x_i)`` over the one-ring, ``P_i`` the projector onto the tangent plane
+    at ``i`` (so ``G_i n_i = 0``)."""
+    V = x.shape[0]
+    if nrm is None:
+        nrm = _vertex_normals(x, faces, ctx)
+    e = _HalfEdges(faces, V).edges
+    i, j = torch.cat([e[:, 0], e[:, 1]]), torch.cat([e[:, 1], e[:, 0]])
+    d = x[j] - x[i]
+    # a tangent frame (t1, t2) at every vertex: coordinates (u, v) of the neighbours in the tangent plane
+    ref = torch.where((nrm[:, :1].abs() < 0.9), torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=x.device),
+                      torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=x.device))
+    t1 = torch.linalg.cross(nrm, ref, dim=-1)
+    t1 = t1 / torch.linalg.vector_norm(t1, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    t2 = torch.linalg.cross(nrm, t1, dim=-1)
+    u, w = (d * t1[i]).sum(-1), (d * t2[i]).sum(-1)
+    # least-squares fit of A_j − A_i by a quadratic in (u, v): the gradient is then O(h²), not O(h), off on
+    # irregular rings; the quadratic terms get a small ridge so valence 3-4 rings fall back to linear
+    r = torch.stack([u, w, 0.5 * u * u, u * w, 0.5 * w * w], 1)
+    M = torch.zeros(V, 5, 5, dtype=x.dtype, device=x.device).index_add(0, i, r[:, :, None] * r[:, None, :])
+    s_lin = (M[:, 0, 0] + M[:, 1, 1]).clamp_min(ctx.tiny)
+    s_quad = (M[:, 2, 2] + M[:, 3, 3] + M[:, 4, 4]).clamp_min(ctx.tiny)
+    ridge = torch.stack([1e-9 * s_lin, 1e-9 * s_lin, 1e-3 * s_quad, 1e-3 * s_quad, 1e-3 * s_quad], 1)
+    M = M + torch.diag_embed(ridge)
+    out = {}
+    for name, a in attrs.items():
+        a2 = a.reshape(V, -1)
+        R = torch.zeros(V, 5, a2.shape[1], dtype=x.dtype, device=x.device).index_add(
+            0, i, r[:, :, None] * (a2[j] - a2[i]).to(x.dtype)[:, None, :])
+        c = torch.linalg.solve(M, R)  # (V, 5, C)
+        G = c[:, 0, :, None] * t1[:, None, :] + c[:, 1, :, None] * t2[:, None, :]  # (V, C, 3)
+        out[name] = G.to(a.dtype)
+    return out
+
+
+def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tensor, x: Tensor) -> Dict[str, Tensor]:
+    """:func:`_interp`, plus with ``grads`` (``interpolation="gradient"``) the correction
+    ``½ Σ_k w_k G_k (q − x_k)``: exact for quadratic attributes in the plane (the Hermite midpoint on an
+    edge) when the gradients are, so an attribute follows the projection of ``q`` off the chord."""
+    out = _interp(attrs, idx, w)
+    if grads is None:
+        return out
+    dq = q[:, None, :] - x[idx]  # (N, K, 3)
+    for name, a in out.items():
+        G = grads[name][idx]  # (N, K, C, 3)
+        corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dq.to(G.dtype), w.to(G.dtype))
+        out[name] = a + corr.reshape(a.shape)
+    return out
+
+
 def _bary(q: Tensor, p0: Tensor, p1: Tensor, p2: Tensor, tiny: float) -> Tensor:
     """Barycentric coordinates ``(N, 3)`` of the orthogonal projection of ``q`` onto the plane of the
     triangles ``(p0, p1, p2)`` (least squares; unclamped, so negative outside)."""
@@ -354,7 +420,8 @@ def _split3(x, faces, attrs, tgt, ctx):
         w = torch.where(use1, w1, w0).clamp_min(0)
         w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
         idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
-    am = _interp(attrs, idx, w)
+    grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+    am = _interp_at(attrs, grads, idx, w, xm, x)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
@@ -459,7 +526,8 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     else:
         w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
         xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-        am = _interp(attrs, torch.stack([sa, sb], 1), w)
+        grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+        am = _interp_at(attrs, grads, torch.stack([sa, sb], 1), w, xm, x)
         x, attrs = _assign(x, attrs, sa, xm, am)
         tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
@@ -573,10 +641,13 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         best = order[starts]  # the best corner of every vertex (every vertex is referenced by a face)
         wb = w[best].clamp_min(0)
         wb = wb / wb.sum(1, keepdim=True).clamp_min(ctx.tiny)
-        moved = _interp(attrs, f[best], wb)
+        bidx = f[best]
     if ctx.field is not None and ctx.project_iterations:
         vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
+    if attrs:  # interpolated at the weights of the tangential point, corrected (gradient) to the projected one
+        grads = _attr_gradients(x, faces, attrs, ctx, nrm) if ctx.interpolation == "gradient" else None
+        moved = _interp_at(attrs, grads, bidx, wb, y, x)
     # guard: a vertex does not move where that would invert a face or make it a sliver (two rounds, since
     # keeping one vertex in place changes its neighbours' faces)
     with torch.no_grad():
@@ -758,7 +829,7 @@ def _check_unit(value, name, lo=None, hi=None, allow_none=False):
 
 def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
                    relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes,
-                   collapse="midpoint", split_attributes="midpoint"):
+                   collapse="midpoint", split_attributes="midpoint", interpolation="linear"):
     if target_length is not None:
         if isinstance(target_length, Tensor):
             if target_length.numel() != 1:
@@ -784,6 +855,8 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
         raise ValueError(f"collapse must be one of {COLLAPSE_MODES}, got {collapse!r}")
     if split_attributes not in SPLIT_ATTRIBUTES:
         raise ValueError(f"split_attributes must be one of {SPLIT_ATTRIBUTES}, got {split_attributes!r}")
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     _check_unit(sliver_angle, "sliver_angle", -1e-300, 60.0)
     _check_unit(max_normal_change, "max_normal_change", 0.0, 180.0 + 1e-12)
     _check_unit(max_volume_change, "max_volume_change", 0.0, None, allow_none=True)
@@ -844,7 +917,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
            relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
-           max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint") -> RemeshResult:
+           max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
+           interpolation: str = "linear") -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -897,6 +971,14 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             average of the endpoints' attributes, although its position is then projected off the chord.
             ``"projected"``: the attributes are interpolated (barycentric, clamped) at the projected
             position in whichever old face on the edge holds it best; only differs with a field.
+        interpolation: :data:`INTERPOLATIONS`. ``"linear"`` (default): a split's, a midpoint collapse's
+            or a relaxed vertex's attributes are the weighted average of the edge's or old face's
+            vertices. ``"gradient"``: plus ``½ Σ_k w_k G_k (x' − x_k)``, with ``G_k`` the tangential
+            gradient of the attribute at vertex ``k`` (least squares over its one-ring) and ``x'`` the
+            vertex's final (projected) position: exact for quadratic attributes in the plane when the
+            gradients are, and it follows the projection off the chord, which linear weights cannot
+            (linear attributes on a plane stay exact either way). Triangle meshes only; polylines always
+            interpolate linearly.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -907,8 +989,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     Raises:
         TypeError: non-tensor or non-floating inputs, non-floating attributes, ``adaptive`` not a bool.
         ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
-            number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse`` or
-            ``split_attributes``.
+            number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse``,
+            ``split_attributes`` or ``interpolation``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -921,7 +1003,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
                                            flip, relax_weight, relax, project_iterations, sliver_angle,
-                                           max_normal_change, max_volume_change, max_passes, collapse, split_attributes)
+                                           max_normal_change, max_volume_change, max_passes, collapse, split_attributes,
+                                           interpolation)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     tt = None
@@ -943,7 +1026,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
-    ctx.collapse, ctx.split = collapse, split_attributes
+    ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.orient(x, faces)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
@@ -996,7 +1079,7 @@ class Remesher(nn.Module):
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
-        split_attributes: as :func:`remesh`.
+        split_attributes, interpolation: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1011,18 +1094,19 @@ class Remesher(nn.Module):
                  flip: Optional[str] = "delaunay", relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
                  max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
-                 split_attributes: str = "midpoint", field: Optional[Field] = None) -> None:
+                 split_attributes: str = "midpoint", interpolation: str = "linear",
+                 field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
                                                max_normal_change, max_volume_change, max_passes, collapse,
-                                               split_attributes)
+                                               split_attributes, interpolation)
         self.options = dict(target_length=target_length, lo=lo, hi=hi, iterations=iterations, adaptive=adaptive,
                             curvature_factor=curvature_factor, min_scale=min_scale, flip=flip,
                             relax_weight=relax_weight, relax=relax, project_iterations=project_iterations,
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
                             max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
-                            split_attributes=split_attributes)
+                            split_attributes=split_attributes, interpolation=interpolation)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
