@@ -410,6 +410,122 @@ class TestPolyline:
         assert out.info["collapses"] == 0 and out.vertices.shape == (3, 2)
 
 
+# ------------------------------------------------------------------------ attribute options (issue 18)
+def _collapse_only(**kw):
+    return dict(hi=1e9, flip=None, relax_weight=0.0, iterations=1, max_passes=10, **kw)
+
+
+class TestAttributeOptions:
+    def test_half_edge_collapse_keeps_the_kept_vertex_exact(self):
+        # every surviving vertex is an input vertex: position and attributes bit for bit (no averaging)
+        v, f = stretched_sphere(2)
+        g = torch.Generator().manual_seed(4)
+        attrs = {"X": v.clone(), "c": torch.randn(v.shape[0], 2, 3, generator=g, dtype=F64),
+                 "id": torch.arange(v.shape[0], dtype=F64)}
+        L = 1.6 * float(edge_lengths(v, f).mean())
+        out = remesh(v, f, ellipsoid, attributes=attrs, target_length=L, collapse="half_edge", **_collapse_only())
+        assert out.info["collapses"] > 20
+        assert_healthy(out.vertices, out.faces)
+        ids = out.attributes["id"].long()
+        assert torch.equal(out.attributes["id"], ids.to(F64)) and torch.unique(ids).numel() == ids.numel()
+        assert torch.equal(out.vertices, v[ids]) and torch.equal(out.attributes["X"], v[ids])
+        assert torch.equal(out.attributes["c"], attrs["c"][ids])
+        # the midpoint collapse does average: non-integer ids and moved positions
+        mid = remesh(v, f, ellipsoid, attributes=attrs, target_length=L, **_collapse_only())
+        assert mid.info["collapses"] > 20
+        assert not torch.equal(mid.attributes["id"], mid.attributes["id"].round())
+
+    def test_half_edge_collapse_in_a_full_remesh_keeps_quality(self):
+        v, f = stretched_sphere(3)
+        a = remesh(v, f, ellipsoid, attributes={"X": v}, target_length=0.3)
+        b = remesh(v, f, ellipsoid, attributes={"X": v}, target_length=0.3, collapse="half_edge")
+        assert b.info["collapses"] > 0
+        assert_healthy(b.vertices, b.faces)
+        assert min_angle_deg(b.vertices, b.faces) > 25.0 and min_angle_deg(a.vertices, a.faces) > 25.0
+        assert float(edge_lengths(b.vertices, b.faces).max()) < 4.0 / 3.0 * 0.3  # the long-edge guard holds
+        # known cost: a collapse into an endpoint makes longer new edges than one into the midpoint, so the
+        # unchanged guard (no new edge above hi · L) rejects more and fewer short edges go (measured: 514
+        # against 385 vertices here)
+        assert a.vertices.shape[0] <= b.vertices.shape[0] < 1.5 * a.vertices.shape[0]
+
+    def test_half_edge_collapse_2d(self):
+        th = torch.linspace(0, 2 * math.pi, 65, dtype=F64)[:-1]
+        th = th + 0.02 * torch.sin(5 * th)
+        v = torch.stack([th.cos(), th.sin()], 1)
+        n = v.shape[0]
+        f = torch.stack([torch.arange(n), (torch.arange(n) + 1) % n], 1)
+        out = remesh(v, f, circle, attributes={"id": torch.arange(n, dtype=F64)}, target_length=0.3,
+                     collapse="half_edge", hi=10.0)
+        assert out.info["collapses"] > 10
+        assert_healthy(out.vertices, out.faces)
+        ids = out.attributes["id"].long()
+        assert torch.equal(out.attributes["id"], ids.to(F64)) and torch.equal(out.vertices, v[ids])
+
+    @pytest.mark.parametrize("opts", [dict(), dict(split_attributes="projected"), dict(interpolation="gradient"),
+                                      dict(collapse="half_edge", interpolation="gradient")])
+    def test_affine_attributes_exact_on_a_plane_every_option(self, opts):
+        n = 7
+        xs = torch.linspace(0, 1, n, dtype=F64)
+        gx, gy = torch.meshgrid(xs, xs * 0.3, indexing="ij")
+        v = torch.stack([gx.reshape(-1), gy.reshape(-1), torch.zeros(n * n, dtype=F64)], 1)
+        i = torch.arange(n * n).reshape(n, n)
+        a, b, c, d = i[:-1, :-1].reshape(-1), i[1:, :-1].reshape(-1), i[1:, 1:].reshape(-1), i[:-1, 1:].reshape(-1)
+        f = torch.cat([torch.stack([a, b, c], 1), torch.stack([a, c, d], 1)])
+        A = torch.tensor([[1.0, 2.0, 0.0], [-0.5, 0.3, 0.0]], dtype=F64)
+        colour = v @ A.T + torch.tensor([0.1, 0.2], dtype=F64)
+        plane = lambda x, t: x[..., 2]  # noqa: E731 (a field: splits and relaxation project onto z = 0)
+        out = remesh(v, f, plane, attributes={"colour": colour}, target_length=0.06, **opts)
+        assert out.info["splits"] > 0
+        assert torch.allclose(out.attributes["colour"], out.vertices @ A.T + torch.tensor([0.1, 0.2], dtype=F64),
+                              atol=1e-12)
+
+    def test_linear_attributes_follow_the_projection_on_a_sphere(self):
+        # splits on the unit sphere: the projected midpoint leaves the chord, so the linear average of
+        # A·x + b misses A·x' + b by about |A|·sagitta; the gradient correction follows x'
+        v, f = ts.icosphere(2, dtype=F64)
+        L = float(edge_lengths(v, f).mean())
+        A = torch.tensor([[1.0, 2.0, -0.5], [-0.5, 0.3, 0.7]], dtype=F64)
+        b = torch.tensor([0.1, 0.2], dtype=F64)
+        err = {}
+        for mode in ("linear", "gradient"):
+            out = remesh(v, f, circle, attributes={"c": v @ A.T + b}, target_length=0.6 * L, lo=1e-6, iterations=1,
+                         interpolation=mode, **NO_OPS)
+            assert out.info["splits"] > 500
+            err[mode] = float((out.attributes["c"] - (out.vertices @ A.T + b)).norm(dim=-1).max())
+        assert err["linear"] > 0.02  # about |A| times the sagitta of a 0.3-long chord
+        assert err["gradient"] < err["linear"] / 50
+
+    def test_gradient_interpolation_keeps_the_mesh(self):
+        # the option changes attributes only: positions and connectivity are those of interpolation="linear"
+        v, f = stretched_sphere(2)
+        X = torch.randn(v.shape[0], 3, dtype=F64, generator=torch.Generator().manual_seed(2))
+        a = remesh(v, f, ellipsoid, attributes={"X": X}, target_length=0.3)
+        b = remesh(v, f, ellipsoid, attributes={"X": X}, target_length=0.3, interpolation="gradient")
+        assert torch.equal(a.faces, b.faces) and torch.equal(a.vertices, b.vertices)
+        assert not torch.equal(a.attributes["X"], b.attributes["X"])
+
+    @pytest.mark.parametrize("opts", [dict(collapse="half_edge"), dict(interpolation="gradient"),
+                                      dict(split_attributes="projected", interpolation="gradient")])
+    def test_gradcheck_with_options(self, opts):
+        centers = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.05]], dtype=F64)
+        v, f = TestGradients.generic_mesh()
+        v = ts.project(ts.BlobField(centers, radii=1.0), 0.4 * v, 0.0, iterations=8)
+        L = 0.8 * float(edge_lengths(v, f).mean())
+        X = torch.randn(v.shape[0], 2, dtype=F64, generator=torch.Generator().manual_seed(1))
+        ref = remesh(v, f, ts.BlobField(centers, radii=1.0), 0.0, target_length=L, iterations=1, attributes={"X": X},
+                     **opts)
+        assert min(ref.info["splits"], ref.info["collapses"]) > 0
+
+        def fn(x, a, c):
+            out = remesh(x, f, ts.BlobField(c, radii=1.0), 0.0, target_length=L, iterations=1, attributes={"X": a},
+                         **opts)
+            assert torch.equal(out.faces, ref.faces)
+            return out.vertices, out.attributes["X"]
+
+        assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), X.clone().requires_grad_(),
+                                             centers.clone().requires_grad_()), fast_mode=True)
+
+
 # ------------------------------------------------------------------------------- differentiability
 class TestGradients:
     @staticmethod
@@ -498,6 +614,10 @@ V3, F3 = ts.icosphere(0, dtype=F64)
     ((V3, F3), {"adaptive": 1}, TypeError, "adaptive"),
     ((V3, F3), {"relax_weight": 1.5}, ValueError, "relax_weight"),
     ((V3, F3), {"relax": "some"}, ValueError, "relax"),
+    ((V3, F3), {"collapse": "half"}, ValueError, "collapse"),
+    ((V3, F3), {"collapse": None}, ValueError, "collapse"),
+    ((V3, F3), {"split_attributes": "closest"}, ValueError, "split_attributes"),
+    ((V3, F3), {"interpolation": "cubic"}, ValueError, "interpolation"),
     ((V3, F3, circle), {}, ValueError, None),
 ])
 def test_bad_input(args, kwargs, err, match):

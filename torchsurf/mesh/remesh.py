@@ -412,11 +412,11 @@ def _split3(x, faces, attrs, tgt, ctx):
         # attributes at the projected point: barycentric in the old face on the edge (a, b, c) or (b, a, d)
         # that holds its orthogonal projection best (clamped), instead of the chord midpoint
         h0, h1 = he.h0[se], he.h1[se]
-        c, d = he.opp[h0], he.opp[h1.clamp_min(0)]
+        c, d = he.opp[h0.clamp_min(0)], he.opp[h1.clamp_min(0)]  # a boundary edge has one of the two faces
         w0 = _bary(xm, x[ea], x[eb], x[c], ctx.tiny)
         w1 = _bary(xm, x[eb], x[ea], x[d], ctx.tiny)
         s0, s1 = w0.detach().min(1).values, w1.detach().min(1).values
-        use1 = ((h1 >= 0) & (s1 > s0))[:, None]
+        use1 = ((h1 >= 0) & ((s1 > s0) | (h0 < 0)))[:, None]
         w = torch.where(use1, w1, w0).clamp_min(0)
         w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
         idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
