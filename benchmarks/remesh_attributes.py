@@ -14,13 +14,15 @@ variant says otherwise).
   ``none`` row comes from the remesher. Rows: ``none`` (no remesh), the default remesh, one operation at
   a time (``only_split``: ``lo → 0``, no flips, no relaxation; ``only_collapse``: ``hi → ∞``, no flips, no
   relaxation; ``only_flip``; ``only_relax``: ``relax="all"``, nothing else) and the attribute options
-  (``collapse="half_edge"``, ``split_attributes="projected"``, ``interpolation="gradient"``, ``relax``,
+  (``collapse="half_edge"`` / ``"half_edge_first"``, ``split_attributes="projected"``,
+  ``interpolation="gradient"``, ``relax``,
   ``relax_weight``). Besides the
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
   vertex count at the end and the operation counts.
 - ``tracker`` (``--tracker``): the measurement of the issue, ``SurfaceTracker(method="material")``
-  without remeshing, with the default remesher and with ``collapse="half_edge", interpolation="gradient"``;
+  without remeshing, with the default remesher and with ``collapse="half_edge_first",
+  interpolation="gradient"``;
   about 20-25 s per row on a 2-core machine at resolution 12.
 
     python benchmarks/remesh_attributes.py [--resolution 12] [--steps 12] [--t1 0.45] [--tracker] [--only NAME ...]
@@ -67,6 +69,8 @@ VARIANTS = {
     "half_edge_gradient": {**BASE, "collapse": "half_edge", "interpolation": "gradient"},
     "half_edge_gradient_relax_0.25": {**BASE, "collapse": "half_edge", "interpolation": "gradient", "relax_weight": 0.25},
     "half_edge_gradient_relax_all": {**BASE, "collapse": "half_edge", "interpolation": "gradient", "relax": "all"},
+    "half_edge_first": {**BASE, "collapse": "half_edge_first"},
+    "half_edge_first_gradient": {**BASE, "collapse": "half_edge_first", "interpolation": "gradient"},
 }
 
 
@@ -146,7 +150,7 @@ def main():
         print(f"# {name}: {result['exact_flow'][name]}", file=sys.stderr, flush=True)
     if a.tracker:
         result["tracker"] = {}
-        for name in ("none", "default", "half_edge_gradient"):
+        for name in ("none", "default", "half_edge_first_gradient"):
             result["tracker"][name] = tracker_run(field, v0, f0, L, VARIANTS[name], a.steps, a.t1)
             print(f"# tracker {name}: {result['tracker'][name]}", file=sys.stderr, flush=True)
     print(json.dumps(result, indent=1))

@@ -448,6 +448,28 @@ class TestAttributeOptions:
         # against 385 vertices here)
         assert a.vertices.shape[0] <= b.vertices.shape[0] < 1.5 * a.vertices.shape[0]
 
+    def test_half_edge_first_falls_back_to_the_midpoint(self):
+        # the midpoint collapse where no half-edge passes the guards: it coarsens like "midpoint", and the
+        # vertices it did not merge at a midpoint are still input vertices, bit for bit
+        v, f = ts.icosphere(3, dtype=F64)
+        ids = {"r": torch.randn(v.shape[0], dtype=F64, generator=torch.Generator().manual_seed(5))}
+        L = 1.5 * float(edge_lengths(v, f).mean())  # every edge below hi · L: collapses only
+        opts = {**_collapse_only(), "hi": 4.0 / 3.0}
+        out = {c: remesh(v, f, circle, attributes=ids, target_length=L, collapse=c, **opts)
+               for c in ("midpoint", "half_edge", "half_edge_first")}
+        first = out["half_edge_first"]
+        assert_healthy(first.vertices, first.faces)
+        assert all(o.info["splits"] == 0 for o in out.values())
+        assert first.info["collapses"] > out["half_edge"].info["collapses"]
+        n_mid, n_half = out["midpoint"].vertices.shape[0], out["half_edge"].vertices.shape[0]
+        n_first = first.vertices.shape[0]
+        assert n_first < n_half and abs(n_first - n_mid) < abs(n_half - n_mid)
+        # random values: an average never equals an input value by chance (an average of integer ids can)
+        hit = first.attributes["r"][:, None] == ids["r"][None, :]
+        exact = hit.any(1)
+        assert exact.double().mean() > 0.5 and not exact.all()
+        assert torch.equal(first.vertices[exact], v[hit[exact].long().argmax(1)])
+
     def test_half_edge_collapse_2d(self):
         th = torch.linspace(0, 2 * math.pi, 65, dtype=F64)[:-1]
         th = th + 0.02 * torch.sin(5 * th)
@@ -462,7 +484,7 @@ class TestAttributeOptions:
         assert torch.equal(out.attributes["id"], ids.to(F64)) and torch.equal(out.vertices, v[ids])
 
     @pytest.mark.parametrize("opts", [dict(), dict(split_attributes="projected"), dict(interpolation="gradient"),
-                                      dict(collapse="half_edge", interpolation="gradient")])
+                                      dict(collapse="half_edge_first", interpolation="gradient")])
     def test_affine_attributes_exact_on_a_plane_every_option(self, opts):
         n = 7
         xs = torch.linspace(0, 1, n, dtype=F64)
@@ -505,6 +527,7 @@ class TestAttributeOptions:
         assert not torch.equal(a.attributes["X"], b.attributes["X"])
 
     @pytest.mark.parametrize("opts", [dict(collapse="half_edge"), dict(interpolation="gradient"),
+                                      dict(collapse="half_edge_first", interpolation="gradient"),
                                       dict(split_attributes="projected", interpolation="gradient")])
     def test_gradcheck_with_options(self, opts):
         centers = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.05]], dtype=F64)

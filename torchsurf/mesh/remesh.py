@@ -62,8 +62,9 @@ FLIP_CRITERIA = ("delaunay", "valence")
 #: this call changed, or those and their one-ring neighbours.
 RELAX_MODES = ("all", "touched", "touched_ring")
 #: How a collapse places the merged vertex (``collapse=``): at the projected edge midpoint with averaged
-#: attributes, or at one endpoint, whose position and attributes are kept exactly (half-edge collapse).
-COLLAPSE_MODES = ("midpoint", "half_edge")
+#: attributes, at one endpoint, whose position and attributes are kept exactly (half-edge collapse), or
+#: half-edge where the guards allow it and the midpoint where only the midpoint passes them.
+COLLAPSE_MODES = ("midpoint", "half_edge", "half_edge_first")
 #: Where a split interpolates the new vertex's attributes (``split_attributes=``): at the chord midpoint
 #: (the average of the endpoints), or at the projected midpoint, barycentric in the old face that holds it.
 SPLIT_ATTRIBUTES = ("midpoint", "projected")
@@ -447,12 +448,16 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     a, b, le, ln = a[ci], b[ci], le[ci], length[ci]
     c, d = he.opp[he.h0[ci]], he.opp[he.h1[ci]]
     n_edges = ci.shape[0]
-    half = ctx.collapse == "half_edge"
+    half = ctx.collapse != "midpoint"
+    k_ops = 1
     if half:
         # both half-edges a → b and b → a are candidates (the first endpoint is kept, the second removed);
-        # every guard runs on both and each edge keeps the one allowed orientation with the smaller volume change
-        a, b = torch.cat([a, b]), torch.cat([b, a])
-        c, d, le, ln = torch.cat([c, c]), torch.cat([d, d]), torch.cat([le, le]), torch.cat([ln, ln])
+        # every guard runs on both and each edge keeps the one allowed orientation with the smaller volume
+        # change; "half_edge_first" adds the midpoint collapse as a third candidate, taken only when
+        # neither half-edge passes
+        k_ops = 3 if ctx.collapse == "half_edge_first" else 2
+        a, b = torch.cat([a, b, a][:k_ops]), torch.cat([b, a, b][:k_ops])
+        c, d, le, ln = (torch.cat([z] * k_ops) for z in (c, d, le, ln))
     n = a.shape[0]
     ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
     # link condition: the endpoints' one-rings share exactly the two opposite vertices
@@ -463,7 +468,12 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     common = torch.zeros(n, dtype=torch.long, device=x.device).index_add(0, i, he.has_edge(nbr[item], b[i]).long())
     ok &= common == 2
     with torch.no_grad():
-        m = xd[a] if half else ctx.project(0.5 * (xd[a] + xd[b]))
+        if not half:
+            m = ctx.project(0.5 * (xd[a] + xd[b]))
+        elif k_ops == 2:
+            m = xd[a]
+        else:
+            m = torch.cat([xd[a[:2 * n_edges]], ctx.project(0.5 * (xd[a[2 * n_edges:]] + xd[b[2 * n_edges:]]))])
     # the star of the edge: faces around a and around b (the two faces on the edge appear twice)
     frow, forder = _csr(faces.reshape(-1), V)
     ia, ca = _expand(frow, forder, a)
@@ -506,10 +516,13 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     if half:
         # keep the endpoint whose removal changes the enclosed volume least (ties: the smaller index a of
         # the edge is kept); an edge is rejected only when neither orientation passes the guards
-        o1, o2 = ok[:n_edges], ok[n_edges:]
-        second = o2 & (~o1 | (dvol[n_edges:].abs() < dvol[:n_edges].abs()))
-        ok = torch.cat([o1 & ~second, second])
-        rejected = int((~(o1 | o2)).sum())
+        o1, o2 = ok[:n_edges], ok[n_edges:2 * n_edges]
+        second = o2 & (~o1 | (dvol[n_edges:2 * n_edges].abs() < dvol[:n_edges].abs()))
+        parts = [o1 & ~second, second]
+        if k_ops == 3:
+            parts.append(ok[2 * n_edges:] & ~(o1 | o2))
+        ok = torch.cat(parts)
+        rejected = int((~ok.reshape(k_ops, n_edges).any(0)).sum())
     else:
         rejected = int((~ok).sum())
     oi = torch.nonzero(ok).squeeze(1)
@@ -521,15 +534,18 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     sel_ok = _claim(fc[claim_ops], op[claim_ops], rank, F)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    if half:  # the kept vertex a keeps its position and attributes exactly
-        tgt = tgt.index_copy(0, sa, _touched(tgt[sa]))
-    else:
-        w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
-        xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
+    # half-edge collapses: the kept vertex a keeps its position and attributes exactly
+    mid = sel >= 2 * n_edges if k_ops == 3 else torch.full_like(sel, not half, dtype=torch.bool)
+    hs_, ms_ = sel[~mid], sel[mid]
+    tgt = tgt.index_copy(0, a[hs_], _touched(tgt[a[hs_]]))
+    if ms_.numel():
+        ma, mb = a[ms_], b[ms_]
+        w = torch.full((ms_.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
+        xm = m[ms_] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[ma] + x[mb]))
         grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
-        am = _interp_at(attrs, grads, torch.stack([sa, sb], 1), w, xm, x)
-        x, attrs = _assign(x, attrs, sa, xm, am)
-        tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
+        am = _interp_at(attrs, grads, torch.stack([ma, mb], 1), w, xm, x)
+        x, attrs = _assign(x, attrs, ma, xm, am)
+        tgt = tgt.index_copy(0, ma, _touched(0.5 * (tgt[ma] + tgt[mb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
     faces = remap[faces]
     s = torch.sort(faces, dim=1).values
@@ -723,7 +739,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     ok = (p != b) & (q != a) & (p != q)  # loops of 2 or 3 vertices cannot lose one
     xp, xq, xa, xb = xd[p], xd[q], xd[a], xd[b]
     o = ctx.origin
-    half = ctx.collapse == "half_edge"
+    half = ctx.collapse != "midpoint"  # polylines: "half_edge_first" is "half_edge"
     if half:
         # keep the endpoint whose removal changes the enclosed area least (ties: keep a); its position and
         # attributes are copied exactly into the slot of a, b is removed
@@ -966,7 +982,10 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             attributes. ``"half_edge"``: one endpoint is removed and the other kept with its position and
             attributes bit for bit (no averaging, no projection); every guard is evaluated for both
             orientations and the allowed one with the smaller enclosed-volume (2D: area) change is taken.
-            For carried attributes such as ``X`` a collapse then adds no interpolation error.
+            For carried attributes such as ``X`` a collapse then adds no interpolation error. It coarsens
+            less: an endpoint makes longer new edges than the midpoint, so the guard against edges above
+            ``hi · L`` rejects more. ``"half_edge_first"``: the half-edge collapse where one orientation
+            passes the guards, else the midpoint collapse (3D; on polylines the same as ``"half_edge"``).
         split_attributes: :data:`SPLIT_ATTRIBUTES`. ``"midpoint"`` (default): the new vertex gets the
             average of the endpoints' attributes, although its position is then projected off the chord.
             ``"projected"``: the attributes are interpolated (barycentric, clamped) at the projected
