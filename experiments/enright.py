@@ -83,7 +83,9 @@ def make_remesher(cfg: DictConfig, target_length: float):
     return ts.mesh.Remesher(target_length=target_length, lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations),
                             adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
-                            max_volume_change=r.get("max_volume_change"))
+                            max_volume_change=r.get("max_volume_change"),
+                            collapse=str(r.get("collapse", "midpoint")),
+                            interpolation=str(r.get("interpolation", "linear")))
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

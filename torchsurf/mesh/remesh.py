@@ -3,7 +3,8 @@ r"""Isotropic remeshing of triangle meshes (3D) and polylines (2D) that keeps th
 One iteration (Botsch & Kobbelt 2004, with guards and batched, conflict-free passes):
 
 1. **split** every edge longer than ``hi · L`` at its midpoint;
-2. **collapse** every edge shorter than ``lo · L`` into its midpoint;
+2. **collapse** every edge shorter than ``lo · L`` into its midpoint (``collapse="midpoint"``) or into one
+   endpoint, which keeps its position and attributes exactly (``"half_edge"``, ``"half_edge_first"``);
 3. **flip** edges that raise the smallest angle of their two triangles (``flip="delaunay"``, Lawson's
    max-min-angle form of the Delaunay criterion) or bring valences closer to 6 (``flip="valence"``);
 4. **tangential relaxation** of every vertex towards the area-weighted centroid of its one-ring;
@@ -33,6 +34,14 @@ valence at least 3 (2 on a boundary), and passes the same normal, sliver and vol
 edges (open meshes) are never collapsed or flipped, and boundary vertices (also the ends of open
 polylines) never move: they are not collapsed or relaxed. The volume
 guard is only active on closed meshes.
+
+Attributes (``attributes=``, e.g. the material start position ``X`` of a tracked surface) are interpolated
+at every new or moved vertex: a split's at the edge midpoint (``split_attributes="midpoint"``) or in the
+old face at the projected position (``"projected"``), a relaxed vertex's in the old face that holds its
+tangential step, a midpoint collapse's as the average of both endpoints. ``interpolation="linear"`` uses
+those weights; ``"gradient"`` adds a correction from per-vertex tangential gradients (quadratic fit over
+the one-ring) that follows the projection off the chord. Measurements on the Enright test:
+``docs/deforming.md`` (``benchmarks/remesh_attributes.py``).
 
 Differentiability: the connectivity decisions are made on detached values; new positions (midpoints, then
 eq-11 projection; relaxation steps) and interpolated attributes are differentiable functions of the old
@@ -951,7 +960,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         attributes: optional ``dict[str, (V, ...)]`` floating per-vertex tensors (colour, texture
             coordinates, the material start position ``X``), interpolated along the edge (split: midpoint
             average; collapse: the average at the kept midpoint) or in the old face that holds a relaxed
-            vertex (barycentric).
+            vertex (barycentric, at its tangential step); see ``collapse``, ``split_attributes`` and
+            ``interpolation`` for the alternatives.
         target_length: the target edge length ``L``; default the input mesh's mean edge length.
         lo, hi: edges below ``lo · L`` are collapsed, above ``hi · L`` split; ``0 < lo < 1 < hi``.
         iterations: split / collapse / flip / relax rounds (``0`` returns the mesh unchanged).
