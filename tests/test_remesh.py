@@ -591,10 +591,14 @@ class TestGradients:
 
 
 # -------------------------------------------------------------------------------- dtypes and errors
+@pytest.mark.parametrize("opts", [dict(), dict(collapse="half_edge_first", interpolation="gradient")])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_dtypes(dtype):
+def test_dtypes(dtype, opts):
     v, f = stretched_sphere(2, dtype)
-    out = remesh(v, f, ellipsoid, attributes={"X": v})
+    out = remesh(v, f, ellipsoid, attributes={"X": v}, **opts)
+    assert torch.isfinite(out.attributes["X"]).all()
+    # X = x at the start: how far the carried X strays (measured max 0.092 linear, 0.012 with the options)
+    assert float((out.attributes["X"] - out.vertices).norm(dim=-1).max()) < (0.02 if opts else 0.15)
     assert isinstance(out, RemeshResult)
     assert out.vertices.dtype == dtype and out.attributes["X"].dtype == dtype and out.faces.dtype == torch.long
     assert out.vertices.device == v.device
