@@ -25,7 +25,9 @@ variant says otherwise).
   interpolation="gradient"``;
   about 20-25 s per row on a 2-core machine at resolution 12.
 
-    python benchmarks/remesh_attributes.py [--resolution 12] [--steps 12] [--t1 0.45] [--tracker] [--only NAME ...]
+    python benchmarks/remesh_attributes.py [--resolution 12] [--steps 12] [--t1 0.45] [--tracker] [--all | --only NAME ...]
+
+Without ``--all`` / ``--only`` only the rows of ``DEFAULT_ROWS`` run (about 2 minutes on a 2-core machine).
 """
 from __future__ import annotations
 
@@ -72,6 +74,10 @@ VARIANTS = {
     "half_edge_first": {**BASE, "collapse": "half_edge_first"},
     "half_edge_first_gradient": {**BASE, "collapse": "half_edge_first", "interpolation": "gradient"},
 }
+
+#: rows run without --all / --only (about 2 minutes on a 2-core machine)
+DEFAULT_ROWS = ("none", "default", "only_split", "only_collapse", "only_flip", "only_relax",
+                "half_edge_first_gradient")
 
 
 def start_mesh(field, resolution):
@@ -134,7 +140,8 @@ def main():
     p.add_argument("--steps", type=int, default=12)
     p.add_argument("--t1", type=float, default=0.45)
     p.add_argument("--tracker", action="store_true", help="also run SurfaceTracker(method='material') rows")
-    p.add_argument("--only", nargs="*", default=None, help="exact_flow rows to run (default: all)")
+    p.add_argument("--all", action="store_true", help="every exact_flow row (about 10 minutes)")
+    p.add_argument("--only", nargs="*", default=None, help="exact_flow rows to run (default: DEFAULT_ROWS)")
     a = p.parse_args()
     torch.manual_seed(0)
     field = ts.fields.enright()
@@ -144,7 +151,7 @@ def main():
                                               "start_min_angle_deg": math.degrees(float(ts.mesh.min_triangle_angle(v0, f0)))},
               "variants": {k: v for k, v in VARIANTS.items()}, "exact_flow": {}}
     for name, opts in VARIANTS.items():
-        if a.only and name not in a.only:
+        if (a.only and name not in a.only) or (not a.only and not a.all and name not in DEFAULT_ROWS):
             continue
         result["exact_flow"][name] = exact_flow(field, v0, f0, L, opts, a.steps, a.t1)
         print(f"# {name}: {result['exact_flow'][name]}", file=sys.stderr, flush=True)
