@@ -246,9 +246,9 @@ def _vertex_normals(x: Tensor, faces: Tensor, ctx) -> Tensor:
 
 
 def _attr_gradients(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm: Optional[Tensor] = None):
-    """Tangential gradients ``(V, C, 3)`` of every attribute (flattened to ``C`` channels): the least-squares
-    fit ``A_j − A_i ≈ G_i P_i (x_j − x_i)`` over the one-ring, ``P_i`` the projector onto the tangent plane
-    at ``i`` (so ``G_i n_i = 0``)."""
+    """Tangential gradients ``(V, C, 3)`` of every attribute (flattened to ``C`` channels): the linear part
+    of the least-squares fit ``A_j − A_i ≈ g·(u, v) + ½ (u, v) H (u, v)ᵀ`` over the one-ring, ``(u, v)`` the
+    neighbour's coordinates in the tangent plane at ``i`` (so ``G_i n_i = 0``)."""
     V = x.shape[0]
     if nrm is None:
         nrm = _vertex_normals(x, faces, ctx)
@@ -1003,10 +1003,12 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         interpolation: :data:`INTERPOLATIONS`. ``"linear"`` (default): a split's, a midpoint collapse's
             or a relaxed vertex's attributes are the weighted average of the edge's or old face's
             vertices. ``"gradient"``: plus ``½ Σ_k w_k G_k (x' − x_k)``, with ``G_k`` the tangential
-            gradient of the attribute at vertex ``k`` (least squares over its one-ring) and ``x'`` the
-            vertex's final (projected) position: exact for quadratic attributes in the plane when the
-            gradients are, and it follows the projection off the chord, which linear weights cannot
-            (linear attributes on a plane stay exact either way). Triangle meshes only; polylines always
+            gradient of the attribute at vertex ``k`` (linear part of a quadratic least-squares fit over
+            its one-ring) and ``x'`` the vertex's final (projected) position: exact for quadratic
+            attributes in the plane when the gradients are, and it follows the projection off the chord,
+            which linear weights cannot (linear attributes on a plane stay exact either way). Not a convex
+            combination: an attribute with jumps (a checker colour) can overshoot its range there.
+            Positions and connectivity do not depend on it. Triangle meshes only; polylines always
             interpolate linearly.
 
     Returns:
