@@ -44,6 +44,20 @@ def test_config_defaults_match_the_anchor():
     assert cfg.experiment.remesh.enabled and cfg.fairing.iterations == 0
 
 
+def test_remesher_attribute_options_from_the_config():
+    from experiments.enright import make_remesher
+
+    cfg = compose_cfg(["experiment=enright"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["collapse"] == "midpoint" and opts["interpolation"] == "linear"  # the old behaviour
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.collapse=half_edge_first",
+                       "experiment.remesh.interpolation=gradient"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["collapse"] == "half_edge_first" and opts["interpolation"] == "gradient"
+    with pytest.raises(ValueError, match="collapse"):
+        make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.collapse=half"]), 0.01)
+
+
 def test_fast_variant(tmp_path):
     out = tmp_path / "run"
     metrics = run_experiment(compose_cfg(FAST + ["method.names=[material,normal]", "save_meshes=false"]), out)
