@@ -41,8 +41,8 @@ experiment:
     relax: touched      # untouched vertices keep their carried X exact (material error)
     relax_weight: 0.5   # fraction of the tangential relaxation step (0: no relaxation)
     max_volume_change: 0.001
-    collapse: midpoint      # "half_edge_first" keeps X exact at most collapses (docs/deforming.md)
-    interpolation: linear   # "gradient": 8x smaller material error from the remesher (docs/deforming.md)
+    collapse: midpoint      # "half_edge_first": X kept exactly where a half-edge collapse passes the guards
+    interpolation: linear   # "gradient": 8-14x smaller material error from the remesher (docs/deforming.md)
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 
