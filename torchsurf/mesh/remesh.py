@@ -3,7 +3,8 @@ r"""Isotropic remeshing of triangle meshes (3D) and polylines (2D) that keeps th
 One iteration (Botsch & Kobbelt 2004, with guards and batched, conflict-free passes):
 
 1. **split** every edge longer than ``hi · L`` at its midpoint;
-2. **collapse** every edge shorter than ``lo · L`` into its midpoint;
+2. **collapse** every edge shorter than ``lo · L`` into its midpoint (``collapse="midpoint"``) or into one
+   endpoint, which keeps its position and attributes exactly (``"half_edge"``, ``"half_edge_first"``);
 3. **flip** edges that raise the smallest angle of their two triangles (``flip="delaunay"``, Lawson's
    max-min-angle form of the Delaunay criterion) or bring valences closer to 6 (``flip="valence"``);
 4. **tangential relaxation** of every vertex towards the area-weighted centroid of its one-ring;
@@ -34,6 +35,14 @@ edges (open meshes) are never collapsed or flipped, and boundary vertices (also 
 polylines) never move: they are not collapsed or relaxed. The volume
 guard is only active on closed meshes.
 
+Attributes (``attributes=``, e.g. the material start position ``X`` of a tracked surface) are interpolated
+at every new or moved vertex: a split's at the edge midpoint (``split_attributes="midpoint"``) or in the
+old face at the projected position (``"projected"``), a relaxed vertex's in the old face that holds its
+tangential step, a midpoint collapse's as the average of both endpoints. ``interpolation="linear"`` uses
+those weights; ``"gradient"`` adds a correction from per-vertex tangential gradients (quadratic fit over
+the one-ring) that follows the projection off the chord. Measurements on the Enright test:
+``docs/deforming.md`` (``benchmarks/remesh_attributes.py``).
+
 Differentiability: the connectivity decisions are made on detached values; new positions (midpoints, then
 eq-11 projection; relaxation steps) and interpolated attributes are differentiable functions of the old
 positions, the old attributes and the field's parameters.
@@ -53,13 +62,24 @@ from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curva
 from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
-__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES"]
+__all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES", "COLLAPSE_MODES", "SPLIT_ATTRIBUTES",
+           "INTERPOLATIONS"]
 
 #: Flip criteria accepted by ``flip=`` (``None`` disables flips).
 FLIP_CRITERIA = ("delaunay", "valence")
 #: Which vertices tangential relaxation moves (``relax=``): every one, those whose star an operation of
 #: this call changed, or those and their one-ring neighbours.
 RELAX_MODES = ("all", "touched", "touched_ring")
+#: How a collapse places the merged vertex (``collapse=``): at the projected edge midpoint with averaged
+#: attributes, at one endpoint, whose position and attributes are kept exactly (half-edge collapse), or
+#: half-edge where the guards allow it and the midpoint where only the midpoint passes them.
+COLLAPSE_MODES = ("midpoint", "half_edge", "half_edge_first")
+#: Where a split interpolates the new vertex's attributes (``split_attributes=``): at the chord midpoint
+#: (the average of the endpoints), or at the projected midpoint, barycentric in the old face that holds it.
+SPLIT_ATTRIBUTES = ("midpoint", "projected")
+#: How attributes are interpolated at a new or moved vertex (``interpolation=``): linearly (weights of the
+#: edge or face), or with a gradient correction that follows the vertex's projection off the chord.
+INTERPOLATIONS = ("linear", "gradient")
 _RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
@@ -214,6 +234,81 @@ def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tenso
     return out
 
 
+def _vertex_normals(x: Tensor, faces: Tensor, ctx) -> Tensor:
+    """Unit normals ``(V, 3)``: the field's gradient when there is a field, else area-weighted face normals."""
+    if ctx.field is not None:
+        g = field_value_and_grad(ctx.field, x, ctx.t)[1]
+    else:
+        p = x[faces]
+        fn = _tri_normal(p[:, 0], p[:, 1], p[:, 2])
+        g = torch.zeros_like(x).index_add(0, faces.reshape(-1), fn.repeat_interleave(3, 0))
+    return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+
+
+def _attr_gradients(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm: Optional[Tensor] = None):
+    """Tangential gradients ``(V, C, 3)`` of every attribute (flattened to ``C`` channels): the linear part
+    of the least-squares fit ``A_j − A_i ≈ g·(u, v) + ½ (u, v) H (u, v)ᵀ`` over the one-ring, ``(u, v)`` the
+    neighbour's coordinates in the tangent plane at ``i`` (so ``G_i n_i = 0``)."""
+    V = x.shape[0]
+    if nrm is None:
+        nrm = _vertex_normals(x, faces, ctx)
+    e = _HalfEdges(faces, V).edges
+    i, j = torch.cat([e[:, 0], e[:, 1]]), torch.cat([e[:, 1], e[:, 0]])
+    d = x[j] - x[i]
+    # a tangent frame (t1, t2) at every vertex: coordinates (u, v) of the neighbours in the tangent plane
+    ref = torch.where((nrm[:, :1].abs() < 0.9), torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=x.device),
+                      torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=x.device))
+    t1 = torch.linalg.cross(nrm, ref, dim=-1)
+    t1 = t1 / torch.linalg.vector_norm(t1, dim=-1, keepdim=True).clamp_min(ctx.tiny)
+    t2 = torch.linalg.cross(nrm, t1, dim=-1)
+    u, w = (d * t1[i]).sum(-1), (d * t2[i]).sum(-1)
+    # least-squares fit of A_j − A_i by a quadratic in (u, v): the gradient is then O(h²), not O(h), off on
+    # irregular rings; the quadratic terms get a small ridge so valence 3-4 rings fall back to linear
+    r = torch.stack([u, w, 0.5 * u * u, u * w, 0.5 * w * w], 1)
+    M = torch.zeros(V, 5, 5, dtype=x.dtype, device=x.device).index_add(0, i, r[:, :, None] * r[:, None, :])
+    s_lin = (M[:, 0, 0] + M[:, 1, 1]).clamp_min(ctx.tiny)
+    s_quad = (M[:, 2, 2] + M[:, 3, 3] + M[:, 4, 4]).clamp_min(ctx.tiny)
+    ridge = torch.stack([1e-9 * s_lin, 1e-9 * s_lin, 1e-3 * s_quad, 1e-3 * s_quad, 1e-3 * s_quad], 1)
+    M = M + torch.diag_embed(ridge)
+    out = {}
+    for name, a in attrs.items():
+        a2 = a.reshape(V, -1)
+        R = torch.zeros(V, 5, a2.shape[1], dtype=x.dtype, device=x.device).index_add(
+            0, i, r[:, :, None] * (a2[j] - a2[i]).to(x.dtype)[:, None, :])
+        c = torch.linalg.solve(M, R)  # (V, 5, C)
+        G = c[:, 0, :, None] * t1[:, None, :] + c[:, 1, :, None] * t2[:, None, :]  # (V, C, 3)
+        out[name] = G.to(a.dtype)
+    return out
+
+
+def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tensor, x: Tensor) -> Dict[str, Tensor]:
+    """:func:`_interp`, plus with ``grads`` (``interpolation="gradient"``) the correction
+    ``½ Σ_k w_k G_k (q − x_k)``: exact for quadratic attributes in the plane (the Hermite midpoint on an
+    edge) when the gradients are, so an attribute follows the projection of ``q`` off the chord."""
+    out = _interp(attrs, idx, w)
+    if grads is None:
+        return out
+    dq = q[:, None, :] - x[idx]  # (N, K, 3)
+    for name, a in out.items():
+        G = grads[name][idx]  # (N, K, C, 3)
+        corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dq.to(G.dtype), w.to(G.dtype))
+        out[name] = a + corr.reshape(a.shape)
+    return out
+
+
+def _bary(q: Tensor, p0: Tensor, p1: Tensor, p2: Tensor, tiny: float) -> Tensor:
+    """Barycentric coordinates ``(N, 3)`` of the orthogonal projection of ``q`` onto the plane of the
+    triangles ``(p0, p1, p2)`` (least squares; unclamped, so negative outside)."""
+    e0, e1, r = p1 - p0, p2 - p0, q - p0
+    d00, d01, d11 = (e0 * e0).sum(-1), (e0 * e1).sum(-1), (e1 * e1).sum(-1)
+    d20, d21 = (r * e0).sum(-1), (r * e1).sum(-1)
+    den = d00 * d11 - d01 * d01
+    den = torch.where(den.abs() > tiny, den, torch.ones_like(den))
+    w1 = (d11 * d20 - d01 * d21) / den
+    w2 = (d00 * d21 - d01 * d20) / den
+    return torch.stack([1 - w1 - w2, w1, w2], 1)
+
+
 def _append(x: Tensor, attrs: Dict[str, Tensor], xn: Tensor, an: Dict[str, Tensor]):
     return torch.cat([x, xn]), {k: torch.cat([v, an[k]]) for k, v in attrs.items()}
 
@@ -323,7 +418,20 @@ def _split3(x, faces, attrs, tgt, ctx):
     w = torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)
     idx = torch.stack([ea, eb], 1)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
-    am = _interp(attrs, idx, w)
+    if ctx.split == "projected" and attrs and ctx.field is not None and ctx.project_iterations:
+        # attributes at the projected point: barycentric in the old face on the edge (a, b, c) or (b, a, d)
+        # that holds its orthogonal projection best (clamped), instead of the chord midpoint
+        h0, h1 = he.h0[se], he.h1[se]
+        c, d = he.opp[h0.clamp_min(0)], he.opp[h1.clamp_min(0)]  # a boundary edge has one of the two faces
+        w0 = _bary(xm, x[ea], x[eb], x[c], ctx.tiny)
+        w1 = _bary(xm, x[eb], x[ea], x[d], ctx.tiny)
+        s0, s1 = w0.detach().min(1).values, w1.detach().min(1).values
+        use1 = ((h1 >= 0) & ((s1 > s0) | (h0 < 0)))[:, None]
+        w = torch.where(use1, w1, w0).clamp_min(0)
+        w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
+        idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
+    grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+    am = _interp_at(attrs, grads, idx, w, xm, x)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
@@ -346,9 +454,20 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     ci = torch.nonzero(cand).squeeze(1)
     if ci.numel() == 0:
         return x, faces, attrs, tgt, 0, 0
-    a, b, le = a[ci], b[ci], le[ci]
+    a, b, le, ln = a[ci], b[ci], le[ci], length[ci]
     c, d = he.opp[he.h0[ci]], he.opp[he.h1[ci]]
-    n = ci.shape[0]
+    n_edges = ci.shape[0]
+    half = ctx.collapse != "midpoint"
+    k_ops = 1
+    if half:
+        # both half-edges a → b and b → a are candidates (the first endpoint is kept, the second removed);
+        # every guard runs on both and each edge keeps the one allowed orientation with the smaller volume
+        # change; "half_edge_first" adds the midpoint collapse as a third candidate, taken only when
+        # neither half-edge passes
+        k_ops = 3 if ctx.collapse == "half_edge_first" else 2
+        a, b = torch.cat([a, b, a][:k_ops]), torch.cat([b, a, b][:k_ops])
+        c, d, le, ln = (torch.cat([z] * k_ops) for z in (c, d, le, ln))
+    n = a.shape[0]
     ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
     # link condition: the endpoints' one-rings share exactly the two opposite vertices
     und = he.edges
@@ -358,7 +477,12 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     common = torch.zeros(n, dtype=torch.long, device=x.device).index_add(0, i, he.has_edge(nbr[item], b[i]).long())
     ok &= common == 2
     with torch.no_grad():
-        m = ctx.project(0.5 * (xd[a] + xd[b]))
+        if not half:
+            m = ctx.project(0.5 * (xd[a] + xd[b]))
+        elif k_ops == 2:
+            m = xd[a]
+        else:
+            m = torch.cat([xd[a[:2 * n_edges]], ctx.project(0.5 * (xd[a[2 * n_edges:]] + xd[b[2 * n_edges:]]))])
     # the star of the edge: faces around a and around b (the two faces on the edge appear twice)
     frow, forder = _csr(faces.reshape(-1), V)
     ia, ca = _expand(frow, forder, a)
@@ -398,21 +522,39 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     badn = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), bad_face, accumulate=True)
     ok &= ~badn & ~long_new & (new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver)))
     ok &= dvol.abs() <= ctx.max_dvol
-    rejected = int((~ok).sum())
+    if half:
+        # keep the endpoint whose removal changes the enclosed volume least (ties: the smaller index a of
+        # the edge is kept); an edge is rejected only when neither orientation passes the guards
+        o1, o2 = ok[:n_edges], ok[n_edges:2 * n_edges]
+        second = o2 & (~o1 | (dvol[n_edges:2 * n_edges].abs() < dvol[:n_edges].abs()))
+        parts = [o1 & ~second, second]
+        if k_ops == 3:
+            parts.append(ok[2 * n_edges:] & ~(o1 | o2))
+        ok = torch.cat(parts)
+        rejected = int((~ok.reshape(k_ops, n_edges).any(0)).sum())
+    else:
+        rejected = int((~ok).sum())
     oi = torch.nonzero(ok).squeeze(1)
     if oi.numel() == 0:
         return x, faces, attrs, tgt, 0, rejected
     rank = torch.full((n,), -1, dtype=torch.long, device=x.device)
-    rank[oi] = _rank(-(length[ci][oi] / le[oi]))
+    rank[oi] = _rank(-(ln[oi] / le[oi]))
     claim_ops = ok[op]
     sel_ok = _claim(fc[claim_ops], op[claim_ops], rank, F)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    w = torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
-    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-    am = _interp(attrs, torch.stack([sa, sb], 1), w)
-    x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
+    # half-edge collapses: the kept vertex a keeps its position and attributes exactly
+    mid = sel >= 2 * n_edges if k_ops == 3 else torch.full_like(sel, not half, dtype=torch.bool)
+    hs_, ms_ = sel[~mid], sel[mid]
+    tgt = tgt.index_copy(0, a[hs_], _touched(tgt[a[hs_]]))
+    if ms_.numel():
+        ma, mb = a[ms_], b[ms_]
+        w = torch.full((ms_.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
+        xm = m[ms_] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[ma] + x[mb]))
+        grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+        am = _interp_at(attrs, grads, torch.stack([ma, mb], 1), w, xm, x)
+        x, attrs = _assign(x, attrs, ma, xm, am)
+        tgt = tgt.index_copy(0, ma, _touched(0.5 * (tgt[ma] + tgt[mb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
     faces = remap[faces]
     s = torch.sort(faces, dim=1).values
@@ -514,15 +656,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     if attrs:
         q = y[corner_v]
         f = faces[corner_f]
-        p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
-        e0, e1, r = p1 - p0, p2 - p0, q - p0
-        d00, d01, d11 = (e0 * e0).sum(-1), (e0 * e1).sum(-1), (e1 * e1).sum(-1)
-        d20, d21 = (r * e0).sum(-1), (r * e1).sum(-1)
-        den = d00 * d11 - d01 * d01
-        den = torch.where(den.abs() > ctx.tiny, den, torch.ones_like(den))
-        w1 = (d11 * d20 - d01 * d21) / den
-        w2 = (d00 * d21 - d01 * d20) / den
-        w = torch.stack([1 - w1 - w2, w1, w2], 1)
+        w = _bary(q, x[f[:, 0]], x[f[:, 1]], x[f[:, 2]], ctx.tiny)
         score = w.detach().min(1).values
         score = torch.where(area[corner_f].detach() > ctx.tiny, score, torch.full_like(score, -math.inf))
         o1 = torch.argsort(score, descending=True, stable=True)
@@ -532,10 +666,13 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         best = order[starts]  # the best corner of every vertex (every vertex is referenced by a face)
         wb = w[best].clamp_min(0)
         wb = wb / wb.sum(1, keepdim=True).clamp_min(ctx.tiny)
-        moved = _interp(attrs, f[best], wb)
+        bidx = f[best]
     if ctx.field is not None and ctx.project_iterations:
         vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
+    if attrs:  # interpolated at the weights of the tangential point, corrected (gradient) to the projected one
+        grads = _attr_gradients(x, faces, attrs, ctx, nrm) if ctx.interpolation == "gradient" else None
+        moved = _interp_at(attrs, grads, bidx, wb, y, x)
     # guard: a vertex does not move where that would invert a face or make it a sliver (two rounds, since
     # keeping one vertex in place changes its neighbours' faces)
     with torch.no_grad():
@@ -609,14 +746,23 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     sp, sq = in_seg[a], out_seg[b]
     p, q = faces[sp, 0], faces[sq, 1]
     ok = (p != b) & (q != a) & (p != q)  # loops of 2 or 3 vertices cannot lose one
-    with torch.no_grad():
-        m = ctx.project(0.5 * (xd[a] + xd[b]))
     xp, xq, xa, xb = xd[p], xd[q], xd[a], xd[b]
+    o = ctx.origin
+    half = ctx.collapse != "midpoint"  # polylines: "half_edge_first" is "half_edge"
+    if half:
+        # keep the endpoint whose removal changes the enclosed area least (ties: keep a); its position and
+        # attributes are copied exactly into the slot of a, b is removed
+        dA_a = _cross2(xa - o, xq - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o)
+        dA_b = _cross2(xp - o, xb - o) - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o)
+        keep_b = dA_b.abs() < dA_a.abs()
+        m = torch.where(keep_b[:, None], xb, xa)
+    else:
+        with torch.no_grad():
+            m = ctx.project(0.5 * (xd[a] + xd[b]))
     ok &= ((m - xp) * (xa - xp)).sum(-1) > 0
     ok &= ((xq - m) * (xq - xb)).sum(-1) > 0
     ok &= torch.linalg.vector_norm(m - xp, dim=-1) <= ctx.hi * le
     ok &= torch.linalg.vector_norm(xq - m, dim=-1) <= ctx.hi * le
-    o = ctx.origin
     dA = (_cross2(xp - o, m - o) + _cross2(m - o, xq - o)
           - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o))
     ok &= dA.abs() <= ctx.max_dvol
@@ -631,10 +777,15 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     sel_ok = _claim(segs, oi.repeat_interleave(3), rank, E)
     sel = torch.nonzero(ok & sel_ok).squeeze(1)
     sa, sb = a[sel], b[sel]
-    xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-    am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
-    x, attrs = _assign(x, attrs, sa, xm, am)
-    tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
+    if half:
+        src = torch.where(keep_b[sel], sb, sa)  # exact copies: index_copy of the kept endpoint's rows
+        x, attrs = _assign(x, attrs, sa, x[src], {k: v[src] for k, v in attrs.items()})
+        tgt = tgt.index_copy(0, sa, _touched(tgt[src]))
+    else:
+        xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
+        am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
+        x, attrs = _assign(x, attrs, sa, xm, am)
+        tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
     faces = faces[faces[:, 0] != faces[:, 1]]
     alive = torch.ones(V, dtype=torch.bool, device=x.device)
@@ -702,7 +853,8 @@ def _check_unit(value, name, lo=None, hi=None, allow_none=False):
 
 
 def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight,
-                   relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes):
+                   relax, project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes,
+                   collapse="midpoint", split_attributes="midpoint", interpolation="linear"):
     if target_length is not None:
         if isinstance(target_length, Tensor):
             if target_length.numel() != 1:
@@ -724,6 +876,12 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
     _check_unit(relax_weight, "relax_weight", -1e-300, 1.0 + 1e-12)
     if relax not in RELAX_MODES:
         raise ValueError(f"relax must be one of {RELAX_MODES}, got {relax!r}")
+    if collapse not in COLLAPSE_MODES:
+        raise ValueError(f"collapse must be one of {COLLAPSE_MODES}, got {collapse!r}")
+    if split_attributes not in SPLIT_ATTRIBUTES:
+        raise ValueError(f"split_attributes must be one of {SPLIT_ATTRIBUTES}, got {split_attributes!r}")
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     _check_unit(sliver_angle, "sliver_angle", -1e-300, 60.0)
     _check_unit(max_normal_change, "max_normal_change", 0.0, 180.0 + 1e-12)
     _check_unit(max_volume_change, "max_volume_change", 0.0, None, allow_none=True)
@@ -784,7 +942,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            curvature_factor: float = 1.0, min_scale: float = 0.2, flip: Optional[str] = "delaunay",
            relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
-           max_passes: int = 4) -> RemeshResult:
+           max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
+           interpolation: str = "linear") -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -801,7 +960,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         attributes: optional ``dict[str, (V, ...)]`` floating per-vertex tensors (colour, texture
             coordinates, the material start position ``X``), interpolated along the edge (split: midpoint
             average; collapse: the average at the kept midpoint) or in the old face that holds a relaxed
-            vertex (barycentric).
+            vertex (barycentric, at its tangential step); see ``collapse``, ``split_attributes`` and
+            ``interpolation`` for the alternatives.
         target_length: the target edge length ``L``; default the input mesh's mean edge length.
         lo, hi: edges below ``lo · L`` are collapsed, above ``hi · L`` split; ``0 < lo < 1 < hi``.
         iterations: split / collapse / flip / relax rounds (``0`` returns the mesh unchanged).
@@ -827,6 +987,29 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         max_volume_change: largest change of the enclosed volume (2D: area) one operation may cause, as a
             fraction of the volume at the start of the call; ``None`` disables it; ignored on open meshes.
         max_passes: largest number of conflict-free passes per stage and iteration.
+        collapse: :data:`COLLAPSE_MODES`. ``"midpoint"`` (default, the behaviour before this option): the
+            merged vertex goes to the projected edge midpoint and gets the average of both endpoints'
+            attributes. ``"half_edge"``: one endpoint is removed and the other kept with its position and
+            attributes bit for bit (no averaging, no projection); every guard is evaluated for both
+            orientations and the allowed one with the smaller enclosed-volume (2D: area) change is taken.
+            For carried attributes such as ``X`` a collapse then adds no interpolation error. It coarsens
+            less: an endpoint makes longer new edges than the midpoint, so the guard against edges above
+            ``hi · L`` rejects more. ``"half_edge_first"``: the half-edge collapse where one orientation
+            passes the guards, else the midpoint collapse (3D; on polylines the same as ``"half_edge"``).
+        split_attributes: :data:`SPLIT_ATTRIBUTES`. ``"midpoint"`` (default): the new vertex gets the
+            average of the endpoints' attributes, although its position is then projected off the chord.
+            ``"projected"``: the attributes are interpolated (barycentric, clamped) at the projected
+            position in whichever old face on the edge holds it best; only differs with a field.
+        interpolation: :data:`INTERPOLATIONS`. ``"linear"`` (default): a split's, a midpoint collapse's
+            or a relaxed vertex's attributes are the weighted average of the edge's or old face's
+            vertices. ``"gradient"``: plus ``½ Σ_k w_k G_k (x' − x_k)``, with ``G_k`` the tangential
+            gradient of the attribute at vertex ``k`` (linear part of a quadratic least-squares fit over
+            its one-ring) and ``x'`` the vertex's final (projected) position: exact for quadratic
+            attributes in the plane when the gradients are, and it follows the projection off the chord,
+            which linear weights cannot (linear attributes on a plane stay exact either way). Not a convex
+            combination: an attribute with jumps (a checker colour) can overshoot its range there.
+            Positions and connectivity do not depend on it. Triangle meshes only; polylines always
+            interpolate linearly.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -837,7 +1020,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     Raises:
         TypeError: non-tensor or non-floating inputs, non-floating attributes, ``adaptive`` not a bool.
         ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
-            number of rows, an option out of range, an unknown ``flip``.
+            number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse``,
+            ``split_attributes`` or ``interpolation``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -850,7 +1034,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     """
     target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale,
                                            flip, relax_weight, relax, project_iterations, sliver_angle,
-                                           max_normal_change, max_volume_change, max_passes)
+                                           max_normal_change, max_volume_change, max_passes, collapse, split_attributes,
+                                           interpolation)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     tt = None
@@ -872,6 +1057,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
+    ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.orient(x, faces)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
@@ -923,7 +1109,8 @@ class Remesher(nn.Module):
         field: optional default field (``forward``'s ``field`` overrides it; it is not registered as a
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
-        project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes: as :func:`remesh`.
+        project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
+        split_attributes, interpolation: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -937,16 +1124,20 @@ class Remesher(nn.Module):
                  iterations: int = 5, adaptive: bool = False, curvature_factor: float = 1.0, min_scale: float = 0.2,
                  flip: Optional[str] = "delaunay", relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3,
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
-                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, field: Optional[Field] = None) -> None:
+                 max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
+                 split_attributes: str = "midpoint", interpolation: str = "linear",
+                 field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
-                                               max_normal_change, max_volume_change, max_passes)
+                                               max_normal_change, max_volume_change, max_passes, collapse,
+                                               split_attributes, interpolation)
         self.options = dict(target_length=target_length, lo=lo, hi=hi, iterations=iterations, adaptive=adaptive,
                             curvature_factor=curvature_factor, min_scale=min_scale, flip=flip,
                             relax_weight=relax_weight, relax=relax, project_iterations=project_iterations,
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
-                            max_volume_change=max_volume_change, max_passes=max_passes)
+                            max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
+                            split_attributes=split_attributes, interpolation=interpolation)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
