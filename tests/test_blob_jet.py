@@ -255,6 +255,24 @@ def test_radius_candidates_equal_brute_force(D, seed):
     assert _as_sets(idx1, mask1) == [set(torch.nonzero(r).flatten().tolist()) for r in torch.cdist(x, centers) < 0.3]
 
 
+@pytest.mark.parametrize("D", [2, 3])
+@pytest.mark.parametrize("subdivisions", [2, 3])
+def test_uniform_grid_subdivisions_give_the_same_lists(D, subdivisions):
+    from torchsurf.geometry.neighbors import UniformGrid
+
+    g = _gen(200 + D)
+    centers = torch.rand(300, D, generator=g, dtype=F64) * 3.0
+    radius = 0.1 + 0.4 * torch.rand(300, generator=g, dtype=F64)
+    x = torch.cat([torch.rand(200, D, generator=g, dtype=F64) * 5.0 - 1.0, torch.full((2, D), 1e6, dtype=F64)])
+    ref = UniformGrid(centers, radius).query(x)
+    out = UniformGrid(centers, radius, subdivisions=subdivisions).query(x)
+    assert torch.equal(ref[0], out[0]) and torch.equal(ref[1], out[1])
+    brute = torch.cdist(x, centers) < radius
+    assert _as_sets(*out) == [set(torch.nonzero(r).flatten().tolist()) for r in brute]
+    with pytest.raises(ValueError, match="subdivisions"):
+        UniformGrid(centers, radius, subdivisions=0)
+
+
 def test_radius_candidates_sparse_grid_and_edge_cases():
     # particles spread over a huge box: the sorted-key (binary search) path instead of a dense cell table
     g = _gen(7)

@@ -31,10 +31,16 @@ class UniformGrid:
     Args:
         centers: ``(P, D)`` particle centres, D = 2 or 3, finite, floating.
         radius: ``(P,)`` per-particle radius, or one radius (float or 0-dim tensor); positive.
+        subdivisions: cells per ``max(radius)`` (int >= 1, default 1): the cell side is ``max(radius) / s``
+            and a query looks at the ``(2s + 1)**D`` cells around the point. ``s = 2`` tests
+            ``(5/2)³ ≈ 15.6 σ³`` of space per point instead of ``3³ = 27 σ³`` (fewer candidates for the
+            exact test, more but cheaper key ranges); the neighbour lists are the same for every ``s``.
     """
 
     @torch.no_grad()
-    def __init__(self, centers: Tensor, radius: Tensor | float) -> None:
+    def __init__(self, centers: Tensor, radius: Tensor | float, subdivisions: int = 1) -> None:
+        if isinstance(subdivisions, bool) or not isinstance(subdivisions, int) or subdivisions < 1:
+            raise ValueError(f"subdivisions must be an int >= 1, got {subdivisions!r}")
         centers = check_points(check_tensor(centers, "centers"), "centers")
         check_finite(centers, "centers")
         centers = centers.detach()
@@ -54,10 +60,11 @@ class UniformGrid:
         long = dict(dtype=torch.long, device=centers.device)
         if P == 0:
             return
-        # Cells: side h >= max radius, so every neighbour lies in the 3**D cells around the point's cell.
+        # Cells: side h >= max radius / s, so every neighbour lies in the (2s+1)**D cells around the point's.
         self.lo = centers.amin(0)
         extent = float((centers.amax(0) - self.lo).max())
-        self.h = max(float(radius.max()), extent / (_MAX_CELLS_PER_AXIS - 2))
+        self.s = subdivisions
+        self.h = max(float(radius.max()) / subdivisions, extent / (_MAX_CELLS_PER_AXIS - 2 * subdivisions))
         cc = torch.floor((centers - self.lo) / self.h).long()  # (P, D), in [0, G)
         self.G = cc.amax(0) + 1  # (D,)
         strides = torch.ones(D, **long)
@@ -65,6 +72,11 @@ class UniformGrid:
             strides[d] = strides[d + 1] * self.G[d + 1]
         self.strides = strides
         self.keys_sorted, self.order = torch.sort((cc * strides).sum(-1), stable=True)
+        # Per-axis coordinates and squared radii in cell order: the candidate test gathers 1-D tensors by
+        # slot and only the survivors are mapped back to particle indices (a gather of (M, D) rows and a
+        # sum over a last axis of 3 were most of a query's time).
+        self._coords_sorted = [centers[self.order, d].contiguous() for d in range(D)]
+        self._r2_sorted = (radius ** 2)[self.order]
         # A dense cell -> first-particle table when the grid is not much larger than the particle count
         # (plain indexing instead of binary search); otherwise binary search in the sorted keys.
         n_cells = int(torch.prod(self.G.to(torch.float64)))
@@ -72,9 +84,10 @@ class UniformGrid:
         if n_cells <= max(16 * P, 1 << 16):
             counts = torch.bincount(self.keys_sorted, minlength=n_cells)
             self.cell_start = torch.cat([torch.zeros(1, **long), counts.cumsum(0)])
-        # Offsets over the first D-1 axes; along the last axis the 3 cells are one contiguous key range.
-        off = torch.cartesian_prod(*([torch.arange(-1, 2, **long)] * (D - 1))).reshape(-1, D - 1)
-        self.offsets = torch.cat([off, torch.zeros(off.shape[0], 1, **long)], dim=1)  # (3**(D-1), D)
+        # Offsets over the first D-1 axes; along the last axis the 2s+1 cells are one contiguous key range.
+        k = subdivisions
+        off = torch.cartesian_prod(*([torch.arange(-k, k + 1, **long)] * (D - 1))).reshape(-1, D - 1)
+        self.offsets = torch.cat([off, torch.zeros(off.shape[0], 1, **long)], dim=1)  # ((2s+1)**(D-1), D)
 
     @torch.no_grad()
     def query(self, points: Tensor) -> Tuple[Tensor, Tensor]:
@@ -90,11 +103,12 @@ class UniformGrid:
             return torch.zeros(N, 0, **long), torch.zeros(N, 0, dtype=torch.bool, device=points.device)
         G = self.G
         # Point cells, clamped so far-away points stay out of range (their 3**D cells are all empty).
-        pc = torch.floor((points - self.lo) / self.h).clamp(-2.0, float(_MAX_CELLS_PER_AXIS) + 2.0).long()
-        pc = torch.minimum(pc, G + 1)
-        nc = pc[:, None, :] + self.offsets  # (N, R, D), R = 3**(D-1) rows of 3 cells along the last axis
+        k = self.s
+        pc = torch.floor((points - self.lo) / self.h).clamp(-1.0 - k, float(_MAX_CELLS_PER_AXIS) + 1.0 + k).long()
+        pc = torch.minimum(pc, G + k)
+        nc = pc[:, None, :] + self.offsets  # (N, R, D), R = (2s+1)**(D-1) rows of 2s+1 cells on the last axis
         last = nc[..., -1]
-        first_last, end_last = last.sub(1).clamp_min(0), last.add(1).clamp_max(G[-1] - 1)
+        first_last, end_last = last.sub(k).clamp_min(0), last.add(k).clamp_max(G[-1] - 1)
         inside = ((nc[..., :-1] >= 0) & (nc[..., :-1] < G[:-1])).all(-1) & (first_last <= end_last)  # (N, R)
         base = (nc[..., :-1] * self.strides[:-1]).sum(-1)
         lo_key = torch.where(inside, base + first_last, torch.zeros_like(base))
@@ -113,13 +127,17 @@ class UniformGrid:
             return torch.zeros(N, 0, **long), torch.zeros(N, 0, dtype=torch.bool, device=points.device)
         rng = torch.repeat_interleave(torch.arange(flat.numel(), **long), flat, output_size=M)
         first = flat.cumsum(0) - flat  # flat position of each range's first candidate
-        slot = start.flatten()[rng] + (torch.arange(M, **long) - first[rng])
-        pid, cand = torch.div(rng, count.shape[1], rounding_mode="floor"), self.order[slot]
+        slot = torch.arange(M, **long) + (start.flatten() - first)[rng]  # position in cell order
+        pid = torch.repeat_interleave(torch.arange(N, **long), count.sum(1), output_size=M)
 
-        # Exact distance test, then scatter the neighbours into padded rows sorted by particle index.
-        diff = points[pid] - self.centers[cand]
-        near = (diff * diff).sum(-1) < self.radius[cand] ** 2
-        pid, cand = pid[near], cand[near]
+        # Exact distance test (the same arithmetic as ((x - c)²).sum(-1), axis by axis), then scatter the
+        # neighbours into padded rows sorted by particle index.
+        d2 = None
+        for d in range(self.dim):
+            u = points[:, d].index_select(0, pid) - self._coords_sorted[d].index_select(0, slot)
+            d2 = u * u if d2 is None else d2 + u * u
+        near = d2 < self._r2_sorted.index_select(0, slot)
+        pid, cand = pid[near], self.order[slot[near]]
         per_point = torch.bincount(pid, minlength=N)
         K = int(per_point.max()) if pid.numel() else 0
         pos = torch.arange(pid.numel(), **long) - (per_point.cumsum(0) - per_point)[pid]

@@ -73,13 +73,19 @@ def grid_blob_value_and_grad(x: Tensor, centers: Tensor, radii: Tensor, weights:
     for i in _chunks(N, chunk):
         xs = x[i:i + chunk]
         idx, mask = grid.query(xs)  # (n, K)
-        u = xs[:, None, :] - centers[idx]  # (n, K, D)
-        a = a_all[idx]
-        s = torch.where(mask, 1.0 - a * (u * u).sum(-1), torch.zeros_like(a)).clamp_min(0.0)
-        w = weights[idx] * mask.to(x.dtype)
+        flat = idx.reshape(-1)
+        # 1-D gathers per axis (not centers[idx]: (n, K, D) advanced indexing), and |u|² summed axis by
+        # axis: the same arithmetic as (u * u).sum(-1), at a fraction of its cost on a last axis of D.
+        us = [xs[:, d, None] - centers[:, d].index_select(0, flat).view(idx.shape) for d in range(D)]
+        r2 = us[0] * us[0]
+        for ud in us[1:]:
+            r2 = r2 + ud * ud
+        a = a_all.index_select(0, flat).view(idx.shape)
+        s = torch.where(mask, 1.0 - a * r2, torch.zeros_like(a)).clamp_min(0.0)
+        w = weights.index_select(0, flat).view(idx.shape) * mask.to(x.dtype)
         vals.append((w * s * s * s).sum(-1))
         if need_grad:
-            grads.append(((-6.0 * w * a * s * s)[..., None] * u).sum(-2))
+            grads.append(((-6.0 * w * a * s * s)[..., None] * torch.stack(us, -1)).sum(-2))
     if N == 0:
         vals, grads = [x.new_zeros(0)], [x.new_zeros(0, D)]
     f = torch.cat(vals) - torch.as_tensor(threshold, dtype=x.dtype, device=x.device)
