@@ -373,3 +373,58 @@ def test_save_mesh_bad_attributes(tmp_path):
         save_mesh(str(tmp_path / "m.obj"), v, f, error=torch.zeros(12, dtype=F64))
 
 
+
+
+class _NoGridValues:
+    """The same field without ``grid_values``: from_field evaluates it node by node (the old path)."""
+
+    def __init__(self, field):
+        self.field, self.dim = field, field.dim
+
+    def __call__(self, x, t):
+        return self.field(x, t)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_from_field_blob_grid_values_same_mesh_as_pointwise(dtype):
+    # the scatter path (BlobField.grid_values) against one field evaluation per node
+    g = torch.Generator().manual_seed(3)
+    c = torch.rand(40, 3, generator=g, dtype=torch.float64).to(dtype) * 0.8
+    r = (0.2 + 0.1 * torch.rand(40, generator=g, dtype=torch.float64)).to(dtype)
+    field = BlobField(c, radii=r, weights=torch.linspace(0.8, 1.2, 40, dtype=dtype), threshold=0.4)
+    box = field_bounds(field, 0.0)
+    for res, pit in ((12, 0), (20, 0), (20, 5)):
+        v_fast, f_fast = from_field(field, 0.0, resolution=res, project_iterations=pit)
+        v_old, f_old = from_field(_NoGridValues(field), 0.0, resolution=res, bounds=box, project_iterations=pit)
+        assert torch.equal(f_fast, f_old)
+        tol = 1e-12 if dtype == torch.float64 else 1e-5
+        assert torch.allclose(v_fast, v_old, rtol=0, atol=tol), float((v_fast - v_old).abs().max())
+
+
+def test_blob_grid_values_match_the_field():
+    from torchsurf.fields import KeyframedBlobField
+    from torchsurf.sim import GridKeyframedBlobField
+
+    g = torch.Generator().manual_seed(5)
+    for D in (2, 3):
+        c = torch.rand(30, D, generator=g, dtype=torch.float64)
+        mask = torch.ones(30, dtype=torch.bool)
+        mask[::4] = False  # padding particles contribute nothing
+        fields = [BlobField(c, radii=0.25, mask=mask, velocities=torch.ones(30, D, dtype=torch.float64))]
+        if D == 3:
+            kc = torch.stack([c, c + 0.1, c + 0.3])
+            kt = torch.tensor([0.0, 0.5, 1.0], dtype=torch.float64)
+            fields += [KeyframedBlobField(kt, kc, radii=0.3), GridKeyframedBlobField(kt, kc, radii=0.3)]
+        for field in fields:
+            # axes that cut some supports off at the box's edge, with unequal spacings
+            axes = [torch.linspace(-0.1, 1.0 + 0.1 * d, 17 + 3 * d, dtype=torch.float64) for d in range(D)]
+            x = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)
+            got = field.grid_values(axes, 0.3)
+            assert got.shape == x.shape[:-1]
+            assert torch.allclose(got, field(x, 0.3), rtol=0, atol=1e-13)
+            assert float(got.max()) > 0.0  # the test sees some inside
+    batch = BlobField(torch.rand(2, 5, 3, dtype=torch.float64), radii=0.3)
+    with pytest.raises(ValueError, match="batch"):
+        batch.grid_values([torch.linspace(0, 1, 4, dtype=torch.float64)] * 3)
+    with pytest.raises(ValueError, match="axes"):
+        fields[0].grid_values([torch.linspace(0, 1, 4, dtype=torch.float64)] * 2)

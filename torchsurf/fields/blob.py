@@ -1,7 +1,8 @@
 """Particle (blob) fields, eq 12 of the paper: ``f(x) = Σᵢ wᵢ (1 − rᵢ²)³₊ − T``, ``rᵢ = |x − cᵢ| / σᵢ``."""
 from __future__ import annotations
 
-from typing import Optional, Tuple
+import math
+from typing import Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -177,6 +178,86 @@ class BlobField(ImplicitField):
             val = blob_value(xb, centers[:, None], self.radii[:, None], self.kernel_weights()[:, None], self.threshold)
             return val.reshape(x.shape[:-1])
         return blob_value(x, centers, self.radii, self.kernel_weights(), self.threshold)
+
+    def grid_values(self, axes: Sequence[Tensor], t: Tensor | float = 0.0, max_pairs: int = 1 << 22) -> Tensor:
+        r"""The field at the nodes of a regular grid, each particle scattered onto the nodes in its support.
+
+        Equals ``self(torch.stack(torch.meshgrid(*axes, indexing="ij"), -1), t)`` to round-off (the same
+        kernel terms, summed per node in another order), at ``O(P · (2σ/Δ + 1)^D)`` instead of one field
+        evaluation per node: the nodes outside every support, most of a marching-cubes box around a thin
+        sheet of fluid, cost nothing. What :func:`~torchsurf.mesh.from_field` calls (a subclass whose
+        ``forward`` is not eq 12 of its particles must override this). No gradient (a sampling for
+        extraction).
+
+        Args:
+            axes: ``D`` uniformly spaced increasing 1-D tensors (the grid's node coordinates per axis, at
+                least 2 nodes each; dtype and device of the output).
+            t: time.
+            max_pairs: most (particle, node) pairs per batch of particles (memory bound).
+
+        Returns:
+            ``(n_0, ..., n_{D-1})`` field values.
+
+        Raises:
+            ValueError: a batch of scenes, ``len(axes) != dim``, an axis with fewer than 2 nodes.
+
+        Example:
+            >>> import torch, torchsurf as ts
+            >>> field = ts.BlobField(torch.tensor([[0.0, 0, 0], [0.3, 0.1, 0]], dtype=torch.float64), radii=0.5)
+            >>> ax = [torch.linspace(-0.6, 0.9, 16, dtype=torch.float64)] * 3
+            >>> x = torch.stack(torch.meshgrid(*ax, indexing="ij"), -1)
+            >>> bool(torch.allclose(field.grid_values(ax, 0.0), field(x, 0.0), rtol=0, atol=1e-14))
+            True
+        """
+        if self.batch_size is not None:
+            raise ValueError("grid_values takes one scene, not a batch (centers (B, P, D))")
+        if len(axes) != self.dim or any(a.dim() != 1 or a.shape[0] < 2 for a in axes):
+            raise ValueError(f"axes must be {self.dim} 1-D tensors of >= 2 nodes, got shapes "
+                             f"{[tuple(a.shape) for a in axes]}")
+        dtype, device = axes[0].dtype, axes[0].device
+        long = dict(dtype=torch.long, device=device)
+        with torch.no_grad():
+            c, _ = self.particles(t)
+            c = c.detach().to(dtype=dtype, device=device)
+            r = self.radii.detach().to(dtype=dtype, device=device)
+            w = self.kernel_weights().detach().to(dtype=dtype, device=device)
+            shape = tuple(int(a.shape[0]) for a in axes)
+            lo = torch.stack([a[0] for a in axes])
+            step = torch.stack([a[1] - a[0] for a in axes])
+            n = torch.tensor(shape, **long)
+            # Node index box of each particle's support: nodes with |x_d - c_d| <= σ on every axis (a node
+            # that rounding leaves out is at distance ~σ, where the kernel is (1 - r²/σ²)³ ≈ 0).
+            first = torch.ceil((c - r[:, None] - lo) / step).long().clamp(0)
+            last = torch.floor((c + r[:, None] - lo) / step).long().minimum(n - 1)
+            width = (last - first + 1).clamp_min(0)
+            live = (width > 0).all(1) & (w != 0)
+            vol = torch.zeros(math.prod(shape), dtype=dtype, device=device)
+            if bool(live.any()):
+                c, r, w, first, width = c[live], r[live], w[live], first[live], width[live]
+                m = [int(k) for k in width.amax(0)]  # common box size per axis
+                strides = [math.prod(shape[d + 1:]) for d in range(self.dim)]
+                per = max(1, int(max_pairs) // math.prod(m))
+                for s0 in range(0, c.shape[0], per):  # batches of particles, (b, m_0, ..., m_{D-1}) pairs
+                    sl = slice(s0, s0 + per)
+                    b = c[sl].shape[0]
+                    r2 = key = ok = None
+                    for d in range(self.dim):  # per-axis (b, m_d) terms, broadcast to the box
+                        view = [b] + [1] * self.dim
+                        view[d + 1] = m[d]
+                        k = torch.arange(m[d], **long)
+                        idx = first[sl, d, None] + k  # (b, m_d)
+                        okd = k < width[sl, d, None]
+                        u = axes[d].index_select(0, idx.clamp_max(shape[d] - 1).reshape(-1)).view(b, m[d]) - c[sl, d, None]
+                        u2, kd, okd = (u * u).view(view), (idx * strides[d]).view(view), okd.view(view)
+                        r2 = u2 if r2 is None else r2 + u2
+                        key = kd if key is None else key + kd
+                        ok = okd if ok is None else ok & okd
+                    rr = (r[sl] * r[sl]).view([b] + [1] * self.dim)
+                    ok = ok & (r2 < rr)
+                    sk = torch.relu(1.0 - r2 / rr)
+                    term = w[sl].view([b] + [1] * self.dim) * sk * sk * sk
+                    vol.index_add_(0, key.expand_as(ok)[ok], term[ok])
+            return vol.view(shape) - torch.as_tensor(self.threshold, dtype=dtype, device=device)
 
     def bounds(self, t: Tensor | float = 0.0) -> Tuple[Tensor, Tensor]:
         """The box of the particles' supports at ``t``: ``(lo (D,), hi (D,))`` = min / max of centre ∓ radius

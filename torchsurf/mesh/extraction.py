@@ -40,6 +40,13 @@ def field_bounds(field: Field, t: Tensor | float = 0.0) -> Optional[Tensor]:
 
 
 def _grid_values(field: Field, axes: Sequence[Tensor], t: Tensor, chunk: int = 1 << 16) -> np.ndarray:
+    own = getattr(field, "grid_values", None)
+    if callable(own):  # blob fields scatter their particles onto the grid: no work at empty nodes
+        vals = own(axes, t)
+        if not isinstance(vals, Tensor) or tuple(vals.shape) != tuple(int(a.shape[0]) for a in axes):
+            raise ValueError(f"field.grid_values must return the grid's shape {[int(a.shape[0]) for a in axes]}, "
+                             f"got {getattr(vals, 'shape', type(vals).__name__)}")
+        return vals.detach().cpu().numpy().astype(np.float64)
     grids = torch.meshgrid(*axes, indexing="ij")
     pts = torch.stack([g.reshape(-1) for g in grids], dim=-1)
     with torch.no_grad():
@@ -54,7 +61,8 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
     r"""Mesh the zero set ``f(·, t) = 0``: marching cubes (3D) or contours (2D), then eq-11 projection.
 
     The field is sampled on a regular grid of ``resolution`` cells per axis over ``bounds`` (padded by one
-    cell), the zero level is extracted with :func:`skimage.measure.marching_cubes` (3D; faces oriented
+    cell; a field with a ``grid_values(axes, t)`` method, e.g. :meth:`~torchsurf.fields.BlobField.grid_values`,
+    samples the grid itself), the zero level is extracted with :func:`skimage.measure.marching_cubes` (3D; faces oriented
     with normals pointing out of the positive inside) or :func:`skimage.measure.find_contours` (2D; one
     closed or open polyline per component), the mesh is cleaned with trimesh (merged duplicate vertices,
     degenerate and duplicate faces removed) and every vertex is moved onto the surface by
