@@ -126,8 +126,20 @@ def _check_int(value: object, name: str, low: int) -> int:
     return value
 
 
+def _unique_edges(f: Tensor) -> Tensor:
+    """``(E, 2)`` unique undirected edges ``i < j`` of triangles ``f``, in lexicographic order (what
+    ``unique(dim=0)`` of the sorted pairs gives, from a 1-D unique of the keys ``i · N + j``: several times
+    faster)."""
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values
+    if e.shape[0] == 0:
+        return e
+    n = int(e.max()) + 1
+    key = torch.unique(e[:, 0] * n + e[:, 1])
+    return torch.stack([torch.div(key, n, rounding_mode="floor"), key % n], 1)
+
+
 def _edge_lengths(v: Tensor, f: Tensor) -> Tensor:
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values.unique(dim=0)
+    e = _unique_edges(f)
     return torch.linalg.vector_norm(v[e[:, 1]] - v[e[:, 0]], dim=-1)
 
 
@@ -198,7 +210,7 @@ def euler_characteristic(faces: Tensor) -> int:
     if faces.dim() != 2 or faces.shape[1] != 3 or faces.dtype.is_floating_point or faces.dtype == torch.bool:
         raise ValueError(f"faces must be an integer tensor of shape (F, 3), got {tuple(faces.shape)} {faces.dtype}")
     f = faces.long()
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values.unique(dim=0)
+    e = _unique_edges(f)
     return int(f.unique().numel()) - int(e.shape[0]) + int(f.shape[0])
 
 
