@@ -83,12 +83,12 @@ def validate_faces(faces: object, num_vertices: int, name: str = "faces", dim: O
     if degenerate.any():
         i = int(np.flatnonzero(degenerate)[0])
         raise ValueError(f"{name} has {int(degenerate.sum())} degenerate faces (repeated index), e.g. row {i}: {a[i].tolist()}")
-    _, counts = np.unique(s, axis=0, return_counts=True)
+    counts = _unique_rows(s, num_vertices, return_counts=True)[1]
     if (counts > 1).any():
         raise ValueError(f"{name} has {int((counts > 1).sum())} duplicate faces (same vertices)")
     if a.shape[1] == 3:
         e = np.sort(a[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        ue, ec = np.unique(e, axis=0, return_counts=True)
+        ue, ec = _unique_rows(e, num_vertices, return_counts=True)
         if (ec > 2).any():
             k = int(np.flatnonzero(ec > 2)[0])
             raise ValueError(f"{name} has {int((ec > 2).sum())} non-manifold edges (shared by more than two faces), "
@@ -107,6 +107,24 @@ def validate_faces(faces: object, num_vertices: int, name: str = "faces", dim: O
     return a
 
 
+def _unique_rows(rows: np.ndarray, n: int, return_inverse: bool = False, return_counts: bool = False):
+    """``np.unique(rows, axis=0, ...)`` for ``(M, k)`` non-negative integers below ``n``: the same rows, order,
+    inverse and counts, from a 1-D unique of the keys ``Σ rows[:, j] · n^(k-1-j)`` (several times faster than
+    the row-wise unique); the row-wise unique where the keys would overflow int64."""
+    k = rows.shape[1]
+    if rows.shape[0] == 0 or float(n) ** k >= 2.0 ** 62:
+        return np.unique(rows, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+    key = np.zeros(rows.shape[0], dtype=np.int64)
+    for j in range(k):
+        key = key * n + rows[:, j]
+    out = np.unique(key, return_inverse=return_inverse, return_counts=return_counts)
+    uk = out[0]
+    u = np.empty((uk.shape[0], k), dtype=rows.dtype)
+    for j in range(k - 1, -1, -1):
+        uk, u[:, j] = np.divmod(uk, n)
+    return (u,) + tuple(out[1:])
+
+
 def _fans_per_vertex(a: np.ndarray, num_vertices: int) -> np.ndarray:
     """Number of fans (edge-connected groups of incident faces) at every vertex of an edge-manifold triangle
     mesh ``a`` ``(F, 3)``: ``(V,)``, 1 at a manifold vertex, 0 at an unused one.
@@ -117,7 +135,7 @@ def _fans_per_vertex(a: np.ndarray, num_vertices: int) -> np.ndarray:
     """
     F = a.shape[0]
     he = a[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # half-edge 3f + k runs from corner k to corner k + 1
-    _, inv, counts = np.unique(np.sort(he, axis=1), axis=0, return_inverse=True, return_counts=True)
+    _, inv, counts = _unique_rows(np.sort(he, axis=1), num_vertices, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     order = np.argsort(inv, kind="stable")
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])[counts == 2]
