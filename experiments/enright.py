@@ -185,7 +185,10 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                       "material_error_rms_abs": float(err.pow(2).mean().sqrt()), "material_error_max_abs": float(err.max())})
             per.append(s)
         per_frames = list(zip(res.frames, per))
-        half_fr, half = min(per_frames, key=lambda p: abs(p[0].t - t1 / 2))
+        # "half" is T/2, where the issue judges the estimators; a run that stops before T/2 reports its midpoint
+        # (half_time says which).
+        t_half = T / 2 if t1 >= T / 2 * (1 - 1e-9) else t1 / 2
+        half_fr, half = min(per_frames, key=lambda p: abs(p[0].t - t_half))
         end_fr, end = per_frames[-1]
         m.update({
             "volume_change_half": half["volume_change"], "volume_change_end": end["volume_change"],
@@ -216,9 +219,10 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             "remesh_operations": {k: int(sum(r.get(k, 0) for r in res.info.get("remesh", [])))
                                   for k in ("splits", "collapses", "flips")},
             "complete": True})
-        log.info("%s done in %.1f s: volume change %.3g (T/2) %.3g (T), min angle %.2f°, material error rms %.3g (T/2) "
-                 "%.3g (T) of the diameter", label, wall, m["volume_change_half"], m["volume_change_end"],
-                 m["min_angle_deg"], m["material_error_rms_half"], m["material_error_rms_end"])
+        log.info("%s done in %.1f s: volume change %.3g (t = %.4g) %.3g (t = %.4g), min angle %.2f°, material error "
+                 "rms %.3g (t = %.4g) %.3g (t = %.4g) of the diameter", label, wall, m["volume_change_half"],
+                 half["t"], m["volume_change_end"], end["t"], m["min_angle_deg"], m["material_error_rms_half"],
+                 half["t"], m["material_error_rms_end"], end["t"])
         results[name] = res
         if cfg.save_meshes:
             (out_dir / "meshes").mkdir(exist_ok=True)

@@ -58,6 +58,16 @@ def test_remesher_attribute_options_from_the_config():
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.collapse=half"]), 0.01)
 
 
+def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):
+    """A run to T/2 (``end_fraction=0.5``, how the estimators are judged) reports its T/2 frame as "half",
+    not its own midpoint T/4."""
+    metrics = run_experiment(compose_cfg(FAST + ["method.names=[material]", "experiment.end_fraction=0.5",
+                                                 "render=false", "save_meshes=false"]), tmp_path / "run")
+    m, T = metrics["methods"]["material"], metrics["period"]
+    assert m["half_time"] == pytest.approx(T / 2) and m["end_time"] == pytest.approx(T / 2)
+    assert m["material_error_rms_half"] == m["material_error_rms_end"]
+
+
 def test_fast_variant(tmp_path):
     out = tmp_path / "run"
     metrics = run_experiment(compose_cfg(FAST + ["method.names=[material,normal]", "save_meshes=false"]), out)

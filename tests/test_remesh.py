@@ -517,6 +517,24 @@ class TestAttributeOptions:
         assert err["linear"] > 0.02  # about |A| times the sagitta of a 0.3-long chord
         assert err["gradient"] < err["linear"] / 50
 
+    def test_gradient_interpolation_with_nothing_to_split(self):
+        # a pass with no split candidates (every edge below hi · L): the limiter sees zero rows
+        v, f = ts.icosphere(2, dtype=F64)
+        out = remesh(v, f, circle, attributes={"X": v.clone()}, hi=50.0, iterations=1, interpolation="gradient")
+        assert out.info["splits"] == 0 and torch.isfinite(out.attributes["X"]).all()
+
+    def test_gradient_correction_is_limited(self):
+        # an attribute with a jump (0 | 100): the fitted gradients are large near it. The correction is at
+        # most half the corners' spread about the linear value: an edge with equal corners keeps their value,
+        # one across the jump stays within [25, 75], so nothing leaves [0, 100]
+        v, f = ts.icosphere(2, dtype=F64)
+        L = float(edge_lengths(v, f).mean())
+        c = (v[:, :1] > 0).to(F64) * 100.0
+        out = remesh(v, f, circle, attributes={"c": c}, target_length=0.6 * L, lo=1e-6, iterations=1,
+                     interpolation="gradient", **NO_OPS)
+        assert out.info["splits"] > 500
+        assert float(out.attributes["c"].min()) >= 0.0 and float(out.attributes["c"].max()) <= 100.0
+
     def test_gradient_interpolation_keeps_the_mesh(self):
         # the option changes attributes only: positions and connectivity are those of interpolation="linear"
         v, f = stretched_sphere(2)

@@ -5,9 +5,11 @@
 # 0.010, dt 0.01 (300 steps).
 #
 # Cost: the field integrates back to t = 0 at every evaluation (RK4 steps of at most max_step in
-# G(t) = (T/π) sin(πt/T): up to 48 at T/2), and the estimators request the full third-order jet. Measured
-# on this shared 2-core machine at ~3.1k vertices: ~25-40 s per tracker step near T/4..T/2 (without the
-# remesh), so the default (300 steps x 5 methods) runs for many hours; see the report of issue 18.
+# G(t) = (T/π) sin(πt/T): up to 48 at T/2). Each method asks for the jet order it reads (material and
+# normal 1, total 2, curvature and isometric 3: ts.velocity.jet_order); the order-3 flow-map jet costs
+# about 16x the order-1 one (benchmarks/jet_order.py). Measured on this shared 2-core machine at ~3.1k
+# vertices with the full jet: ~25-40 s per tracker step near T/4..T/2 (without the remesh), so the default
+# (300 steps x 5 methods) runs for many hours.
 defaults:
   - override /fairing: none   # the remesher keeps the mesh; fairing would move X off the material
 

@@ -292,7 +292,16 @@ def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tenso
     for name, a in out.items():
         G = grads[name][idx]  # (N, K, C, 3)
         corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dq.to(G.dtype), w.to(G.dtype))
-        out[name] = a + corr.reshape(a.shape)
+        # Limiter: |correction| ≤ half the corners' spread around the linear value (norm over the channels).
+        # A smooth attribute's correction is O(h²) (a sphere's sagitta: h/8R of the spread), far below; where
+        # the one-ring fit extrapolates (a sheet curved at the edge length) it was measured up to 4 sphere
+        # diameters off without this.
+        corners = attrs[name][idx].reshape(idx.shape[0], idx.shape[1], corr.shape[-1]).to(corr.dtype)  # (N, K, C)
+        spread = torch.linalg.vector_norm(corners - a.reshape(corr.shape)[:, None, :], dim=-1).amax(1)  # (N,)
+        size = torch.linalg.vector_norm(corr, dim=-1)
+        scale = torch.where(size > 0.5 * spread, 0.5 * spread / size.clamp_min(torch.finfo(corr.dtype).tiny),
+                            torch.ones_like(size))
+        out[name] = a + (corr * scale[:, None]).reshape(a.shape)
     return out
 
 
@@ -1006,9 +1015,13 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             gradient of the attribute at vertex ``k`` (linear part of a quadratic least-squares fit over
             its one-ring) and ``x'`` the vertex's final (projected) position: exact for quadratic
             attributes in the plane when the gradients are, and it follows the projection off the chord,
-            which linear weights cannot (linear attributes on a plane stay exact either way). Not a convex
-            combination: an attribute with jumps (a checker colour) can overshoot its range there.
-            Positions and connectivity do not depend on it. Triangle meshes only; polylines always
+            which linear weights cannot (linear attributes on a plane stay exact either way). The
+            correction is limited to half the corners' spread about the linear value, so a split keeps a
+            scalar attribute within its corners' range; it is still not a convex combination: in a face
+            an attribute with jumps (a checker colour) can overshoot its range, and over many remeshes
+            of a sheet curved at the edge length the errors grow instead of damping
+            (``docs/deforming.md``). Positions and connectivity do not depend on it. Triangle meshes
+            only; polylines always
             interpolate linearly.
 
     Returns:
