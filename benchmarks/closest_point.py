@@ -27,6 +27,7 @@ import torch
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
+from _machine import machine, timed  # noqa: E402
 
 F64 = torch.float64
 CENTERS = [[0.0, 0.0, 0.0], [0.9, 0.1, 0.0], [0.3, 0.8, 0.2]]
@@ -48,16 +49,6 @@ def scene(n: int):
     v, f = mesh(max(4, round(math.sqrt(n / FACES_PER_RES2))))
     x, _ = mesh(max(4, round(math.sqrt(n / VERTS_PER_RES2))), shift=0.01)
     return x, v, f
-
-
-def timed(fn, repeat: int):
-    out = fn()  # warm-up, and the result
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def same(a, b) -> bool:
@@ -110,7 +101,6 @@ def main() -> None:
     ap.add_argument("--brute-pairs", type=float, default=3e7, help="point-face pairs the brute timing may use")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    from _machine import machine
     from torchsurf.losses.surface import _GRID_MIN_PAIRS
 
     t0 = time.perf_counter()

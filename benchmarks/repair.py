@@ -32,7 +32,6 @@ import json
 import math
 import os
 import sys
-import time
 
 import torch
 
@@ -63,16 +62,6 @@ def keyframes(args):
     return keyframes_for(cfg, Path(args.cache_dir))
 
 
-def timed(fn, repeat: int):
-    out = fn()  # warm-up, and the result
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--keyframes", default=None, help="keyframes.npz of experiment=sph_stairs_medium")
@@ -84,7 +73,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     import torchsurf as ts
     from torchsurf.sim import GridKeyframedBlobField
-    from _machine import machine
+    from _machine import machine, timed
 
     kf = keyframes(args)
     field = GridKeyframedBlobField.from_field(kf.to_field(radius_factor=4.0, dtype=F64))
