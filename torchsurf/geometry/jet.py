@@ -202,24 +202,35 @@ def _cf(t: Tensor) -> Tensor:
     return t.movedim(0, -1).contiguous()
 
 
-def _low_order_jet(d: Dict[str, Tensor], order: int) -> SurfaceJet:
-    """A jet of order 1 or 2: the normal and validity from ``∇f`` (and the finiteness of ``∇²f``), no curvature.
-    Same masking as the full jet's, so the entries it has are those of the full jet bit for bit."""
-    grad = d["grad"] if d["grad"].is_contiguous() else d["grad"].contiguous()
-    q = grad.t()
-    tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)
+def _normal_frame(d: Dict[str, Tensor], q: Tensor, hess: Optional[Tensor]):
+    """What every order shares: the ``(N, D)`` gradient, ``|∇f|``, the validity and the safe stand-in
+    ``q_s`` of ``q = ∇f`` ``(D, N)`` (``e₀`` where not valid). ``hess``: ``(D, D, N)`` or None (order 1).
+
+    Always masked (no value test, so no host sync and no data-dependent branch: torch.compile and vmap see
+    one graph). A sum over the components is finite only if every term is (NaN and inf propagate): one
+    cheap sum over leading rows instead of an elementwise test and a reduction over a strided axis. (A
+    finite sum that overflows marks a point invalid whose entries are within a factor D² of the dtype's
+    largest number.)"""
+    tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)  # keeps |q|⁵ (in ∇K) representable
+    # vector_norm (its backward is finite at q = 0) over the last dimension of a contiguous (N, D) gradient:
+    # over other layouts it is ~10x slower on CPU (and rounds differently).
+    grad = d["grad"] if d["grad"].is_contiguous() else torch.stack(q.unbind(0), dim=1)  # (a fast transpose)
     grad_norm = torch.linalg.vector_norm(grad, dim=-1)
-    fin = q.sum(0)
-    hess = d.get("hess") if order >= 2 else None
-    if hess is not None:
-        fin = fin + _cf(hess).sum(0).sum(0)
+    fin = q.sum(0) if hess is None else q.sum(0) + hess.sum(0).sum(0)
     ok = (grad_norm > tiny) & torch.isfinite(fin)
     e0 = torch.zeros_like(q)
     e0[0] = 1.0
-    q_s = torch.where(ok, q, e0)
+    return grad, grad_norm, ok, torch.where(ok, q, e0)
+
+
+def _low_order_jet(d: Dict[str, Tensor], order: int) -> SurfaceJet:
+    """A jet of order 1 or 2: the normal and validity from ``∇f`` (and the finiteness of ``∇²f``), no curvature.
+    Same masking as the full jet's (:func:`_normal_frame`), so its entries are the full jet's bit for bit."""
+    hess = d["hess"] if order >= 2 else None
+    grad, grad_norm, ok, q_s = _normal_frame(d, _cf(d["grad"]), None if hess is None else _cf(hess))
     normal = torch.where(ok, q_s / torch.where(ok, grad_norm, torch.ones_like(grad_norm)), 0.0)
     return SurfaceJet(
-        f=d["f"], grad=grad, hess=hess, third=None, f_t=d["f_t"], grad_t=d.get("grad_t") if order >= 2 else None,
+        f=d["f"], grad=grad, hess=hess, third=None, f_t=d["f_t"], grad_t=d["grad_t"] if order >= 2 else None,
         hess_t=None, grad_norm=grad_norm, normal=normal.t(), valid=ok, curvature=None, curvature_grad=None,
         curvature_t=None, order=order,
     )
@@ -240,21 +251,8 @@ def surface_jet_from_derivatives(d: Dict[str, Tensor], order: int = 3) -> Surfac
         return _low_order_jet(d, order)
     q, hess = _cf(d["grad"]), _cf(d["hess"])  # (D, N), (D, D, N)
     third, grad_t, hess_t = _cf(d["third"]), _cf(d["grad_t"]), _cf(d["hess_t"])
-    D, N = q.shape
-    tiny = torch.finfo(q.dtype).tiny ** (1.0 / 6.0)  # keeps |q|⁵ (in ∇K) representable
-    # vector_norm (its backward is finite at q = 0) over the last dimension of a contiguous (N, D) gradient:
-    # over other layouts it is ~10x slower on CPU (and rounds differently).
-    grad = d["grad"] if d["grad"].is_contiguous() else torch.stack(q.unbind(0), dim=1)  # (a fast transpose)
-    grad_norm = torch.linalg.vector_norm(grad, dim=-1)
-    # Always masked (no value test, so no host sync and no data-dependent branch: torch.compile and vmap
-    # see one graph). Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
-    # A sum over the components is finite only if every term is (NaN and inf propagate): one cheap sum over
-    # leading rows instead of an elementwise test and a reduction over a strided axis. (A finite sum that
-    # overflows marks a point invalid whose entries are within a factor D² of the dtype's largest number.)
-    ok = (grad_norm > tiny) & torch.isfinite(q.sum(0) + hess.sum(0).sum(0))
-    e0 = torch.zeros_like(q)
-    e0[0] = 1.0
-    q_s = torch.where(ok, q, e0)
+    # Safe stand-ins where not ok, so neither the forward nor the backward pass meets 0/0.
+    grad, grad_norm, ok, q_s = _normal_frame(d, q, hess)
     # The other inputs only need to be finite (the results at invalid points are masked below, and a finite
     # stand-in keeps their backward finite): nan_to_num is about twice as fast as torch.where on CPU.
     h_s = torch.nan_to_num(hess, nan=0.0, posinf=0.0, neginf=0.0)
