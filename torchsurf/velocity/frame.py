@@ -66,18 +66,15 @@ def surface_frame(j: SurfaceJet) -> SurfaceFrame:
     Computed with the point index last (see :mod:`torchsurf.geometry.jet`); ``tangents`` is an
     ``(N, D, D-1)`` view of ``(D, D-1, N)`` storage. Invalid points are always masked (``torch.where``, no value test: no host synchronisation)."""
     ok = j.valid & torch.isfinite(j.f_t)
-    if j.hess is None:  # an order-1 jet (methods without rows): no length scale, ℓ = 0
-        T = tangent_basis_cf(j.normal.t().contiguous())
-        one = torch.ones_like(j.grad_norm)
-        v_n = torch.where(ok, -j.f_t / torch.where(ok, j.grad_norm, one), 0.0)
-        return SurfaceFrame(normal=j.normal, tangents=T.movedim(-1, 0), normal_speed=v_n,
-                            length=torch.zeros_like(v_n), valid=ok)
-    hess = j.hess.movedim(0, -1)  # (D, D, N); contiguous for the jets of jet()
-    hn2 = (hess * hess).sum(1).sum(0)  # ‖∇²f‖_F², one axis at a time (a fixed order, whatever N)
     one = torch.ones_like(j.grad_norm)
     qn = torch.where(ok, j.grad_norm, one)
     v_n = torch.where(ok, -j.f_t / qn, 0.0)
-    ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
-    length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), 0.0)  # no 0/0 in backward
+    if j.hess is None:  # an order-1 jet (methods without rows): no length scale, ℓ = 0
+        length = torch.zeros_like(v_n)
+    else:
+        hess = j.hess.movedim(0, -1)  # (D, D, N); contiguous for the jets of jet()
+        hn2 = (hess * hess).sum(1).sum(0)  # ‖∇²f‖_F², one axis at a time (a fixed order, whatever N)
+        ok_l = ok & (hn2 > 0) & torch.isfinite(hn2)
+        length = torch.where(ok_l, qn / torch.where(ok_l, hn2, one).sqrt(), 0.0)  # no 0/0 in backward
     T = tangent_basis_cf(j.normal.t().contiguous())
     return SurfaceFrame(normal=j.normal, tangents=T.movedim(-1, 0), normal_speed=v_n, length=length, valid=ok)
