@@ -85,7 +85,8 @@ def make_remesher(cfg: DictConfig, target_length: float):
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
                             max_volume_change=r.get("max_volume_change"),
                             collapse=str(r.get("collapse", "midpoint")),
-                            interpolation=str(r.get("interpolation", "linear")))
+                            interpolation=str(r.get("interpolation", "linear")),
+                            surface_attributes={str(n): 0.0 for n in r.get("surface_attributes", None) or []} or None)
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

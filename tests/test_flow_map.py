@@ -306,3 +306,12 @@ def test_reparametrized_time_gives_the_same_flow(profile):
     # G(T) = 0 up to the rounding of sin(π): one RK4 step of length ~1e-16
     torch.testing.assert_close(new.back_to_start(x, 3.0), x, rtol=0, atol=100 * EPS)
     assert new.steps(torch.tensor(3.0, dtype=F64)) == 1
+
+
+def test_enright_field_and_its_jet_take_zero_points():
+    # a remesh pass that selects no edge evaluates the field on (0, 3) points; it must not fail
+    f = ts.fields.enright()
+    x = torch.zeros(0, 3, dtype=torch.float64)
+    assert f(x, 0.5).shape == (0,)
+    assert ts.project(f, x, 0.5).shape == (0, 3)
+    assert [tuple(p.shape) for p in f.velocity.jet(x, 0.5, 3)] == [(0, 3), (0, 3, 3), (0, 3, 3, 3), (0, 3, 3, 3, 3)]

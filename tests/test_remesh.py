@@ -567,6 +567,102 @@ class TestAttributeOptions:
                                              centers.clone().requires_grad_()), fast_mode=True)
 
 
+_V0, _F0 = ts.icosphere(0, dtype=F64)
+
+
+class TestSurfaceAttributes:
+    """``surface_attributes={name: t_a}``: an attribute that is a point on ``f(·, t_a) = 0`` (a material start
+    position) is projected back onto that zero set after every interpolation."""
+
+    @staticmethod
+    def shifted_sphere(x, t):
+        # the unit sphere centred at (t, 0, 0): the zero set at t = 0 is the unit sphere, at t = 1 it is not
+        c = torch.stack([torch.as_tensor(t, dtype=x.dtype), torch.zeros((), dtype=x.dtype), torch.zeros((), dtype=x.dtype)])
+        return 1.0 - ((x - c) ** 2).sum(-1)
+
+    def test_interpolated_rows_on_the_zero_set_the_rest_exact(self):
+        v, f = stretched_sphere(2)
+        X = v.clone()
+        opts = dict(target_length=0.3, relax="touched", iterations=2)
+        a = remesh(v, f, ellipsoid, attributes={"X": X}, **opts)
+        b = remesh(v, f, ellipsoid, attributes={"X": X}, surface_attributes={"X": 0.0}, **opts)
+        assert min(a.info["splits"], a.info["collapses"], a.info["flips"]) > 0
+        # positions and connectivity do not depend on the option
+        assert torch.equal(a.faces, b.faces) and torch.equal(a.vertices, b.vertices)
+        off_a, off_b = ellipsoid(a.attributes["X"], 0.0).abs(), ellipsoid(b.attributes["X"], 0.0).abs()
+        assert float(off_a.max()) > 1e-2  # averages of points on the ellipsoid leave it (chords)
+        assert float(off_b.max()) < 1e-10
+        # splits only: the old rows are not interpolated and stay bit for bit
+        c = remesh(v, f, ellipsoid, attributes={"X": X}, target_length=0.3, lo=1e-6, iterations=1,
+                   surface_attributes={"X": 0.0}, **NO_OPS)
+        assert c.info["splits"] > 0 and torch.equal(c.attributes["X"][:v.shape[0]], X)
+        assert float(ellipsoid(c.attributes["X"], 0.0).abs().max()) < 1e-10
+
+    def test_projects_onto_the_zero_set_at_its_own_time(self):
+        # the mesh is on the sphere at t = 1, X on the sphere at t = 0: X goes to f(·, 0) = 0, not f(·, 1) = 0
+        v, f = ts.icosphere(2, dtype=F64)
+        x = v + torch.tensor([1.0, 0.0, 0.0], dtype=F64)
+        L = 0.6 * float(edge_lengths(v, f).mean())
+        out = remesh(x, f, self.shifted_sphere, 1.0, attributes={"X": v.clone()}, target_length=L, lo=1e-6,
+                     iterations=1, surface_attributes={"X": 0.0}, **NO_OPS)
+        assert out.info["splits"] > 100
+        assert float(self.shifted_sphere(out.attributes["X"], 0.0).abs().max()) < 1e-10
+        assert float(self.shifted_sphere(out.vertices, 1.0).abs().max()) < 1e-10
+        # the split midpoint of X is the chord midpoint moved out along the sphere's normal: X follows x
+        assert float((out.attributes["X"] + torch.tensor([1.0, 0.0, 0.0], dtype=F64) - out.vertices).norm(dim=-1).max()) < 1e-10
+
+    def test_polyline(self):
+        th = torch.linspace(0, 2 * math.pi, 13, dtype=F64)[:-1]
+        v = torch.stack([th.cos(), th.sin()], 1)
+        f = torch.stack([torch.arange(12), torch.arange(1, 13) % 12], 1)
+        out = remesh(v, f, circle, attributes={"X": v.clone(), "c": v[:, :1].clone()}, target_length=0.2,
+                     iterations=2, surface_attributes={"X": 0.0})
+        assert out.info["splits"] >= 12
+        assert float(circle(out.attributes["X"], 0.0).abs().max()) < 1e-10
+        plain = remesh(v, f, circle, attributes={"X": v.clone()}, target_length=0.2, iterations=2)
+        assert float(circle(plain.attributes["X"], 0.0).abs().max()) > 1e-3
+
+    def test_gradcheck(self):
+        centers = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.05]], dtype=F64)
+        v, f = TestGradients.generic_mesh()
+        v = ts.project(ts.BlobField(centers, radii=1.0), 0.4 * v, 0.0, iterations=8)
+        L = 0.8 * float(edge_lengths(v, f).mean())
+        ref = remesh(v, f, ts.BlobField(centers, radii=1.0), 0.0, target_length=L, iterations=1,
+                     attributes={"X": v.clone()}, surface_attributes={"X": 0.0})
+        assert min(ref.info["splits"], ref.info["collapses"]) > 0
+
+        def fn(x, a, c):
+            out = remesh(x, f, ts.BlobField(c, radii=1.0), 0.0, target_length=L, iterations=1, attributes={"X": a},
+                         surface_attributes={"X": 0.0})
+            assert torch.equal(out.faces, ref.faces)
+            return out.vertices, out.attributes["X"]
+
+        assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), v.clone().requires_grad_(),
+                                             centers.clone().requires_grad_()), fast_mode=True)
+
+    def test_module_equals_function(self):
+        v, f = stretched_sphere(2)
+        opts = dict(target_length=0.3, iterations=2, surface_attributes={"X": 0.0})
+        a = remesh(v, f, ellipsoid, 0.5, {"X": v}, **opts)
+        b = Remesher(**opts)(v, f, ellipsoid, 0.5, {"X": v})
+        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.attributes["X"], b.attributes["X"])
+        assert "surface_attributes={'X': 0.0}" in repr(Remesher(**opts))
+
+    @pytest.mark.parametrize("kwargs, err, match", [
+        (dict(field=None), ValueError, "needs a field"),
+        (dict(surface_attributes={"Y": 0.0}), ValueError, "'Y', which is not among"),
+        (dict(attributes={"X": _V0[:, :2].contiguous()}), ValueError, "vertices' shape"),
+        (dict(surface_attributes=["X"]), TypeError, "dict"),
+        (dict(surface_attributes={"X": float("nan")}), ValueError, r"surface_attributes\['X'\]"),
+        (dict(surface_attributes={1: 0.0}), TypeError, "names must be str"),
+    ])
+    def test_bad_input(self, kwargs, err, match):
+        args = dict(field=circle, attributes={"X": _V0.clone()}, surface_attributes={"X": 0.0})
+        args.update(kwargs)
+        with pytest.raises(err, match=match):
+            remesh(_V0, _F0, args.pop("field"), 0.0, **args)
+
+
 # ------------------------------------------------------------------------------- differentiability
 class TestGradients:
     @staticmethod

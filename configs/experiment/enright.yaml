@@ -45,6 +45,7 @@ experiment:
     max_volume_change: 0.001
     collapse: midpoint      # "half_edge_first": X kept exactly where a half-edge collapse passes the guards
     interpolation: linear   # "gradient": 8-14x smaller material error from the remesher (docs/deforming.md)
+    surface_attributes: []  # [X]: interpolated X projected back onto the start sphere f(·, 0) = 0
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 

@@ -156,7 +156,7 @@ class SeparableVelocity(nn.Module):
         if order < 3:  # unused entries: zeros are cheaper than the products
             sq[order + 1:] = [z] * (3 - order)
             s[order + 1:] = [z] * (3 - order)
-        return torch.stack(sq + s).reshape(-1, S.shape[-1])
+        return torch.stack(sq + s).reshape(2 * 4 * S.shape[0], S.shape[-1])  # explicit: N may be 0
 
     def time_integral(self, t: Tensor) -> Tensor:
         """``G(t) = ∫₀ᵗ g``: ``(T/π) sin(πt/T)`` (``"cos"``) or ``(T/2π)(1 − cos(2πt/T))`` (``"sin"``)."""

@@ -305,6 +305,27 @@ def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tenso
     return out
 
 
+def _to_surface(attrs: Dict[str, Tensor], ctx, rows: Optional[Tensor] = None) -> Dict[str, Tensor]:
+    """Project the ``surface_attributes`` among ``attrs`` (points on ``f(·, t_a) = 0``, such as a material
+    start position) back onto their zero set after an interpolation (eq 11, ``project_iterations`` steps);
+    ``rows``: only these rows (the others were not interpolated and stay bit for bit)."""
+    if not ctx.surface or not attrs:
+        return attrs
+    out = dict(attrs)
+    for name, ta in ctx.surface.items():
+        if name not in out:
+            continue
+        a = out[name]
+        if a.shape[0] == 0:
+            continue
+        if rows is None:
+            out[name] = project(ctx.field, a, ta.to(a.dtype), iterations=ctx.project_iterations, check=False)
+        elif rows.numel():
+            out[name] = a.index_copy(0, rows, project(ctx.field, a[rows], ta.to(a.dtype),
+                                                      iterations=ctx.project_iterations, check=False))
+    return out
+
+
 def _bary(q: Tensor, p0: Tensor, p1: Tensor, p2: Tensor, tiny: float) -> Tensor:
     """Barycentric coordinates ``(N, 3)`` of the orthogonal projection of ``q`` onto the plane of the
     triangles ``(p0, p1, p2)`` (least squares; unclamped, so negative outside)."""
@@ -440,7 +461,7 @@ def _split3(x, faces, attrs, tgt, ctx):
         w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
         idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
     grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
-    am = _interp_at(attrs, grads, idx, w, xm, x)
+    am = _to_surface(_interp_at(attrs, grads, idx, w, xm, x), ctx)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
@@ -561,7 +582,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         w = torch.full((ms_.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
         xm = m[ms_] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[ma] + x[mb]))
         grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
-        am = _interp_at(attrs, grads, torch.stack([ma, mb], 1), w, xm, x)
+        am = _to_surface(_interp_at(attrs, grads, torch.stack([ma, mb], 1), w, xm, x), ctx)
         x, attrs = _assign(x, attrs, ma, xm, am)
         tgt = tgt.index_copy(0, ma, _touched(0.5 * (tgt[ma] + tgt[mb])))
     remap = torch.arange(V, device=x.device).index_copy(0, sb, sa)
@@ -700,6 +721,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     y = torch.where(valid[:, None], y, x)
     if attrs:
         attrs = {k: torch.where(valid.reshape((-1,) + (1,) * (v.dim() - 1)), moved[k], v) for k, v in attrs.items()}
+        attrs = _to_surface(attrs, ctx, torch.nonzero(valid).squeeze(1))
     return y, attrs
 
 
@@ -732,7 +754,7 @@ def _split2(x, faces, attrs, tgt, ctx):
     ea, eb = a[sel], b[sel]
     m = V + torch.arange(ns, device=x.device)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
-    am = _interp(attrs, torch.stack([ea, eb], 1), torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device))
+    am = _to_surface(_interp(attrs, torch.stack([ea, eb], 1), torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)), ctx)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     faces = faces.index_copy(0, sel, torch.stack([ea, m], 1))
@@ -792,7 +814,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
         tgt = tgt.index_copy(0, sa, _touched(tgt[src]))
     else:
         xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-        am = _interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device))
+        am = _to_surface(_interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)), ctx)
         x, attrs = _assign(x, attrs, sa, xm, am)
         tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
@@ -897,6 +919,19 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
     return target_length, lo, hi
 
 
+def _check_surface_attributes(surface_attributes) -> Dict[str, float]:
+    if surface_attributes is None:
+        return {}
+    if not isinstance(surface_attributes, dict):
+        raise TypeError(f"surface_attributes must be a dict {{name: time}}, got {type(surface_attributes).__name__}")
+    out = {}
+    for name, ta in surface_attributes.items():
+        if not isinstance(name, str):
+            raise TypeError(f"surface_attributes names must be str, got {name!r}")
+        out[name] = _check_unit(ta, f"surface_attributes[{name!r}]")
+    return out
+
+
 def _check_mesh(vertices, faces, attributes):
     x = validate_vertices(vertices)
     f = check_tensor(faces, "faces")
@@ -952,7 +987,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
            max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
-           interpolation: str = "linear") -> RemeshResult:
+           interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1023,6 +1058,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             (``docs/deforming.md``). Positions and connectivity do not depend on it. Triangle meshes
             only; polylines always
             interpolate linearly.
+        surface_attributes: optional ``{name: t_a}``: attributes that are points on the field's zero set
+            at time ``t_a``, shape ``(V, D)`` like the vertices. The material start position ``X`` of a
+            tracked surface lies on ``f(·, t₀) = 0``; an average of such points leaves it (a chord of the
+            start surface). Each interpolated row is projected back onto ``f(·, t_a) = 0`` with
+            ``project_iterations`` eq-11 steps; rows no operation touched stay bit for bit. Needs a field.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -1034,7 +1074,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         TypeError: non-tensor or non-floating inputs, non-floating attributes, ``adaptive`` not a bool.
         ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
             number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse``,
-            ``split_attributes`` or ``interpolation``.
+            ``split_attributes`` or ``interpolation``; ``surface_attributes`` without a field, naming an
+            attribute that is not passed or not of the vertices' shape, or with a non-finite time.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1051,6 +1092,15 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                                            interpolation)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
+    surface = _check_surface_attributes(surface_attributes)
+    if surface and field is None:
+        raise ValueError("surface_attributes needs a field: its attributes are projected onto f(·, t_a) = 0")
+    for name in surface:
+        if attributes is not None and name not in attrs:
+            raise ValueError(f"surface_attributes names {name!r}, which is not among the attributes {sorted(attrs)}")
+        if name in attrs and tuple(attrs[name].shape) != tuple(x.shape):
+            raise ValueError(f"attributes[{name!r}] is a surface attribute and must have the vertices' shape "
+                             f"{tuple(x.shape)}, got {tuple(attrs[name].shape)}")
     tt = None
     if field is not None:
         d = field_dim(field)
@@ -1071,6 +1121,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
+    ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
+    for ta in ctx.surface.values():
+        check_field_time(field, ta)
     ctx.orient(x, faces)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
@@ -1123,7 +1176,7 @@ class Remesher(nn.Module):
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
-        split_attributes, interpolation: as :func:`remesh`.
+        split_attributes, interpolation, surface_attributes: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1139,7 +1192,7 @@ class Remesher(nn.Module):
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
                  max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
                  split_attributes: str = "midpoint", interpolation: str = "linear",
-                 field: Optional[Field] = None) -> None:
+                 surface_attributes: Optional[Dict[str, float]] = None, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1150,7 +1203,8 @@ class Remesher(nn.Module):
                             relax_weight=relax_weight, relax=relax, project_iterations=project_iterations,
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
                             max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
-                            split_attributes=split_attributes, interpolation=interpolation)
+                            split_attributes=split_attributes, interpolation=interpolation,
+                            surface_attributes=_check_surface_attributes(surface_attributes) or None)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
