@@ -16,10 +16,12 @@ variant says otherwise).
   relaxation; ``only_flip``; ``only_relax``: ``relax="all"``, nothing else) and the attribute options
   (``collapse="half_edge"`` / ``"half_edge_first"``, ``split_attributes="projected"``,
   ``interpolation="gradient"``, ``relax``,
-  ``relax_weight``). Besides the
+  ``relax_weight``, ``surface_attributes={"X": 0.0}``: ``X`` projected back onto the start sphere, ``adaptive``).
+  Besides the
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
-  vertex count at the end and the operation counts.
+  vertex count at the end, the enclosed volume's change against the start mesh and the operation counts.
+  ``--steps 40 --t1 1.5`` runs to T/2.
 - ``tracker`` (``--tracker``): the measurement of the issue, ``SurfaceTracker(method="material")``
   without remeshing, with the default remesher and with ``collapse="half_edge_first",
   interpolation="gradient"``;
@@ -44,6 +46,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
 from torchsurf.mesh.projection import field_value_and_grad  # noqa: E402
+from torchsurf.mesh.remesh import _signed_volume  # noqa: E402
 
 F64 = torch.float64
 DIAMETER = 0.3
@@ -73,6 +76,20 @@ VARIANTS = {
     "half_edge_gradient_relax_all": {**BASE, "collapse": "half_edge", "interpolation": "gradient", "relax": "all"},
     "half_edge_first": {**BASE, "collapse": "half_edge_first"},
     "half_edge_first_gradient": {**BASE, "collapse": "half_edge_first", "interpolation": "gradient"},
+    # X kept on the start sphere (surface_attributes), with and without relaxation / adaptive targets
+    "surface": {**BASE, "surface_attributes": {"X": 0.0}},
+    "surface_sliver25": {**BASE, "sliver_angle": 25.0, "surface_attributes": {"X": 0.0}},
+    "half_edge_no_relax_surface": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "surface_attributes": {"X": 0.0}},
+    "half_edge_no_relax_surface_vol1e-4": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "max_volume_change": 1e-4,
+                                           "surface_attributes": {"X": 0.0}},
+    "half_edge_no_relax_surface_vol1e-5": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "max_volume_change": 1e-5,
+                                           "surface_attributes": {"X": 0.0}},
+    "surface_vol1e-5": {**BASE, "max_volume_change": 1e-5, "surface_attributes": {"X": 0.0}},
+    "half_edge_no_relax_gradient": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "interpolation": "gradient"},
+    "adaptive": {**BASE, "adaptive": True},
+    "half_edge_no_relax_adaptive": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True},
+    "half_edge_no_relax_adaptive_surface": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True,
+                                            "surface_attributes": {"X": 0.0}},
 }
 
 #: rows run without --all / --only (about 2 minutes on a 2-core machine)
@@ -105,6 +122,7 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
     x, f, X = v0.clone(), f0, v0.clone()
     ops = {"splits": 0, "collapses": 0, "flips": 0}
     amin = math.inf
+    vol0 = float(_signed_volume(v0, f0, v0.mean(0)))
     t0 = time.perf_counter()
     with torch.no_grad():
         for k in range(steps):
@@ -117,7 +135,8 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
                     ops[key] += r.info[key]
             amin = min(amin, math.degrees(float(ts.mesh.min_triangle_angle(x, f))))
     out = errors(field, x, X, t1)
-    out.update(min_angle_deg=amin, vertices=int(x.shape[0]), seconds=time.perf_counter() - t0, **ops)
+    out.update(min_angle_deg=amin, vertices=int(x.shape[0]), seconds=time.perf_counter() - t0,
+               volume_change=(float(_signed_volume(x, f, v0.mean(0))) - vol0) / vol0, **ops)
     return out
 
 

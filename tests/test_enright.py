@@ -49,7 +49,11 @@ def test_remesher_attribute_options_from_the_config():
 
     cfg = compose_cfg(["experiment=enright"])
     opts = make_remesher(cfg, 0.01).options
-    assert opts["collapse"] == "midpoint" and opts["interpolation"] == "linear"  # the old behaviour
+    # the measured best on the sheet (docs/deforming.md): half-edge collapses, no relaxation, X on the start sphere
+    assert opts["collapse"] == "half_edge" and opts["interpolation"] == "linear" and opts["relax_weight"] == 0.0
+    assert opts["surface_attributes"] == {"X": 0.0}
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.surface_attributes=[]"])
+    assert make_remesher(cfg, 0.01).options["surface_attributes"] is None
     cfg = compose_cfg(["experiment=enright", "experiment.remesh.collapse=half_edge_first",
                        "experiment.remesh.interpolation=gradient"])
     opts = make_remesher(cfg, 0.01).options

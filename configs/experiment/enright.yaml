@@ -40,12 +40,13 @@ experiment:
     iterations: 2
     adaptive: false
     curvature_factor: 1.0
-    relax: touched      # untouched vertices keep their carried X exact (material error)
-    relax_weight: 0.5   # fraction of the tangential relaxation step (0: no relaxation)
+    relax: touched      # which vertices relaxation moves (with relax_weight > 0)
+    relax_weight: 0.0   # no relaxation: on the thin sheet it lost volume and re-interpolated X every step
+                        # (benchmarks/remesh_attributes.py --steps 40 --t1 1.5, docs/deforming.md); 0.5 before
     max_volume_change: 0.001
-    collapse: midpoint      # "half_edge_first": X kept exactly where a half-edge collapse passes the guards
-    interpolation: linear   # "gradient": 8-14x smaller material error from the remesher (docs/deforming.md)
-    surface_attributes: []  # [X]: interpolated X projected back onto the start sphere f(·, 0) = 0
+    collapse: half_edge     # the kept endpoint keeps x and X exactly; "midpoint" before
+    interpolation: linear   # "gradient": 8-14x smaller remesher error early, unstable on the sheet (docs/deforming.md)
+    surface_attributes: [X] # interpolated X projected back onto the start sphere f(·, 0) = 0; [] before
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 
