@@ -21,7 +21,8 @@ variant says otherwise).
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
   vertex count at the end, the enclosed volume's change against the start mesh and the operation counts.
-  ``--steps 40 --t1 1.5`` runs to T/2.
+  ``--steps 40 --t1 1.5`` runs to T/2, ``--steps 80 --t1 3.0`` to T; with a step count divisible by 4 each
+  row also has ``quarters``: errors, volume change, vertices and the min angle so far at 1/4, 1/2, 3/4 of the span.
 - ``tracker`` (``--tracker``): the measurement of the issue, ``SurfaceTracker(method="material")``
   without remeshing, with the default remesher and with ``collapse="half_edge_first",
   interpolation="gradient"``;
@@ -85,6 +86,11 @@ VARIANTS = {
     "half_edge_no_relax_surface_vol1e-5": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "max_volume_change": 1e-5,
                                            "surface_attributes": {"X": 0.0}},
     "surface_vol1e-5": {**BASE, "max_volume_change": 1e-5, "surface_attributes": {"X": 0.0}},
+    "half_edge_poor_surface": {**BASE, "collapse": "half_edge", "relax": "poor", "surface_attributes": {"X": 0.0}},
+    "half_edge_no_relax_surface_it4": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "iterations": 4,
+                                       "surface_attributes": {"X": 0.0}},
+    "half_edge_first_no_relax_surface": {**BASE, "collapse": "half_edge_first", "relax_weight": 0.0,
+                                         "surface_attributes": {"X": 0.0}},
     "half_edge_no_relax_gradient": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "interpolation": "gradient"},
     "adaptive": {**BASE, "adaptive": True},
     "half_edge_no_relax_adaptive": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True},
@@ -123,6 +129,7 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
     ops = {"splits": 0, "collapses": 0, "flips": 0}
     amin = math.inf
     vol0 = float(_signed_volume(v0, f0, v0.mean(0)))
+    quarters = []
     t0 = time.perf_counter()
     with torch.no_grad():
         for k in range(steps):
@@ -134,9 +141,16 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
                 for key in ops:
                     ops[key] += r.info[key]
             amin = min(amin, math.degrees(float(ts.mesh.min_triangle_angle(x, f))))
+            if steps % 4 == 0 and (k + 1) % (steps // 4) == 0 and k + 1 < steps:  # T/4, T/2, 3T/4 of the span
+                q = errors(field, x, X, tb)
+                quarters.append(dict(t=tb, rms=q["rms"], max=q["max"], min_angle_deg_so_far=amin,
+                                     volume_change=(float(_signed_volume(x, f, v0.mean(0))) - vol0) / vol0,
+                                     vertices=int(x.shape[0])))
     out = errors(field, x, X, t1)
     out.update(min_angle_deg=amin, vertices=int(x.shape[0]), seconds=time.perf_counter() - t0,
                volume_change=(float(_signed_volume(x, f, v0.mean(0))) - vol0) / vol0, **ops)
+    if quarters:
+        out["quarters"] = quarters
     return out
 
 

@@ -295,6 +295,21 @@ class TestAttributes:
         d_all = torch.cdist(v[far], out_all.vertices, compute_mode="donot_use_mm_for_euclid_dist").min(1).values
         assert float(d_all.max()) > 0.0  # relax="all" moves them
 
+    def test_relax_poor_moves_only_corners_of_poor_triangles(self):
+        # relaxation alone (no split, collapse or flip): only corners of triangles below 30° may move
+        v, f = stretched_sphere(2)
+        X = torch.randn(v.shape[0], 3, dtype=F64, generator=torch.Generator().manual_seed(0))
+        ang = triangle_angles(v, f).min(-1).values
+        poor = torch.zeros(v.shape[0], dtype=torch.bool)
+        poor[f[ang < math.radians(30.0)].reshape(-1)] = True
+        assert 0 < int(poor.sum()) < v.shape[0]
+        out = remesh(v, f, ellipsoid, attributes={"X": X}, lo=1e-6, hi=1e6, flip=None, iterations=1, relax="poor")
+        assert torch.equal(out.faces, f)
+        moved = (out.vertices != v).any(-1)
+        assert bool(moved.any()) and not bool((moved & ~poor).any())
+        assert torch.equal(out.attributes["X"][~poor], X[~poor])
+        assert min_angle_deg(out.vertices, out.faces) > min_angle_deg(v, f)
+
     def test_attribute_shapes_kept(self):
         v, f = stretched_sphere(1)
         attrs = {"uv": torch.rand(v.shape[0], 2, dtype=F64), "rgb": torch.rand(v.shape[0], 3, 1, dtype=F64),

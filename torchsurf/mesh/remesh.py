@@ -69,7 +69,7 @@ __all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES",
 FLIP_CRITERIA = ("delaunay", "valence")
 #: Which vertices tangential relaxation moves (``relax=``): every one, those whose star an operation of
 #: this call changed, or those and their one-ring neighbours.
-RELAX_MODES = ("all", "touched", "touched_ring")
+RELAX_MODES = ("all", "touched", "touched_ring", "poor")
 #: How a collapse places the merged vertex (``collapse=``): at the projected edge midpoint with averaged
 #: attributes, at one endpoint, whose position and attributes are kept exactly (half-edge collapse), or
 #: half-edge where the guards allow it and the midpoint where only the midpoint passes them.
@@ -1020,7 +1020,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             (``0``: no relaxation).
         relax: which vertices relaxation moves (:data:`RELAX_MODES`): ``"all"``, ``"touched"`` (those whose
             star a split, collapse or flip of this call changed, and the corners of triangles with an angle
-            below 30°) or ``"touched_ring"`` (those and their neighbours). Every relaxation re-interpolates the moved vertices' attributes, which on a curved
+            below 30°), ``"touched_ring"`` (those and their neighbours) or ``"poor"`` (only the corners of
+            triangles with an angle below 30°). Every relaxation re-interpolates the moved vertices' attributes, which on a curved
             surface costs up to the chord error each time: for attributes carried over many remeshes (the
             material position ``X``), ``"touched"`` leaves the untouched vertices and their values exact.
         project_iterations: eq-11 steps after each change (only with a field).
@@ -1149,7 +1150,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         if D == 3 and relax_weight > 0:
             movable = None
             if relax != "all":
-                movable = tgt[:, 1] > 0
+                # "poor": only the corners of poor triangles, so every other vertex keeps x and its attributes
+                movable = tgt[:, 1] > 0 if relax != "poor" else torch.zeros_like(tgt[:, 1], dtype=torch.bool)
                 with torch.no_grad():  # and the corners of poor triangles, which only relaxation repairs
                     pf = x.detach()[faces]
                     poor = _tri_min_angle(pf[:, 0], pf[:, 1], pf[:, 2]) < _RELAX_ANGLE
