@@ -455,3 +455,18 @@ def test_tracker_on_a_deforming_scene_and_its_backward(dtype):
         assert field(traj[-1], 0.4).abs().max() < 1e-4  # |f| (threshold 0.3): on the surface
         diagonal = float((v.max(0).values - v.min(0).values).norm())
         assert (traj[-1] - traj[0]).norm(dim=-1).max() < 0.5 * diagonal  # float32 measured 0.60 of 1.85
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_no_vertices_gives_empty_velocity(dim):
+    # An empty mesh used to fail in the global rotations' lever-arm scale (max() of an empty tensor).
+    centers = torch.tensor([[0.0] * dim, [0.8] + [0.2] * (dim - 1)], dtype=torch.float64)
+    w = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64) if dim == 3 else 0.5
+    field = ts.RigidMotion(ts.BlobField(centers, radii=0.7), angular_velocity=w)
+    x = torch.zeros(0, dim, dtype=torch.float64, requires_grad=True)
+    v, info = ts.surface_velocity(field, x, 0.1, method="isometric", edges=torch.zeros(0, 2, dtype=torch.long),
+                                  return_info=True)
+    assert v.shape == (0, dim) and v.dtype == torch.float64
+    assert info["determined"].shape == (0,)
+    v.sum().backward()
+    assert x.grad is not None and x.grad.shape == (0, dim)

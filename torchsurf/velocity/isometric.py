@@ -195,7 +195,10 @@ def global_rotations(x: Tensor, tangents: Tensor) -> Tensor:
     """
     like = dict(dtype=x.dtype, device=x.device)
     c0 = x.mean(0)
-    rel = (x - c0) / torch.linalg.vector_norm(x - c0, dim=-1).max().clamp_min(torch.finfo(x.dtype).tiny)
+    dist = torch.linalg.vector_norm(x - c0, dim=-1)
+    # No vertices: no lever arm to scale (max() of an empty tensor raises), the result is (0, k, m) anyway.
+    scale = dist.max() if dist.numel() else torch.ones((), **like)
+    rel = (x - c0) / scale.clamp_min(torch.finfo(x.dtype).tiny)
     if x.shape[-1] == 3:
         U = torch.stack([torch.linalg.cross(e.expand_as(rel), rel, dim=-1) for e in torch.eye(3, **like)], -1)
     else:
