@@ -339,3 +339,29 @@ def test_curvature_default_is_prioritised():
     assert ts.METHODS["curvature"](total_weight=DEFAULT_TOTAL_WEIGHT).levels == (
         {"curvature": 1.0, "total": DEFAULT_TOTAL_WEIGHT},)
     assert ts.METHODS["paper"]().levels == ({"curvature": 1.0, "total": 1.0},)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_zero_points_through_the_torch_func_paths(dim):
+    # torch.func.vmap cannot map an empty batch: a plain callable (autodiff jet), projection through
+    # vmap(grad), the finite-step solver's derivatives and a FlowMapField's autodiff velocity jet all failed
+    # with "IndexError: select(): index 0 out of range" on zero points, while blob fields returned (0, D).
+    x = torch.zeros(0, dim, dtype=torch.float64, requires_grad=True)
+    sphere = lambda p, t: 1.0 - (p * p).sum(-1) + t  # noqa: E731
+    rotate = (lambda p, t: torch.stack([-p[..., 1], p[..., 0]] + [torch.zeros_like(p[..., 0])] * (dim - 2), -1))
+    flow = ts.FlowMapField(ts.BlobField(torch.zeros(1, dim, dtype=torch.float64), radii=0.6), rotate,
+                           bounds=([-1.5] * dim, [1.5] * dim))
+    blob = ts.BlobField(torch.zeros(1, dim, dtype=torch.float64), radii=0.6)
+    for field in (sphere, flow, blob):
+        for method in ("normal", "total", "curvature", "paper"):
+            v = ts.surface_velocity(field, x, 0.1, method=method)
+            assert v.shape == (0, dim) and v.dtype == torch.float64
+        assert ts.surface_velocity(field, x, 0.1, solver="finite_step", dt=0.01).shape == (0, dim)
+        j = ts.jet(field, x, 0.1)
+        assert j.normal.shape == (0, dim) and j.f.shape == (0,)
+        y = ts.project(field, x, 0.1)
+        assert y.shape == (0, dim) and y.dtype == torch.float64
+        (y.sum() + j.normal.sum()).backward()
+        assert x.grad is not None and x.grad.shape == (0, dim)
+        x.grad = None
+    assert ts.surface_velocity(flow, x, 0.1, method="material").shape == (0, dim)

@@ -17,7 +17,7 @@ from ._registry import bind_options, option_names
 
 __all__ = ["set_checks", "checks_enabled", "checks", "check_tensor", "check_points", "check_finite", "check_field_output", "as_time", "floating_dtype_of",
            "safe_norm", "strict_options", "check_count", "check_reduction", "check_chunk_size", "check_weights",
-           "check_point_batch", "check_faces", "REDUCTIONS"]
+           "check_point_batch", "check_faces", "vmap_points", "REDUCTIONS"]
 
 
 # ------------------------------------------------------------------------------- the global switch
@@ -328,3 +328,28 @@ def strict_options(obj):
         return obj(*args, **kwargs)
 
     return wrapper
+
+
+# ------------------------------------------------------------------------------- vmap over points
+def vmap_points(fn, x: Tensor, t: Tensor):
+    """``torch.func.vmap(fn, in_dims=(0, None))(x, t)`` over points ``x`` ``(N, ...)``, also for ``N = 0``.
+
+    ``vmap`` cannot map over an empty batch (the transformed function sees an empty tensor and fails, e.g.
+    in ``grad``), so with no points one stand-in point is mapped and none of its results kept: the outputs
+    have their usual shapes with ``N = 0``, the usual dtypes, and stay connected to ``x`` (zero gradients).
+
+    Example:
+        >>> import torch
+        >>> from torch.func import grad
+        >>> from torchsurf._checks import vmap_points
+        >>> g = vmap_points(grad(lambda xi, ti: (xi * xi).sum() * ti), torch.zeros(0, 3), torch.tensor(2.0))
+        >>> tuple(g.shape)
+        (0, 3)
+    """
+    from torch.func import vmap
+    from torch.utils._pytree import tree_map
+
+    if x.shape[0] == 0:
+        stand_in = x.new_zeros((1,) + tuple(x.shape[1:])) + x.sum()
+        return tree_map(lambda a: a[:0], vmap(fn, in_dims=(0, None))(stand_in, t))
+    return vmap(fn, in_dims=(0, None))(x, t)

@@ -16,9 +16,9 @@ from typing import Callable, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor
-from torch.func import jacfwd, vmap
+from torch.func import jacfwd
 
-from .._checks import as_time, check_tensor
+from .._checks import as_time, check_tensor, vmap_points
 from .base import Field, ImplicitField, field_dim
 
 __all__ = ["FlowMapField", "flow_map", "velocity_jet_autodiff", "rk4_steps"]
@@ -100,7 +100,7 @@ def velocity_jet_autodiff(velocity: Velocity) -> VelocityJet:
     def jet(x: Tensor, t: Tensor, order: int) -> Tuple[Tensor, ...]:
         if order == 0:
             return (velocity(x, t),)
-        _, aux = vmap(nested[order], in_dims=(0, None))(x, t)
+        _, aux = vmap_points(nested[order], x, t)
         return tuple(reversed(aux))
 
     return jet

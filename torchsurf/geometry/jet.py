@@ -13,9 +13,9 @@ from typing import Callable, Dict, Optional
 
 import torch
 from torch import Tensor
-from torch.func import grad_and_value, jacfwd, jvp, vmap
+from torch.func import grad_and_value, jacfwd, jvp
 
-from .._checks import as_time, check_field_output, check_finite, check_points, checks_enabled
+from .._checks import as_time, check_field_output, check_finite, check_points, checks_enabled, vmap_points
 from .._registry import Registry
 from ..fields.base import Field, check_field_time, field_dim
 from .curvature import CURVATURE_NAMES, curvature_rates_cf
@@ -171,7 +171,7 @@ def autodiff_derivatives(field: Field, x: Tensor, t: Tensor, order: int = 3) -> 
             ((h, grad_t), (_, f_t)), (g, f) = jacfwd(first, argnums=(0, 1), has_aux=True)(xi, ti)
             return dict(f=f, grad=g, hess=h, f_t=f_t, grad_t=grad_t)
 
-        return vmap(low, in_dims=(0, None))(x, t)
+        return vmap_points(low, x, t)
 
     def order1(xi, ti):
         g, f = grad_and_value(f0)(xi, ti)
@@ -186,7 +186,7 @@ def autodiff_derivatives(field: Field, x: Tensor, t: Tensor, order: int = 3) -> 
         (third, hess_t), (_, grad_t), (_, f_t) = jac
         return dict(f=f, grad=g, hess=h, third=third, f_t=f_t, grad_t=grad_t, hess_t=hess_t)
 
-    return vmap(order3, in_dims=(0, None))(x, t)
+    return vmap_points(order3, x, t)
 
 
 def all_finite(*tensors: Tensor) -> bool:

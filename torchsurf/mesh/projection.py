@@ -6,9 +6,9 @@ from typing import Optional, Tuple
 
 import torch
 from torch import Tensor
-from torch.func import grad_and_value, vmap
+from torch.func import grad_and_value
 
-from .._checks import as_time, check_finite, check_points
+from .._checks import as_time, check_finite, check_points, vmap_points
 from ..fields.base import Field, check_field_time, field_dim
 
 __all__ = ["field_value_and_grad", "project", "check_on_surface", "OffSurfaceWarning"]
@@ -25,7 +25,7 @@ def field_value_and_grad(field: Field, x: Tensor, t: Tensor) -> Tuple[Tensor, Te
     own = getattr(field, "value_and_grad", None)
     if callable(own):
         return own(x, t)
-    g, f = vmap(grad_and_value(lambda xi, ti: field(xi, ti)), in_dims=(0, None))(x, t)
+    g, f = vmap_points(grad_and_value(lambda xi, ti: field(xi, ti)), x, t)
     return f, g
 
 

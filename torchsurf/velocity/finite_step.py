@@ -18,8 +18,9 @@ from typing import Optional, Dict, Tuple
 
 import torch
 from torch import Tensor
-from torch.func import grad_and_value, jacfwd, vmap
+from torch.func import grad_and_value, jacfwd
 
+from .._checks import vmap_points
 from ..geometry.curvature import curvatures
 from .curvature_invariance import CURVATURE_ORDER
 from .solvers import SolveContext, batched_lbfgs, lstsq_solve, register_solver
@@ -39,7 +40,7 @@ def value_grad_hess(field, y: Tensor, t: Tensor) -> Tuple[Tensor, Tensor, Tensor
         h, (g, f) = jacfwd(order1, has_aux=True)(xi, ti)
         return f, g, h
 
-    return vmap(order2, in_dims=(0, None))(y, t)
+    return vmap_points(order2, y, t)
 
 
 @register_solver("finite_step")
