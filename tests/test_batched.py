@@ -171,3 +171,15 @@ def test_vmap_with_checks_on_skips_only_the_unreadable_checks():
     v = torch.func.vmap(lambda s, xi: torch.func.functional_call(model, s, (xi,)))(state, torch.stack(xs))
     loop = torch.stack([ts.surface_velocity(f, xi, 0.1) for f, xi in zip(fields, xs)])
     assert (v - loop).abs().max() <= 1e-12
+
+
+@pytest.mark.parametrize("method,solver,extra", [("isometric", None, "edges"), ("curvature", "finite_step", "dt")])
+def test_native_batch_unsupported_solvers_raise_a_clear_error(method, solver, extra):
+    # Both used to fail inside torch.func with a RuntimeError about data-dependent control flow or
+    # requires_grad_; now a ValueError names the solver and says to call once per scene.
+    fields, xs = _fields(n_points=10)
+    bf = _batched_field(fields, 3)
+    x = torch.stack(xs)
+    opts = {"edges": torch.tensor([[0, 1], [1, 2]])} if extra == "edges" else {"dt": 0.01}
+    with pytest.raises(ValueError, match="does not run on a batch of scenes.*once per scene"):
+        ts.surface_velocity(bf, x, 0.0, method=method, solver=solver, **opts)

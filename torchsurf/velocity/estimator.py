@@ -238,7 +238,8 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
             (a field with ``batch_size == B``, e.g. a :class:`~torchsurf.BlobField` with centres
             ``(B, P, D)`` and a padding ``mask``), then ``v`` is ``(B, N, D)`` and every info entry gets a
             leading ``B`` (one ``torch.func.vmap`` over the scenes, so the per-scene code runs with the value
-            checks off inside and the blob backend takes its dense path; the points are checked here).
+            checks off inside and the blob backend takes its dense path; the points are checked here). Not
+            with the ``"isometric"`` method or the ``"finite_step"`` solver (ValueError): call once per scene.
         t: time, float or 0-dim tensor.
         method: a name in :data:`METHODS`.
         solver: a name in :data:`~torchsurf.velocity.solvers.SOLVERS` (``"lstsq"``, ``"adam"``, ``"lbfgs"``,
@@ -264,8 +265,8 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         finite; ``v`` is zero there).
 
     Raises:
-        ValueError: unknown method or solver, bad shapes, non-finite points. TypeError: non-float points,
-        unknown options.
+        ValueError: unknown method or solver, bad shapes, non-finite points, a batch of scenes with the
+        ``"isometric"`` method or the ``"finite_step"`` solver. TypeError: non-float points, unknown options.
 
     Sync-free: with the value checks off (:func:`torchsurf.set_checks` / ``with ts.checks(False):``) the
     finiteness and time-range checks are skipped and the per-point methods (``"normal"``, ``"total"``,
@@ -332,6 +333,13 @@ class _SceneVelocity(nn.Module):
                                 backend=backend, **options)
 
 
+# Solvers that cannot run under the batch's vmap, and why.
+_UNBATCHED_SOLVERS = {
+    "isometric": "its global conjugate-gradient solve stops on values (and takes the edges of one mesh)",
+    "finite_step": "its L-BFGS minimiser differentiates with torch.autograd inside",
+}
+
+
 def _batched_velocity(field, x: Tensor, t, method: str, solver: Optional[str], return_info: bool,
                       jet: Optional[SurfaceJet], backend: str, options: Dict):
     """:func:`surface_velocity` of points ``(B, N, D)`` on a batched field: one vmap over the scenes."""
@@ -349,7 +357,12 @@ def _batched_velocity(field, x: Tensor, t, method: str, solver: Optional[str], r
         raise TypeError(f"x must be a floating point tensor, got {x.dtype}")
     check_finite(x, "x")
     t = as_time(t, x)
-    _split_options(method, solver, options)  # unknown options raise here, outside the transform
+    name = _split_options(method, solver, options)[2]  # unknown options raise here, outside the transform
+    if name in _UNBATCHED_SOLVERS:
+        # Under vmap these fail deep inside torch.func (data-dependent control flow, requires_grad_).
+        raise ValueError(f"solver {name!r} (method {method!r}) does not run on a batch of scenes (x of shape "
+                         f"(B, N, D) = {tuple(x.shape)}): {_UNBATCHED_SOLVERS[name]}; call surface_velocity "
+                         f"once per scene with x[b] (N, D) instead")
     scene = _SceneVelocity(field, method, solver, return_info, backend, options)
     state = {f"field.{k}": v for k, v in list(field.named_parameters()) + list(field.named_buffers())
              if v is not None}
