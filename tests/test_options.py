@@ -115,3 +115,19 @@ def test_registries_name_the_closest_entry(scene):
         ts.surface_velocity(field, v, 0.0, method="isometric", edges=edges, preconditioner="multigird")
     with pytest.raises(ValueError, match="did you mean 'rk4'"):
         ts.SurfaceTracker(field, integrator="rk5")
+
+
+@pytest.mark.parametrize("obj", [ts.from_field, ts.icosphere, ts.project, ts.jet, ts.mesh.remesh, ts.mesh.Remesher,
+                                 ts.BlobField, ts.KeyframedBlobField, ts.RigidMotion, ts.FlowMapField],
+                         ids=lambda o: o.__name__)
+def test_entry_points_name_the_valid_options(obj):
+    """The README promises that unknown options raise a TypeError naming the valid ones; these entry points
+    used to give Python's bare "got an unexpected keyword argument" instead."""
+    fn = obj.__init__ if inspect.isclass(obj) else obj
+    params = [p for p in inspect.signature(fn).parameters.values() if p.name != "self"]
+    required = [p for p in params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    valid = [p.name for p in params]
+    for opt in [p.name for p in params if p.default is not p.empty]:
+        bad = misspell(opt, valid)
+        with pytest.raises(TypeError, match=f"unknown option '{bad}' .*valid options"):
+            obj(*[None] * len(required), **{bad: 1})

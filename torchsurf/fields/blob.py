@@ -7,7 +7,7 @@ from typing import Optional, Sequence, Tuple
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_time, check_finite, check_tensor
+from .._checks import as_time, check_finite, check_tensor, strict_options
 from .base import ImplicitField
 
 __all__ = ["BlobField", "blob_value"]
@@ -38,6 +38,7 @@ def _as_param(value: Tensor, learnable: bool) -> Tensor:
     return nn.Parameter(value) if learnable else value
 
 
+@strict_options
 class BlobField(ImplicitField):
     r"""Sum of compactly supported blobs (eq 12), optionally with particles in uniform linear motion.
 

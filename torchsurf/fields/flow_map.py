@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 from torch.func import jacfwd
 
-from .._checks import as_time, check_tensor, vmap_points
+from .._checks import as_time, check_tensor, strict_options, vmap_points
 from .base import Field, ImplicitField, field_dim
 
 __all__ = ["FlowMapField", "flow_map", "velocity_jet_autodiff", "rk4_steps"]
@@ -113,6 +113,7 @@ def _as_box(value, dim: int, name: str) -> Tensor:
     return v
 
 
+@strict_options
 class FlowMapField(ImplicitField):
     r"""An initial field advected by a velocity field: ``f(x, t) = f₀(Φ(x; t → t₀), t₀)``.
 

@@ -6,7 +6,7 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-from .._checks import as_time, check_finite, check_tensor
+from .._checks import as_time, check_finite, check_tensor, strict_options
 from .blob import BlobField
 
 __all__ = ["KeyframedBlobField", "finite_difference_velocities", "from_keyframes"]
@@ -37,6 +37,7 @@ def finite_difference_velocities(times: Tensor, centers: Tensor) -> Tensor:
     return torch.cat([first[None], interior, last[None]])
 
 
+@strict_options
 class KeyframedBlobField(BlobField):
     r"""A :class:`BlobField` whose particle centres follow keyframes.
 

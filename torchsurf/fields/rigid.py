@@ -7,7 +7,7 @@ import torch
 from torch import Tensor, nn
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-from .._checks import as_time, check_finite, check_points
+from .._checks import as_time, check_finite, check_points, strict_options
 from .base import Field, ImplicitField, check_field_time, field_dim
 
 __all__ = ["RigidMotion", "rotation_matrix"]
@@ -28,6 +28,7 @@ def rotation_matrix(angle: Tensor, dim: int) -> Tensor:
     return axis_angle_to_rotation_matrix(torch.stack([z, z, angle]).reshape(1, 3))[0, :2, :2]
 
 
+@strict_options
 class RigidMotion(ImplicitField):
     r"""A field carried by a rigid motion.
 

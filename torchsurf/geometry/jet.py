@@ -15,7 +15,8 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value, jacfwd, jvp
 
-from .._checks import as_time, check_field_output, check_finite, check_points, checks_enabled, vmap_points
+from .._checks import (as_time, check_field_output, check_finite, check_points, checks_enabled, strict_options,
+                       vmap_points)
 from .._registry import Registry
 from ..fields.base import Field, check_field_time, field_dim
 from .curvature import CURVATURE_NAMES, curvature_rates_cf
@@ -281,6 +282,7 @@ def _auto_backend(field: Field) -> str:
     return name if name in JET_BACKENDS else "autodiff"
 
 
+@strict_options
 def jet(field: Field, x: Tensor, t: Tensor | float, backend: str = "auto", order: int = 3) -> SurfaceJet:
     r"""Compute the :class:`SurfaceJet` of ``field`` at points ``x`` and time ``t``.
 

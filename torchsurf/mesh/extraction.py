@@ -9,7 +9,7 @@ import trimesh
 from skimage import measure
 from torch import Tensor
 
-from .._checks import as_time, check_field_output, check_tensor
+from .._checks import as_time, check_field_output, check_tensor, strict_options
 from ..fields.base import Field, field_dim
 from .projection import project
 
@@ -55,6 +55,7 @@ def _grid_values(field: Field, axes: Sequence[Tensor], t: Tensor, chunk: int = 1
     return vals.reshape(grids[0].shape).cpu().numpy().astype(np.float64)
 
 
+@strict_options
 def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, bounds: Optional[Tensor] = None,
                project_iterations: int = 5, dim: Optional[int] = None, dtype: Optional[torch.dtype] = None,
                device=None) -> Tuple[Tensor, Tensor]:
@@ -163,6 +164,7 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
     return vertices, faces_t
 
 
+@strict_options
 def icosphere(subdivisions: int = 2, radius: float = 1.0, center: Optional[Sequence[float] | Tensor] = None,
               dtype: Optional[torch.dtype] = None, device=None) -> Tuple[Tensor, Tensor]:
     """A geodesic sphere (:func:`trimesh.creation.icosphere`): ``(vertices (V, 3), faces (F, 3))``.

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 from torch.func import grad_and_value
 
-from .._checks import as_time, check_finite, check_points, vmap_points
+from .._checks import as_time, check_finite, check_points, strict_options, vmap_points
 from ..fields.base import Field, check_field_time, field_dim
 
 __all__ = ["field_value_and_grad", "project", "check_on_surface", "OffSurfaceWarning"]
@@ -42,6 +42,7 @@ def _newton_step(f: Tensor, g: Tensor, max_step: Optional[float]) -> Tensor:
     return step
 
 
+@strict_options
 def project(field: Field, x: Tensor, t: Tensor | float, iterations: int = 3,
             max_step: Optional[float] = None, check: bool = True) -> Tensor:
     r"""Put points back on the surface ``f(·, t) = 0`` with the Newton-like iteration of eq 11.

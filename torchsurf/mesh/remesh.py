@@ -56,7 +56,7 @@ import torch
 from torch import Tensor, nn
 from torch.func import grad, jacfwd, vmap
 
-from .._checks import as_time, check_tensor
+from .._checks import as_time, check_tensor, strict_options
 from ..fields.base import Field, check_field_time, field_dim
 from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curvature
 from .projection import field_value_and_grad, project
@@ -980,6 +980,7 @@ def _is_closed(faces: Tensor, V: int) -> bool:
     return bool(((in_seg >= 0) & (out_seg >= 0))[used].all())
 
 
+@strict_options
 def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
            attributes: Optional[Dict[str, Tensor]] = None, target_length: Optional[float] = None,
            lo: float = 0.8, hi: float = 4.0 / 3.0, iterations: int = 5, adaptive: bool = False,
@@ -1170,6 +1171,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     return RemeshResult(x, faces, attrs, info)
 
 
+@strict_options
 class Remesher(nn.Module):
     r"""Module form of :func:`remesh`: the options are fixed at construction, the mesh is passed to forward.
 
