@@ -695,6 +695,16 @@ def test_bad_inputs_raise_documented_errors(translating):
             tr(v, f, t, 1.0, 1)
     with pytest.raises(ValueError, match="t0"):
         tr(v, f, torch.zeros(2), 1.0, 1)
+    # a time that requires grad would lose its gradient silently (the step times are plain numbers)
+    for name, (t0, t1) in {"t0": (torch.tensor(0.0, dtype=F64, requires_grad=True), 1.0),
+                           "t1": (0.0, torch.tensor(1.0, dtype=F64, requires_grad=True))}.items():
+        with pytest.raises(ValueError, match=f"{name} requires grad"):
+            tr(v, f, t0, t1, 1)
+        with pytest.raises(ValueError, match=f"{name} requires grad"):
+            tr.track(v, f, t0, t1, 1)
+    with torch.no_grad():  # nothing to lose: accepted
+        tr(v, f, torch.tensor(0.0, dtype=F64, requires_grad=True), 0.1, 1)
+    tr(v, f, torch.tensor(0.0, dtype=F64), 0.1, 1)  # a 0-dim tensor without grad is a time
     with pytest.raises(ValueError, match="save_every"):
         tr.track(v, f, 0.0, 1.0, 1, save_every=0)
     with pytest.raises(TypeError, match="save_every"):

@@ -55,6 +55,10 @@ def _check_time(t: object, name: str) -> float:
         raise TypeError(f"{name} must be a float or a 0-dim tensor, got {type(t).__name__}")
     if isinstance(t, Tensor) and t.numel() != 1:
         raise ValueError(f"{name} must be a float or a 0-dim tensor, got shape {tuple(t.shape)}")
+    if isinstance(t, Tensor) and t.requires_grad and torch.is_grad_enabled():
+        # the step times are plain numbers (dt = (t1 - t0) / steps): a gradient on them would be lost silently
+        raise ValueError(f"{name} requires grad, but the tracker's times are not differentiable: pass "
+                         f"{name}.detach() (or a float); gradients reach the field's parameters and the vertices")
     t = float(t)
     if t != t or t in (float("inf"), float("-inf")):
         raise ValueError(f"t0 and t1 must be finite, got {name} = {t}")
@@ -277,7 +281,8 @@ class SurfaceTracker(nn.Module):
 
     Raises:
         ValueError: unknown method, integrator or warm start, ``steps < 1``, invalid mesh, attributes whose
-            first dimension is not ``V``, non-finite times, ``max_displacement`` not positive, input
+            first dimension is not ``V``, non-finite times, a time that requires grad (the tracker's times are
+            not differentiable), ``max_displacement`` not positive, input
             vertices off the surface with ``check_surface="raise"``.
         TypeError: an unknown velocity option, ``steps`` (or ``remesh_every``, ``topology_every``) not an int
             (``True`` included), times not numbers, ``field``/``fairing``/``remesh``/``topology``/``callback``
