@@ -428,3 +428,14 @@ def test_blob_grid_values_match_the_field():
         batch.grid_values([torch.linspace(0, 1, 4, dtype=torch.float64)] * 3)
     with pytest.raises(ValueError, match="axes"):
         fields[0].grid_values([torch.linspace(0, 1, 4, dtype=torch.float64)] * 2)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_from_field_half_precision_dtype(dtype):
+    # numpy has no bfloat16: the grid values go to marching cubes as float64 (was: "unsupported ScalarType")
+    v, f = from_field(lambda x, t: 1.0 - (x * x).sum(-1), 0.0, resolution=8, dim=3, dtype=dtype,
+                      bounds=torch.tensor([[-1.5] * 3, [1.5] * 3]))
+    assert v.dtype == dtype and f.dtype == torch.long and f.shape[1] == 3 and f.shape[0] > 100
+    r = v.double().norm(dim=-1)
+    # projected onto the unit sphere in that precision (bfloat16: eps 7.8e-3)
+    assert (r - 1.0).abs().max() < 4 * torch.finfo(dtype).eps

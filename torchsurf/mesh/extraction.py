@@ -46,13 +46,13 @@ def _grid_values(field: Field, axes: Sequence[Tensor], t: Tensor, chunk: int = 1
         if not isinstance(vals, Tensor) or tuple(vals.shape) != tuple(int(a.shape[0]) for a in axes):
             raise ValueError(f"field.grid_values must return the grid's shape {[int(a.shape[0]) for a in axes]}, "
                              f"got {getattr(vals, 'shape', type(vals).__name__)}")
-        return vals.detach().cpu().numpy().astype(np.float64)
+        return vals.detach().cpu().to(torch.float64).numpy()  # numpy has no bfloat16
     grids = torch.meshgrid(*axes, indexing="ij")
     pts = torch.stack([g.reshape(-1) for g in grids], dim=-1)
     with torch.no_grad():
         vals = torch.cat([check_field_output(field(pts[i:i + chunk], t), pts[i:i + chunk])
                           for i in range(0, pts.shape[0], chunk)])
-    return vals.reshape(grids[0].shape).cpu().numpy().astype(np.float64)
+    return vals.reshape(grids[0].shape).cpu().to(torch.float64).numpy()
 
 
 @strict_options
@@ -127,7 +127,7 @@ def from_field(field: Field, t: Tensor | float = 0.0, resolution: int = 64, boun
     if not (vol.min() < 0.0 < vol.max()):
         raise ValueError(f"the field has no zero crossing inside bounds {bounds.tolist()} at t={float(tt)} "
                          f"(values in [{vol.min():.3g}, {vol.max():.3g}])")
-    origin = lo.detach().cpu().numpy().astype(np.float64)
+    origin = lo.detach().cpu().to(torch.float64).numpy()
     if D == 3:
         verts, faces, _, _ = measure.marching_cubes(vol, level=0.0, spacing=spacing_np, gradient_direction="ascent")
         mesh = trimesh.Trimesh(verts.astype(np.float64) + origin, faces, process=True)  # merge duplicate vertices
