@@ -96,12 +96,19 @@ def test_functions(fn):
     """Functions reject unknown keywords before touching their inputs (their signature has no **kwargs)."""
     params = inspect.signature(fn).parameters.values()
     assert not any(p.kind == p.VAR_KEYWORD for p in params), fn.__name__
+    _call_with_misspelled_options(fn, fn, "'{bad}'|{bad}")
+
+
+def _call_with_misspelled_options(signature_of, call, pattern):
+    """Call ``call`` once per optional parameter of ``signature_of`` with that option misspelled (required
+    arguments ``None``) and expect a TypeError matching ``pattern`` (``{bad}``: the misspelled name)."""
+    params = [p for p in inspect.signature(signature_of).parameters.values() if p.name != "self"]
     required = [p for p in params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     valid = [p.name for p in params]
     for opt in [p.name for p in params if p.default is not p.empty]:
         bad = misspell(opt, valid)
-        with pytest.raises(TypeError, match=f"'{bad}'|{bad}"):
-            fn(*[None] * len(required), **{bad: 1})
+        with pytest.raises(TypeError, match=pattern.format(bad=bad)):
+            call(*[None] * len(required), **{bad: 1})
 
 
 def test_registries_name_the_closest_entry(scene):
@@ -123,11 +130,5 @@ def test_registries_name_the_closest_entry(scene):
 def test_entry_points_name_the_valid_options(obj):
     """The README promises that unknown options raise a TypeError naming the valid ones; these entry points
     used to give Python's bare "got an unexpected keyword argument" instead."""
-    fn = obj.__init__ if inspect.isclass(obj) else obj
-    params = [p for p in inspect.signature(fn).parameters.values() if p.name != "self"]
-    required = [p for p in params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    valid = [p.name for p in params]
-    for opt in [p.name for p in params if p.default is not p.empty]:
-        bad = misspell(opt, valid)
-        with pytest.raises(TypeError, match=f"unknown option '{bad}' .*valid options"):
-            obj(*[None] * len(required), **{bad: 1})
+    _call_with_misspelled_options(obj.__init__ if inspect.isclass(obj) else obj, obj,
+                                  "unknown option '{bad}' .*valid options")
