@@ -333,13 +333,6 @@ class _SceneVelocity(nn.Module):
                                 backend=backend, **options)
 
 
-# Solvers that cannot run under the batch's vmap, and why.
-_UNBATCHED_SOLVERS = {
-    "isometric": "its global conjugate-gradient solve stops on values (and takes the edges of one mesh)",
-    "finite_step": "its L-BFGS minimiser differentiates with torch.autograd inside",
-}
-
-
 def _batched_velocity(field, x: Tensor, t, method: str, solver: Optional[str], return_info: bool,
                       jet: Optional[SurfaceJet], backend: str, options: Dict):
     """:func:`surface_velocity` of points ``(B, N, D)`` on a batched field: one vmap over the scenes."""
@@ -358,10 +351,11 @@ def _batched_velocity(field, x: Tensor, t, method: str, solver: Optional[str], r
     check_finite(x, "x")
     t = as_time(t, x)
     name = _split_options(method, solver, options)[2]  # unknown options raise here, outside the transform
-    if name in _UNBATCHED_SOLVERS:
+    why = getattr(SOLVERS.get(name), "unbatched", None)  # declared at registration (register_solver)
+    if why:
         # Under vmap these fail deep inside torch.func (data-dependent control flow, requires_grad_).
         raise ValueError(f"solver {name!r} (method {method!r}) does not run on a batch of scenes (x of shape "
-                         f"(B, N, D) = {tuple(x.shape)}): {_UNBATCHED_SOLVERS[name]}; call surface_velocity "
+                         f"(B, N, D) = {tuple(x.shape)}): {why}; call surface_velocity "
                          f"once per scene with x[b] (N, D) instead")
     scene = _SceneVelocity(field, method, solver, return_info, backend, options)
     state = {f"field.{k}": v for k, v in list(field.named_parameters()) + list(field.named_buffers())

@@ -43,7 +43,7 @@ def value_grad_hess(field, y: Tensor, t: Tensor) -> Tuple[Tensor, Tensor, Tensor
     return vmap_points(order2, y, t)
 
 
-@register_solver("finite_step")
+@register_solver("finite_step", unbatched="its L-BFGS minimiser differentiates with torch.autograd inside")
 def finite_step_solve(system: LinearSystem, ctx: SolveContext, dt: float | None = None, steps: int = 20,
                       history: int = 5, level_set_weight: float = 100.0, tol: Optional[float] = None,
                       max_move: float = 0.1) -> Tuple[Tensor, Dict]:

@@ -411,7 +411,7 @@ def _per_vertex_blocks(system: LinearSystem, tol: Optional[float]):
     return a_fix.t(), P.movedim(-1, 0), Nm.movedim(-1, 0), r.t()
 
 
-@register_solver("isometric")
+@register_solver("isometric", unbatched="its global conjugate-gradient solve stops on values (and takes the edges of one mesh)")
 def isometric_solve(system: LinearSystem, ctx: SolveContext, edges: Optional[Tensor] = None,
                     isometry_weight: float = DEFAULT_ISOMETRY_WEIGHT, a0: Optional[Tensor] = None,
                     v0: Optional[Tensor] = None, rtol: Optional[float] = None, max_iter: int = 2000,

@@ -45,9 +45,16 @@ SolverFn = Callable[..., Tuple[Tensor, Dict[str, Tensor]]]
 SOLVERS: Registry = Registry("solver")
 
 
-def register_solver(name: str):
-    """Register ``fn(system, ctx, **options) -> (a (N, k), info)``."""
-    return SOLVERS.register(name)
+def register_solver(name: str, unbatched: Optional[str] = None):
+    """Register ``fn(system, ctx, **options) -> (a (N, k), info)``.
+
+    ``unbatched``: why the solver cannot run under the ``torch.func.vmap`` over a batch of scenes (stored as
+    ``fn.unbatched``; :func:`~torchsurf.surface_velocity` then raises a ValueError for ``x`` ``(B, N, D)``)."""
+    def deco(fn):
+        fn.unbatched = unbatched
+        return SOLVERS.register(name, fn)
+
+    return deco
 
 
 def _level_equations(system: LinearSystem):
