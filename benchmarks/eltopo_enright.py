@@ -68,7 +68,7 @@ def read_frame(path: str):
     used = np.zeros(nv, bool)
     used[tri.ravel()] = True
     remap = np.cumsum(used) - 1
-    return t, torch.from_numpy(x[used].copy()), torch.from_numpy(remap[tri])
+    return t, torch.from_numpy(x[used].astype(np.float64)), torch.from_numpy(remap[tri])  # native byte order
 
 
 def read_header_time(path: str) -> float:
