@@ -16,7 +16,8 @@ variant says otherwise).
   relaxation; ``only_flip``; ``only_relax``: ``relax="all"``, nothing else) and the attribute options
   (``collapse="half_edge"`` / ``"half_edge_first"``, ``split_attributes="projected"``,
   ``interpolation="gradient"``, ``relax``,
-  ``relax_weight``, ``surface_attributes={"X": 0.0}``: ``X`` projected back onto the start sphere, ``adaptive``).
+  ``relax_weight``, ``surface_attributes={"X": 0.0}``: ``X`` projected back onto the start sphere, ``adaptive``,
+  ``material="X"`` with ``material_stretch`` 1-4: the material guard of collapses and flips).
   Besides the
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
@@ -91,6 +92,10 @@ VARIANTS = {
                                        "surface_attributes": {"X": 0.0}},
     "half_edge_first_no_relax_surface": {**BASE, "collapse": "half_edge_first", "relax_weight": 0.0,
                                          "surface_attributes": {"X": 0.0}},
+    # the material guard: collapses and flips may not join points further apart in X than K · hi · L
+    **{f"half_edge_no_relax_surface_material{k:g}": {**BASE, "collapse": "half_edge", "relax_weight": 0.0,
+                                                     "surface_attributes": {"X": 0.0}, "material": "X",
+                                                     "material_stretch": float(k)} for k in (1, 2, 3, 4)},
     "half_edge_no_relax_gradient": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "interpolation": "gradient"},
     "adaptive": {**BASE, "adaptive": True},
     "half_edge_no_relax_adaptive": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True},

@@ -60,6 +60,12 @@ def test_remesher_attribute_options_from_the_config():
     assert opts["collapse"] == "half_edge_first" and opts["interpolation"] == "gradient"
     with pytest.raises(ValueError, match="collapse"):
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.collapse=half"]), 0.01)
+    assert make_remesher(compose_cfg(["experiment=enright"]), 0.01).options["material"] is None
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.material=X", "experiment.remesh.material_stretch=3"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["material"] == "X" and opts["material_stretch"] == 3.0
+    with pytest.raises(ValueError, match="material_stretch"):
+        make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.material_stretch=0"]), 0.01)
 
 
 def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):

@@ -678,6 +678,97 @@ class TestSurfaceAttributes:
             remesh(_V0, _F0, args.pop("field"), 0.0, **args)
 
 
+# --------------------------------------------------------------------------------- material guard
+def _grid(n, h=1.0):
+    """A flat ``n × n`` grid of spacing ``h`` (open mesh, consistently oriented) in the z = 0 plane."""
+    i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+    X = torch.stack([i.reshape(-1) * h, j.reshape(-1) * h, torch.zeros(n * n)], 1).to(F64)
+    q = (i[:-1, :-1] * n + j[:-1, :-1]).reshape(-1)
+    return X, torch.cat([torch.stack([q, q + n, q + n + 1], 1), torch.stack([q, q + n + 1, q + 1], 1)])
+
+
+def _material_lengths(out, name="X"):
+    e = edges_of(out.faces)
+    Xo = out.attributes[name]
+    return (Xo[e[:, 0]] - Xo[e[:, 1]]).norm(dim=1)
+
+
+class TestMaterialGuard:
+    """``material="X"``: collapses and flips may not join points further apart in ``X`` than
+    ``material_stretch · hi · L`` (the surface compressed 4x along x: every x edge is a collapse candidate)."""
+
+    @pytest.mark.parametrize("collapse", ["half_edge", "midpoint", "half_edge_first"])
+    def test_compressed_grid_keeps_material_edges_bounded(self, collapse):
+        X, f = _grid(12)
+        v = X * torch.tensor([0.25, 1.0, 1.0], dtype=F64)
+        opts = dict(attributes={"X": X}, target_length=1.0, iterations=3, relax_weight=0.0, collapse=collapse)
+        free = remesh(v, f, **opts)
+        bound = 2.0 * (4.0 / 3.0)  # material_stretch · hi · L
+        assert free.info["collapses"] > 0 and float(_material_lengths(free).max()) > bound  # what the guard stops
+        out = remesh(v, f, material="X", material_stretch=2.0, **opts)
+        assert_healthy(out.vertices, out.faces, closed=False)
+        assert out.info["collapses"] > 0  # the guard does not forbid every collapse
+        assert float(_material_lengths(out).max()) <= bound + 1e-12
+        assert out.vertices.shape[0] > free.vertices.shape[0]
+        # a tighter stretch, a tighter bound (half_edge_first may then take more midpoint collapses)
+        tight = remesh(v, f, material="X", material_stretch=1.5, **opts)
+        assert_healthy(tight.vertices, tight.faces, closed=False)
+        assert float(_material_lengths(tight).max()) <= 1.5 * (4.0 / 3.0) + 1e-12
+
+    def test_flip_guard_rejects_a_long_material_diagonal(self):
+        # a thin rhombus in space that the Delaunay flip would fix, whose new diagonal is long in X
+        v = torch.tensor([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 0.2, 0.0], [1.0, -0.2, 0.0]], dtype=F64)
+        f = torch.tensor([[0, 1, 2], [1, 0, 3]])
+        X = torch.tensor([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 3.0, 0.0], [1.0, -3.0, 0.0]], dtype=F64)
+        opts = dict(attributes={"X": X}, target_length=2.0, iterations=1, relax_weight=0.0, lo=1e-3, hi=10.0)
+        assert remesh(v, f, **opts).info["flips"] == 1
+        out = remesh(v, f, material="X", material_stretch=0.2, **opts)  # bound 0.2 · 10 · 2 = 4 < |X_c − X_d| = 6
+        assert out.info["flips"] == 0 and out.info["flips_rejected"] == 1 and torch.equal(out.faces, f)
+        # allowed where the old diagonal was longer in the material than the new one
+        X2 = torch.tensor([[-9.0, 0.0, 0.0], [9.0, 0.0, 0.0], [1.0, 3.0, 0.0], [1.0, -3.0, 0.0]], dtype=F64)
+        assert remesh(v, f, material="X", material_stretch=0.2, **{**opts, "attributes": {"X": X2}}).info["flips"] == 1
+
+    def test_polyline(self):
+        # a straight open polyline with 4x compressed spacing in space, material spacing 1
+        n = 25
+        s = torch.arange(n, dtype=F64)
+        X = torch.stack([s, torch.zeros_like(s)], 1)
+        v = X * 0.25
+        f = torch.stack([torch.arange(n - 1), torch.arange(1, n)], 1)
+        opts = dict(attributes={"X": X}, target_length=1.0, iterations=3, collapse="half_edge")
+        free = remesh(v, f, **opts)
+        assert float(_material_lengths(free).max()) > 2.0 * (4.0 / 3.0)
+        out = remesh(v, f, material="X", material_stretch=2.0, **opts)
+        assert_healthy(out.vertices, out.faces, closed=False)
+        assert out.info["collapses"] > 0 and float(_material_lengths(out).max()) <= 2.0 * (4.0 / 3.0) + 1e-12
+
+    def test_off_by_default_and_module_equals_function(self):
+        X, f = _grid(8)
+        v = X * torch.tensor([0.3, 1.0, 1.0], dtype=F64)
+        opts = dict(target_length=1.0, iterations=2, relax_weight=0.0, collapse="half_edge")
+        a = remesh(v, f, attributes={"X": X}, **opts)
+        b = remesh(v, f, attributes={"X": X}, material=None, material_stretch=1.0, **opts)  # stretch unused
+        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces)
+        c = remesh(v, f, attributes={"X": X}, material="X", material_stretch=1.5, **opts)
+        d = Remesher(material="X", material_stretch=1.5, **opts)(v, f, attributes={"X": X})
+        assert torch.equal(c.vertices, d.vertices) and torch.equal(c.faces, d.faces) and c.info == d.info
+        assert c.vertices.shape[0] > a.vertices.shape[0]
+
+    @pytest.mark.parametrize("kwargs, err, match", [
+        ({"material": "Y"}, ValueError, "not among the attributes"),
+        ({"material": 3}, TypeError, "material"),
+        ({"material": "X", "material_stretch": 0.0}, ValueError, "material_stretch"),
+        ({"material": "X", "material_stretch": float("inf")}, ValueError, "material_stretch"),
+        ({"material": "c"}, ValueError, r"shape \(12, k\)"),
+    ])
+    def test_bad_input(self, kwargs, err, match):
+        with pytest.raises(err, match=match):
+            remesh(V3, F3, attributes={"X": V3, "c": V3[:, 0]}, **kwargs)
+        if kwargs.get("material") != "Y" and kwargs.get("material") != "c":
+            with pytest.raises(err, match=match):
+                Remesher(**kwargs)
+
+
 # ------------------------------------------------------------------------------- differentiability
 class TestGradients:
     @staticmethod

@@ -47,6 +47,8 @@ experiment:
     collapse: half_edge     # the kept endpoint keeps x and X exactly; "midpoint" before
     interpolation: linear   # "gradient": 8-14x smaller remesher error early, unstable on the sheet (docs/deforming.md)
     surface_attributes: [X] # interpolated X projected back onto the start sphere f(·, 0) = 0; [] before
+    material: null          # "X": collapses and flips may not join points further apart in X than
+    material_stretch: 2.0   # material_stretch · hi · L (keeps the sheet's material for the way back; docs/deforming.md)
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 

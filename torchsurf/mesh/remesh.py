@@ -30,7 +30,12 @@ normal by more than ``max_normal_change`` from the area-weighted normal of the o
 with a smallest angle below ``min(sliver_angle, the old star's smallest angle)``, not create an edge longer
 than ``hi · L`` and not change the enclosed volume (2D: area) by more than ``max_volume_change`` times the
 volume at the start of the call. A flip must not create an existing edge, must keep its endpoints'
-valence at least 3 (2 on a boundary), and passes the same normal, sliver and volume guards. Boundary
+valence at least 3 (2 on a boundary), and passes the same normal, sliver and volume guards. With
+``material="X"`` (an attribute holding each vertex's material start position), a collapse or flip also may
+not create an edge whose endpoints lie further apart in ``X`` than ``material_stretch · hi · L`` (a flip
+may where the edge it replaces was longer there): where the material is compressed, joining points that
+were far apart on it loses the material between them, and when it expands again no vertex is left there
+(``docs/deforming.md``, the Enright sheet). Boundary
 edges (open meshes) are never collapsed or flipped, and boundary vertices (also the ends of open
 polylines) never move: they are not collapsed or relaxed. The volume
 guard is only active on closed meshes.
@@ -366,6 +371,7 @@ class _Ctx:
         self.origin = origin
         self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
         self.tiny = torch.finfo(dtype).tiny ** 0.5
+        self.material, self.material_stretch = None, 2.0  # remesh() sets them (the material guard)
 
     def outward(self, x: Tensor) -> Tensor:
         """``−∇f`` at ``x`` ``(N, D)``, times the mesh's orientation sign: the side the faces' normals
@@ -545,6 +551,16 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     e_new = torch.stack([_sq(new[:, 1] - new[:, 0]), _sq(new[:, 2] - new[:, 1]), _sq(new[:, 0] - new[:, 2])], -1)
     e_new = e_new.max(-1).values.sqrt()
     long_new = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), e_new > ctx.hi * le[kop], accumulate=True)
+    if ctx.material is not None:
+        # material guard: the new edges, measured between the endpoints' material positions (the merged
+        # vertex: the kept endpoint's, or the endpoints' average for a midpoint collapse)
+        XA = attrs[ctx.material].detach().flatten(1)
+        mid_op = (torch.arange(n, device=x.device) >= 2 * n_edges) if k_ops == 3 else torch.full((n,), not half, device=x.device)
+        Xm = torch.where(mid_op[:, None], 0.5 * (XA[a] + XA[b]), XA[a])
+        Xn = torch.where((on_a | on_b)[keep][..., None], Xm[kop][:, None, :], XA[faces[kfc]])
+        m_new = torch.linalg.vector_norm(Xn - Xn.roll(1, dims=1), dim=-1).max(-1).values
+        long_new |= torch.zeros(n, dtype=torch.bool, device=x.device).index_put(
+            (kop,), m_new > ctx.material_stretch * ctx.hi * le[kop], accumulate=True)
     dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_add(
         0, kop, _tet(new[:, 0] - o, new[:, 1] - o, new[:, 2] - o) - fvol_all[kfc])
     gone = removed & first
@@ -637,6 +653,12 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     qa, qb, qc, qd = pa - o, pb - o, pc - o, pd - o
     dvol = _tet(qa, qd, qc) + _tet(qb, qc, qd) - _tet(qa, qb, qc) - _tet(qb, qa, qd)
     guard &= dvol.abs() <= ctx.max_dvol
+    if ctx.material is not None:
+        # material guard: the new diagonal may not be long in the material unless the old one was longer
+        XA = attrs[ctx.material].detach().flatten(1)
+        m_cd = torch.linalg.vector_norm(XA[c] - XA[d], dim=-1)
+        m_ab = torch.linalg.vector_norm(XA[a] - XA[b], dim=-1)
+        guard &= (m_cd <= ctx.material_stretch * ctx.hi * torch.minimum(tgt[c, 0], tgt[d, 0])) | (m_cd <= m_ab)
     rejected = int((want & ~guard).sum())
     go = want & guard
     gi = torch.nonzero(go).squeeze(1)
@@ -794,6 +816,11 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     ok &= ((xq - m) * (xq - xb)).sum(-1) > 0
     ok &= torch.linalg.vector_norm(m - xp, dim=-1) <= ctx.hi * le
     ok &= torch.linalg.vector_norm(xq - m, dim=-1) <= ctx.hi * le
+    if ctx.material is not None:  # the material guard of _collapse3, on the two new segments
+        XA = attrs[ctx.material].detach().flatten(1)
+        Xm = torch.where(keep_b[:, None], XA[b], XA[a]) if half else 0.5 * (XA[a] + XA[b])
+        bound = ctx.material_stretch * ctx.hi * le
+        ok &= (torch.linalg.vector_norm(Xm - XA[p], dim=-1) <= bound) & (torch.linalg.vector_norm(XA[q] - Xm, dim=-1) <= bound)
     dA = (_cross2(xp - o, m - o) + _cross2(m - o, xq - o)
           - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o))
     ok &= dA.abs() <= ctx.max_dvol
@@ -919,6 +946,23 @@ def _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor
     return target_length, lo, hi
 
 
+def _check_material(material, material_stretch, attrs=None, V=None) -> Optional[str]:
+    """Validate ``material`` / ``material_stretch``; with ``attrs``, also that the named attribute is there and
+    ``(V, k)``. Returns ``material``."""
+    _check_unit(material_stretch, "material_stretch", lo=0.0)
+    if material is None:
+        return None
+    if not isinstance(material, str):
+        raise TypeError(f"material must be None or an attribute name (str), got {type(material).__name__}")
+    if attrs is not None:
+        if material not in attrs:
+            raise ValueError(f"material names {material!r}, which is not among the attributes {sorted(attrs)}")
+        if attrs[material].dim() != 2 or attrs[material].shape[0] != V:
+            raise ValueError(f"attributes[{material!r}] is the material position and must have shape ({V}, k), "
+                             f"got {tuple(attrs[material].shape)}")
+    return material
+
+
 def _check_surface_attributes(surface_attributes) -> Dict[str, float]:
     if surface_attributes is None:
         return {}
@@ -988,7 +1032,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            relax_weight: float = 0.5, relax: str = "all", project_iterations: int = 3, sliver_angle: float = 10.0,
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
            max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
-           interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None) -> RemeshResult:
+           interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None,
+           material: Optional[str] = None, material_stretch: float = 2.0) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1065,6 +1110,15 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             tracked surface lies on ``f(·, t₀) = 0``; an average of such points leaves it (a chord of the
             start surface). Each interpolated row is projected back onto ``f(·, t_a) = 0`` with
             ``project_iterations`` eq-11 steps; rows no operation touched stay bit for bit. Needs a field.
+        material: optional name of an attribute ``(V, k)`` that holds each vertex's material (start)
+            position, such as ``"X"``. Then a collapse or a flip may not create an edge whose endpoints lie
+            further apart in it than ``material_stretch · hi · L`` (``L`` the edge's target length); a flip
+            still may where the diagonal it replaces was longer there. It keeps the material sampled where
+            the surface is compressed: on the Enright test, collapses and flips on the thin sheet at T/2
+            otherwise join points 3-9 L apart on the start sphere, and when the sheet thickens again the
+            edge between them cuts through it and no split can find the surface between
+            (``docs/deforming.md``). The price is narrower triangles while the compression lasts.
+        material_stretch: see ``material``; a number > 0 (default 2).
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -1077,7 +1131,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         ValueError: bad shapes, non-manifold or inconsistently oriented faces, an attribute with the wrong
             number of rows, an option out of range, an unknown ``flip``, ``relax``, ``collapse``,
             ``split_attributes`` or ``interpolation``; ``surface_attributes`` without a field, naming an
-            attribute that is not passed or not of the vertices' shape, or with a non-finite time.
+            attribute that is not passed or not of the vertices' shape, or with a non-finite time;
+            ``material`` naming an attribute that is not passed or not of shape ``(V, k)``, or
+            ``material_stretch`` not a positive number.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1123,6 +1179,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
+    ctx.material, ctx.material_stretch = _check_material(material, material_stretch, attrs, x.shape[0]), float(material_stretch)
     ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
     for ta in ctx.surface.values():
         check_field_time(field, ta)
@@ -1180,7 +1237,7 @@ class Remesher(nn.Module):
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
-        split_attributes, interpolation, surface_attributes: as :func:`remesh`.
+        split_attributes, interpolation, surface_attributes, material, material_stretch: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1196,7 +1253,8 @@ class Remesher(nn.Module):
                  sliver_angle: float = 10.0, max_normal_change: float = 60.0,
                  max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
                  split_attributes: str = "midpoint", interpolation: str = "linear",
-                 surface_attributes: Optional[Dict[str, float]] = None, field: Optional[Field] = None) -> None:
+                 surface_attributes: Optional[Dict[str, float]] = None, material: Optional[str] = None,
+                 material_stretch: float = 2.0, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1208,7 +1266,8 @@ class Remesher(nn.Module):
                             sliver_angle=sliver_angle, max_normal_change=max_normal_change,
                             max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
                             split_attributes=split_attributes, interpolation=interpolation,
-                            surface_attributes=_check_surface_attributes(surface_attributes) or None)
+                            surface_attributes=_check_surface_attributes(surface_attributes) or None,
+                            material=_check_material(material, material_stretch), material_stretch=material_stretch)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
