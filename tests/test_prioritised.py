@@ -246,3 +246,37 @@ def test_isometric_prioritised_on_a_deforming_field():
     assert torch.isfinite(vw).all() and torch.isfinite(vp).all()
     ratio = float(vp.norm(dim=-1).max() / vw.norm(dim=-1).max())
     assert ratio > 2.0, ratio
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_absolute_tol_is_raised_to_the_round_off_floor(dtype):
+    """``tol=0`` on a matrix that is singular to working precision: the closed form would divide by a
+    determinant that is exactly zero (NaN). The floor ``16 ε λ_max`` treats that direction as free."""
+    from torchsurf.linalg import rank_aware_solve_cf, roundoff_floor, sym_eigvalsh_cf
+
+    u = torch.tensor([1.0, 3.0], dtype=F64) / math.sqrt(10.0)
+    N1 = (16.0 * u[:, None] * u[None])[:, :, None].to(dtype)  # rank one: det is round-off (here 0)
+    r1 = (16.0 * u * 0.5)[:, None].to(dtype)
+    lam = sym_eigvalsh_cf(N1)
+    assert float(lam[0].abs()) <= float(roundoff_floor(lam[-1]))
+    zero = torch.zeros(1, dtype=dtype)
+    for a in (prioritised_solve_cf(N1, r1, tau1=zero)[0], rank_aware_solve_cf(N1, r1, zero)[0],
+              prioritised_solve_cf(N1, r1, torch.eye(2, dtype=dtype)[:, :, None], torch.zeros(2, 1, dtype=dtype),
+                                   zero, zero)[0]):
+        assert torch.isfinite(a).all()
+        assert torch.allclose(a[:, 0].double(), 0.5 * u, atol=1e-5)  # the rank-one solution, minimal norm
+    # the default rule is at or above the floor everywhere, so it never changes
+    lam_max = torch.logspace(-12, 12, 25, dtype=dtype)
+    assert (rank_threshold(lam_max) >= roundoff_floor(lam_max)).all()
+
+
+def test_float32_tiny_tol_gives_no_nan_on_a_sparse_cluster():
+    """Regression: ``tol=9e-8`` in float32 on the sparse blob cluster gave NaN velocities at 7 of 770
+    vertices (eigenvalues 2e-7 against 15.8; ``benchmarks/float32_rows.py``)."""
+    import copy
+    field = scenes.random_rigid_motion(scenes.blob_cluster(), seed=2)
+    x, _ = ts.from_field(field, 0.0, resolution=20)
+    f32 = copy.deepcopy(field).float()
+    v, info = ts.surface_velocity(f32, x.float(), 0.0, return_info=True, tol=9e-8)
+    assert torch.isfinite(v).all() and torch.isfinite(info["objective"]).all()
+    assert (info["threshold"] >= 9e-8).all()

@@ -10,11 +10,11 @@ from .krylov import (Deflation, LazyPreconditioner, PCGResult, default_rtol, def
                      identity_preconditioner, pcg)
 from .multigrid import (DEFAULT_MAX_COARSE, DEFAULT_MULTIGRID_RATIO, AggregationMultigrid, BlockJacobi,
                         CoarseSolveError, TwoLevel, orthonormalise_groups, voxel_aggregates)
-from .small import (RANK_FACTOR, fixed_directions_cf, prioritised_solve_cf, rank_aware_solve_cf, rank_threshold,
+from .small import (RANK_FACTOR, ROUNDOFF_FACTOR, roundoff_floor, fixed_directions_cf, prioritised_solve_cf, rank_aware_solve_cf, rank_threshold,
                     solve2_cf, sym_eigvalsh, sym_eigvalsh_cf)
 from .sparse import block_csr, csr_diagonal_blocks, csr_int32, csr_tensor, vstack_csr
 
-__all__ = ["RANK_FACTOR", "fixed_directions_cf", "prioritised_solve_cf", "rank_aware_solve_cf", "rank_threshold",
+__all__ = ["RANK_FACTOR", "ROUNDOFF_FACTOR", "roundoff_floor", "fixed_directions_cf", "prioritised_solve_cf", "rank_aware_solve_cf", "rank_threshold",
            "solve2_cf", "sym_eigvalsh", "sym_eigvalsh_cf",
            "pcg", "PCGResult", "Deflation", "deflation", "galerkin_start", "LazyPreconditioner", "default_rtol",
            "identity_preconditioner", "AggregationMultigrid", "TwoLevel", "BlockJacobi", "CoarseSolveError",

@@ -14,6 +14,11 @@ speeds of order one, so ``max(1, σ_max)`` is their size. A direction along whic
 dominated by round-off (the jet's third derivatives lose a few digits to cancellation, and an exactly
 spherical region has rows that are round-off only): solving along it would amplify round-off by
 ``1/σ`` past ``√ε`` of the speed. float32 and float64 get different thresholds by construction.
+
+An absolute threshold (``tol=`` of the solvers) is raised to the round-off floor :func:`roundoff_floor`,
+``16 ε λ_max``: an eigenvalue below it is the round-off of the closed-form eigenvalues and determinant, and
+inverting along it divides by a number that can be exactly zero (NaN). The rank rule's ``τ`` is always
+above the floor, so it never changes the default.
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ from typing import Dict, Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["fma", "RANK_FACTOR", "rank_threshold", "sym_eigvalsh", "sym_eigvalsh_cf", "rank_aware_solve_cf",
+__all__ = ["fma", "RANK_FACTOR", "ROUNDOFF_FACTOR", "rank_threshold", "roundoff_floor", "sym_eigvalsh", "sym_eigvalsh_cf", "rank_aware_solve_cf",
            "fixed_directions_cf", "prioritised_solve_cf", "solve2_cf"]
 
 #: ``c`` of the rank rule: a singular value must exceed ``c √ε`` (float64: 1.5e-6; float32: 3.5e-2) of the
@@ -52,6 +57,24 @@ def rank_threshold(lam_max: Tensor, factor: float = RANK_FACTOR) -> Tensor:
     ``lam_max`` (see the module docstring)."""
     eps = torch.finfo(lam_max.dtype).eps
     return (factor * factor * eps) * torch.clamp_min(lam_max, 1.0)
+
+
+#: ``16`` of :func:`roundoff_floor`: the closed-form eigenvalues and Cramer determinant of a 2×2 normal matrix
+#: lose about ``ε λ_max`` (a few ulps) to cancellation.
+ROUNDOFF_FACTOR = 16.0
+
+
+def roundoff_floor(lam_max: Tensor) -> Tensor:
+    """``16 ε |λ_max|``, elementwise, in the dtype of ``lam_max``: the least eigenvalue threshold any solve
+    uses, whatever absolute ``tol`` it was given (see the module docstring).
+
+    Example:
+        >>> import torch
+        >>> from torchsurf.linalg import roundoff_floor
+        >>> float(roundoff_floor(torch.tensor([1.0]))) == 16 * torch.finfo(torch.float32).eps
+        True
+    """
+    return (ROUNDOFF_FACTOR * torch.finfo(lam_max.dtype).eps) * lam_max.abs()
 
 
 def sym_eigvalsh(M: Tensor) -> Tensor:
@@ -125,6 +148,7 @@ def rank_aware_solve_cf(Nm: Tensor, r: Tensor, tau: Tensor, eig: Optional[Tensor
             eig = sym_eigvalsh_cf(Nm)
     if k == 0:
         return r, torch.zeros(r.shape[-1], dtype=torch.long, device=r.device), eig
+    tau = torch.maximum(tau, roundoff_floor(eig[-1]))
     if k == 1:
         full = eig[0] > tau
         lam = Nm[0, 0]
@@ -158,6 +182,7 @@ def fixed_directions_cf(N1: Tensor, r1: Tensor, tau1: Tensor, eig: Optional[Tens
     if eig is None:
         with torch.no_grad():
             eig = sym_eigvalsh_cf(N1)
+    tau1 = torch.maximum(tau1, roundoff_floor(eig[-1]))
     if k == 1:
         full = eig[0] > tau1
         a = torch.where(full, r1[0] / _safe(N1[0, 0], full), torch.zeros_like(r1[0])).unsqueeze(0)
@@ -189,14 +214,15 @@ def prioritised_solve_cf(N1: Tensor, r1: Tensor, N2: Optional[Tensor] = None, r2
     Args:
         N1, N2: symmetric ``(k, k, N)``.
         r1, r2: ``(k, N)``.
-        tau1, tau2: eigenvalue thresholds ``(N,)``; default :func:`rank_threshold` of each matrix.
+        tau1, tau2: eigenvalue thresholds ``(N,)``; default :func:`rank_threshold` of each matrix; a given
+            one is raised to :func:`roundoff_floor` of its matrix.
         want_reduced: also return ``reduced``: ``(Nr (k, k, N), rr (k, N))``, the normal equations of the
             reduced quadratic ``‖A₁ Q a − b₁‖² + ‖A₂ P a − (b₂ − A₂ a₁)‖²`` (``Q = I − P``) whose minimiser is
             this solution — what the iterative solvers minimise.
 
     Returns:
         ``a`` ``(k, N)`` and a dict: ``rank`` ``(N,)`` (the primary rank), ``eigenvalues`` ``(k, N)`` of ``N1``,
-        ``threshold`` ``(N,)`` (``tau1``), ``secondary_rank`` ``(N,)`` (the secondary rank on the free
+        ``threshold`` ``(N,)`` (``tau1`` as used), ``secondary_rank`` ``(N,)`` (the secondary rank on the free
         directions), and ``reduced`` if asked.
 
     Example:
@@ -214,6 +240,8 @@ def prioritised_solve_cf(N1: Tensor, r1: Tensor, N2: Optional[Tensor] = None, r2
         eig1 = sym_eigvalsh_cf(N1)
         if tau1 is None:
             tau1 = rank_threshold(eig1[-1] if k else r1.new_zeros(N))
+        elif k:
+            tau1 = torch.maximum(tau1, roundoff_floor(eig1[-1]))
     info: Dict[str, Tensor] = {"eigenvalues": eig1, "threshold": tau1}
     zero_rank = torch.zeros(N, dtype=torch.long, device=r1.device)
     if k == 0:
@@ -229,6 +257,8 @@ def prioritised_solve_cf(N1: Tensor, r1: Tensor, N2: Optional[Tensor] = None, r2
         eig2 = sym_eigvalsh_cf(N2)
         if tau2 is None:
             tau2 = rank_threshold(eig2[-1])
+        else:
+            tau2 = torch.maximum(tau2, roundoff_floor(eig2[-1]))
     if want_reduced or k == 1:
         a1, P, rank = fixed_directions_cf(N1, r1, tau1, eig1)
         # The secondary rows on the free directions: P N2 P z = P (r2 − N2 a₁), minimal norm, rank rule.
