@@ -23,7 +23,9 @@ variant says otherwise).
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
   vertex count at the end, the enclosed volume's change against the start mesh and the operation counts.
   ``--steps 40 --t1 1.5`` runs to T/2, ``--steps 80 --t1 3.0`` to T; with a step count divisible by 4 each
-  row also has ``quarters``: errors, volume change, vertices and the min angle so far at 1/4, 1/2, 3/4 of the span.
+  row also has ``quarters``: errors, volume change, vertices and the min angle (so far, over the quarter
+  just ended, and in the mesh then) at 1/4, 1/2, 3/4 of the span; ``min_angle_deg_last_quarter`` and
+  ``min_angle_deg_end`` are the last quarter's and the final mesh's.
 - ``tracker`` (``--tracker``): the measurement of the issue, ``SurfaceTracker(method="material")``
   without remeshing, with the default remesher and with ``collapse="half_edge_first",
   interpolation="gradient"``;
@@ -132,7 +134,7 @@ def errors(field, x, X, t):
 def exact_flow(field, v0, f0, L, opts, steps, t1):
     x, f, X = v0.clone(), f0, v0.clone()
     ops = {"splits": 0, "collapses": 0, "flips": 0}
-    amin = math.inf
+    amin = amin_q = math.inf
     vol0 = float(_signed_volume(v0, f0, v0.mean(0)))
     quarters = []
     t0 = time.perf_counter()
@@ -145,14 +147,19 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
                 x, f, X = r.vertices, r.faces, r.attributes["X"]
                 for key in ops:
                     ops[key] += r.info[key]
-            amin = min(amin, math.degrees(float(ts.mesh.min_triangle_angle(x, f))))
+            ang = math.degrees(float(ts.mesh.min_triangle_angle(x, f)))
+            amin, amin_q = min(amin, ang), min(amin_q, ang)
             if steps % 4 == 0 and (k + 1) % (steps // 4) == 0 and k + 1 < steps:  # T/4, T/2, 3T/4 of the span
                 q = errors(field, x, X, tb)
                 quarters.append(dict(t=tb, rms=q["rms"], max=q["max"], min_angle_deg_so_far=amin,
+                                     min_angle_deg_this_quarter=amin_q, min_angle_deg_now=ang,
                                      volume_change=(float(_signed_volume(x, f, v0.mean(0))) - vol0) / vol0,
                                      vertices=int(x.shape[0])))
+                amin_q = math.inf
     out = errors(field, x, X, t1)
-    out.update(min_angle_deg=amin, vertices=int(x.shape[0]), seconds=time.perf_counter() - t0,
+    out.update(min_angle_deg=amin, min_angle_deg_last_quarter=amin_q if quarters else None,
+               min_angle_deg_end=math.degrees(float(ts.mesh.min_triangle_angle(x, f))) if x.shape[0] else None,
+               vertices=int(x.shape[0]), seconds=time.perf_counter() - t0,
                volume_change=(float(_signed_volume(x, f, v0.mean(0))) - vol0) / vol0, **ops)
     if quarters:
         out["quarters"] = quarters
