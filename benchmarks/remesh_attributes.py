@@ -17,7 +17,8 @@ variant says otherwise).
   (``collapse="half_edge"`` / ``"half_edge_first"``, ``split_attributes="projected"``,
   ``interpolation="gradient"``, ``relax``,
   ``relax_weight``, ``surface_attributes={"X": 0.0}``: ``X`` projected back onto the start sphere, ``adaptive``,
-  ``material="X"`` with ``material_stretch`` 1-4: the material guard of collapses and flips).
+  ``material="X"`` with ``material_stretch`` 1-4: the material guard of collapses and flips; ``_exempt15`` /
+  ``_exempt20``: with ``material_exempt_angle``).
   Besides the
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
@@ -98,6 +99,9 @@ VARIANTS = {
     **{f"half_edge_no_relax_surface_material{k:g}": {**BASE, "collapse": "half_edge", "relax_weight": 0.0,
                                                      "surface_attributes": {"X": 0.0}, "material": "X",
                                                      "material_stretch": float(k)} for k in (1, 2, 3, 4)},
+    **{f"half_edge_no_relax_surface_material{k:g}_exempt{a:g}": {
+        **BASE, "collapse": "half_edge", "relax_weight": 0.0, "surface_attributes": {"X": 0.0}, "material": "X",
+        "material_stretch": float(k), "material_exempt_angle": float(a)} for k in (2, 3) for a in (15, 20)},
     "half_edge_no_relax_gradient": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "interpolation": "gradient"},
     "adaptive": {**BASE, "adaptive": True},
     "half_edge_no_relax_adaptive": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True},

@@ -87,7 +87,8 @@ def make_remesher(cfg: DictConfig, target_length: float):
                             collapse=str(r.get("collapse", "midpoint")),
                             interpolation=str(r.get("interpolation", "linear")),
                             surface_attributes={str(n): 0.0 for n in r.get("surface_attributes", None) or []} or None,
-                            material=r.get("material", None), material_stretch=float(r.get("material_stretch", 2.0)))
+                            material=r.get("material", None), material_stretch=float(r.get("material_stretch", 2.0)),
+                            material_exempt_angle=float(r.get("material_exempt_angle", 0.0)))
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

@@ -63,7 +63,9 @@ def test_remesher_attribute_options_from_the_config():
     assert make_remesher(compose_cfg(["experiment=enright"]), 0.01).options["material"] is None
     cfg = compose_cfg(["experiment=enright", "experiment.remesh.material=X", "experiment.remesh.material_stretch=3"])
     opts = make_remesher(cfg, 0.01).options
-    assert opts["material"] == "X" and opts["material_stretch"] == 3.0
+    assert opts["material"] == "X" and opts["material_stretch"] == 3.0 and opts["material_exempt_angle"] == 0.0
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.material_exempt_angle=20"])
+    assert make_remesher(cfg, 0.01).options["material_exempt_angle"] == 20.0
     with pytest.raises(ValueError, match="material_stretch"):
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.material_stretch=0"]), 0.01)
 

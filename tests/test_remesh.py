@@ -754,7 +754,26 @@ class TestMaterialGuard:
         assert torch.equal(c.vertices, d.vertices) and torch.equal(c.faces, d.faces) and c.info == d.info
         assert c.vertices.shape[0] > a.vertices.shape[0]
 
+    def test_exempt_angle_lets_poor_stars_through(self):
+        # every triangle of the 4x compressed grid has a smallest angle of atan(1/4) = 14.0°: one pass on it
+        # with an exempt angle above that is the unguarded pass, below it the guarded one
+        X, f = _grid(10)
+        v = X * torch.tensor([0.25, 1.0, 1.0], dtype=F64)
+        opts = dict(attributes={"X": X}, target_length=1.0, iterations=1, max_passes=1, relax_weight=0.0,
+                    collapse="half_edge")
+        free = remesh(v, f, **opts)
+        guarded = remesh(v, f, material="X", material_stretch=1.0, **opts)
+        assert guarded.info["collapses"] < free.info["collapses"]  # the guard matters here
+        for angle, ref in ((20.0, free), (10.0, guarded)):
+            out = remesh(v, f, material="X", material_stretch=1.0, material_exempt_angle=angle, **opts)
+            assert torch.equal(out.faces, ref.faces) and torch.equal(out.vertices, ref.vertices)
+        m = Remesher(material="X", material_stretch=1.0, material_exempt_angle=20.0,
+                     **{k: w for k, w in opts.items() if k != "attributes"})
+        assert torch.equal(m(v, f, attributes={"X": X}).faces, free.faces)
+
     @pytest.mark.parametrize("kwargs, err, match", [
+        ({"material": "X", "material_exempt_angle": 60.0}, ValueError, "material_exempt_angle"),
+        ({"material": "X", "material_exempt_angle": -1.0}, ValueError, "material_exempt_angle"),
         ({"material": "Y"}, ValueError, "not among the attributes"),
         ({"material": 3}, TypeError, "material"),
         ({"material": "X", "material_stretch": 0.0}, ValueError, "material_stretch"),

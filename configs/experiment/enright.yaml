@@ -49,6 +49,7 @@ experiment:
     surface_attributes: [X] # interpolated X projected back onto the start sphere f(·, 0) = 0; [] before
     material: null          # "X": collapses and flips may not join points further apart in X than
     material_stretch: 2.0   # material_stretch · hi · L (keeps the sheet's material for the way back; docs/deforming.md)
+    material_exempt_angle: 0.0  # degrees: stars already holding a smaller angle are exempt from that guard
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 

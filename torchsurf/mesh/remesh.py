@@ -371,7 +371,7 @@ class _Ctx:
         self.origin = origin
         self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
         self.tiny = torch.finfo(dtype).tiny ** 0.5
-        self.material, self.material_stretch = None, 2.0  # remesh() sets them (the material guard)
+        self.material, self.material_stretch, self.material_exempt = None, 2.0, 0.0  # remesh() sets them
 
     def outward(self, x: Tensor) -> Tensor:
         """``−∇f`` at ``x`` ``(N, D)``, times the mesh's orientation sign: the side the faces' normals
@@ -559,8 +559,9 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         Xm = torch.where(mid_op[:, None], 0.5 * (XA[a] + XA[b]), XA[a])
         Xn = torch.where((on_a | on_b)[keep][..., None], Xm[kop][:, None, :], XA[faces[kfc]])
         m_new = torch.linalg.vector_norm(Xn - Xn.roll(1, dims=1), dim=-1).max(-1).values
-        long_new |= torch.zeros(n, dtype=torch.bool, device=x.device).index_put(
+        long_mat = torch.zeros(n, dtype=torch.bool, device=x.device).index_put(
             (kop,), m_new > ctx.material_stretch * ctx.hi * le[kop], accumulate=True)
+        long_new |= long_mat & ~(old_min < ctx.material_exempt)  # a star that is already poor is exempt
     dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_add(
         0, kop, _tet(new[:, 0] - o, new[:, 1] - o, new[:, 2] - o) - fvol_all[kfc])
     gone = removed & first
@@ -658,7 +659,8 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
         XA = attrs[ctx.material].detach().flatten(1)
         m_cd = torch.linalg.vector_norm(XA[c] - XA[d], dim=-1)
         m_ab = torch.linalg.vector_norm(XA[a] - XA[b], dim=-1)
-        guard &= (m_cd <= ctx.material_stretch * ctx.hi * torch.minimum(tgt[c, 0], tgt[d, 0])) | (m_cd <= m_ab)
+        guard &= ((m_cd <= ctx.material_stretch * ctx.hi * torch.minimum(tgt[c, 0], tgt[d, 0])) | (m_cd <= m_ab)
+                  | (old_min < ctx.material_exempt))
     rejected = int((want & ~guard).sum())
     go = want & guard
     gi = torch.nonzero(go).squeeze(1)
@@ -963,6 +965,12 @@ def _check_material(material, material_stretch, attrs=None, V=None) -> Optional[
     return material
 
 
+def _check_exempt(angle) -> float:
+    if angle is None or isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 <= float(angle) < 60.0:
+        raise ValueError(f"material_exempt_angle must be a number of degrees in [0, 60), got {angle!r}")
+    return float(angle)
+
+
 def _check_surface_attributes(surface_attributes) -> Dict[str, float]:
     if surface_attributes is None:
         return {}
@@ -1033,7 +1041,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            max_normal_change: float = 60.0, max_volume_change: Optional[float] = 1e-3,
            max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
            interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None,
-           material: Optional[str] = None, material_stretch: float = 2.0) -> RemeshResult:
+           material: Optional[str] = None, material_stretch: float = 2.0,
+           material_exempt_angle: float = 0.0) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1119,6 +1128,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             edge between them cuts through it and no split can find the surface between
             (``docs/deforming.md``). The price is narrower triangles while the compression lasts.
         material_stretch: see ``material``; a number > 0 (default 2).
+        material_exempt_angle: degrees in ``[0, 60)``; a collapse or flip whose old faces already hold an
+            angle below it is exempt from the material guard (default 0: none is), so where the guard has
+            left narrow triangles the remesher may still repair them. Triangle meshes only.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -1133,7 +1145,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``split_attributes`` or ``interpolation``; ``surface_attributes`` without a field, naming an
             attribute that is not passed or not of the vertices' shape, or with a non-finite time;
             ``material`` naming an attribute that is not passed or not of shape ``(V, k)``, or
-            ``material_stretch`` not a positive number.
+            ``material_stretch`` not a positive number, ``material_exempt_angle`` outside ``[0, 60)``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1180,6 +1192,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                vol0 if closed else 0.0, closed, origin, x.dtype)
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.material, ctx.material_stretch = _check_material(material, material_stretch, attrs, x.shape[0]), float(material_stretch)
+    ctx.material_exempt = math.radians(_check_exempt(material_exempt_angle))
     ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
     for ta in ctx.surface.values():
         check_field_time(field, ta)
@@ -1237,7 +1250,8 @@ class Remesher(nn.Module):
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
-        split_attributes, interpolation, surface_attributes, material, material_stretch: as :func:`remesh`.
+        split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle:
+            as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1254,7 +1268,8 @@ class Remesher(nn.Module):
                  max_volume_change: Optional[float] = 1e-3, max_passes: int = 4, collapse: str = "midpoint",
                  split_attributes: str = "midpoint", interpolation: str = "linear",
                  surface_attributes: Optional[Dict[str, float]] = None, material: Optional[str] = None,
-                 material_stretch: float = 2.0, field: Optional[Field] = None) -> None:
+                 material_stretch: float = 2.0, material_exempt_angle: float = 0.0,
+                 field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1267,7 +1282,8 @@ class Remesher(nn.Module):
                             max_volume_change=max_volume_change, max_passes=max_passes, collapse=collapse,
                             split_attributes=split_attributes, interpolation=interpolation,
                             surface_attributes=_check_surface_attributes(surface_attributes) or None,
-                            material=_check_material(material, material_stretch), material_stretch=material_stretch)
+                            material=_check_material(material, material_stretch), material_stretch=material_stretch,
+                            material_exempt_angle=_check_exempt(material_exempt_angle))
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
