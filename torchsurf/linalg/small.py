@@ -52,9 +52,12 @@ def fma(out: Tensor, a: Tensor, b: Tensor, value: float = 1.0) -> Tensor:
     return out.addcmul_(a, b, value=value)
 
 
-def rank_threshold(lam_max: Tensor, factor: float = RANK_FACTOR) -> Tensor:
+def rank_threshold(lam_max: Tensor, factor: float = RANK_FACTOR, tol: Optional[float] = None) -> Tensor:
     """Eigenvalue threshold ``τ = factor² ε max(1, λ_max)`` of the rank rule, elementwise, in the dtype of
-    ``lam_max`` (see the module docstring)."""
+    ``lam_max`` (see the module docstring); with ``tol``, that absolute threshold instead, raised to
+    :func:`roundoff_floor` (the solvers' ``tol=`` option)."""
+    if tol is not None:
+        return torch.full_like(lam_max, float(tol)).maximum(roundoff_floor(lam_max))
     eps = torch.finfo(lam_max.dtype).eps
     return (factor * factor * eps) * torch.clamp_min(lam_max, 1.0)
 

@@ -13,7 +13,7 @@ from ..geometry.jet import SurfaceJet, jet as compute_jet
 from .frame import SurfaceFrame, surface_frame
 from .normal import level_set_residual
 from .._registry import Registry, bind_options, option_names
-from ..linalg.small import fma, rank_threshold, roundoff_floor, sym_eigvalsh_cf
+from ..linalg.small import fma, rank_threshold, sym_eigvalsh_cf
 from .solvers import SOLVERS, SolveContext
 from .system import LinearSystem, assemble
 
@@ -202,7 +202,7 @@ def _solve(field: Field, x: Tensor, t: Tensor, j: SurfaceJet, method: str, solve
             Nm, _ = primary.normal_equations_cf()
             eig = sym_eigvalsh_cf(Nm)
             tol = solver_opts.get("tol")
-            tau = rank_threshold(eig[-1]) if tol is None else torch.full_like(eig[-1], float(tol)).maximum(roundoff_floor(eig[-1]))
+            tau = rank_threshold(eig[-1], tol=tol)
             sinfo.update(eigenvalues=eig.t(), threshold=tau, rank=(eig > tau).sum(0),
                          determined=eig[0] > tau)
     elif not rows.primary and "determined" not in sinfo:

@@ -49,7 +49,7 @@ from .._registry import Registry
 from ..linalg import (DEFAULT_MAX_COARSE, DEFAULT_MULTIGRID_RATIO, AggregationMultigrid, BlockJacobi,
                       CoarseSolveError, LazyPreconditioner, TwoLevel, block_csr, default_rtol, deflation,
                       galerkin_start, orthonormalise_groups, pcg)
-from ..linalg.small import fixed_directions_cf, rank_threshold, roundoff_floor, sym_eigvalsh_cf
+from ..linalg.small import fixed_directions_cf, rank_threshold, sym_eigvalsh_cf
 from .frame import tangent_basis
 from .solvers import SolveContext, register_solver, sym_eigvalsh
 from .system import LinearSystem
@@ -394,8 +394,7 @@ def _per_vertex_blocks(system: LinearSystem, tol: Optional[float]):
         Nm, r = system.normal_equations()
         return None, None, Nm, r
     (N1, r1) = levels[0]
-    lam_max = sym_eigvalsh_cf(N1)[-1].detach()
-    tau = rank_threshold(lam_max) if tol is None else torch.full_like(r1[0], float(tol)).maximum(roundoff_floor(lam_max))
+    tau = rank_threshold(sym_eigvalsh_cf(N1)[-1].detach(), tol=tol)
     a_fix, P, _ = fixed_directions_cf(N1, r1, tau)
     if len(levels) > 1:
         N2, r2 = levels[1]

@@ -17,7 +17,7 @@ from typing import Any, Callable, Dict, Optional, Tuple
 import torch
 from torch import Tensor
 
-from ..linalg.small import prioritised_solve_cf, rank_threshold, roundoff_floor, sym_eigvalsh, sym_eigvalsh_cf  # noqa: F401  (re-exported)
+from ..linalg.small import prioritised_solve_cf, rank_threshold, sym_eigvalsh, sym_eigvalsh_cf  # noqa: F401  (re-exported)
 from .._registry import Registry
 from .system import LinearSystem
 
@@ -154,8 +154,7 @@ def adam_solve(system: LinearSystem, ctx: Optional[SolveContext] = None, steps: 
     steps. In the raw tangent coordinates it stalled there (relative error up to 0.7 after 500 steps).
     """
     Nm, r, pinfo = _reduced(system, tol)
-    lam_max = sym_eigvalsh(Nm)[:, -1]
-    tau = rank_threshold(lam_max) if tol is None else torch.full_like(r[:, 0], float(tol)).maximum(roundoff_floor(lam_max))
+    tau = rank_threshold(sym_eigvalsh(Nm)[:, -1], tol=tol)
     U = _eigenbasis(Nm)  # a = U b
     Nb = U.transpose(-1, -2) @ Nm @ U
     rb = (U.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
