@@ -56,6 +56,38 @@ def test_translation_exact_and_module_equals_function():
     assert torch.equal(est(field, x, 0.0), v)
 
 
+def test_edge_rows_alone_recover_a_rigid_rotation_in_3d_from_the_order_1_jet():
+    """``curvature_weight=0``: the edge rows and eq 2 alone fix a rigid motion of a (generic) closed surface;
+    the method reads the order-1 jet only (so the solve cannot be using curvature)."""
+    field, x, f = rotation3(3, resolution=20)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = field.material_velocity(x, 0.0)
+    assert ts.velocity.jet_order("isometric", curvature_weight=0.0) == 1
+    assert ts.velocity.jet_order("isometric", curvature_weight=0.0, total_weight=1.0) == 2
+    j1 = ts.jet(field, x, 0.0, order=1)
+    v, info = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, curvature_weight=0.0,
+                                  return_info=True, jet=j1)
+    assert rel(v, exact).median() < 1e-6 and rel(v, exact).max() < 1e-5
+    assert info["edge_residual"].abs().max() < 1e-6
+    v_normal = ts.surface_velocity(field, x, 0.0, method="normal")
+    assert rel(v_normal, exact).median() > 0.5  # the tangential part is what the edge rows supply
+    est = ts.VelocityEstimator(method="isometric", edges=edges, curvature_weight=0.0)
+    assert torch.equal(est(field, x, 0.0), ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges,
+                                                              curvature_weight=0.0))
+
+
+def test_edge_rows_alone_leave_a_closed_polyline_free_to_slide():
+    """In 2D a closed polygon with its edge lengths kept is flexible, and eq 2 leaves the slide along the
+    curve nearly free: the edge rows alone do not recover a rotation there (documented on the option); the
+    curvature rows do (test_rigid_rotation_is_recovered)."""
+    field, x, f = rotation3(2, resolution=48)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = field.material_velocity(x, 0.0)
+    v = ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, curvature_weight=0.0)
+    assert torch.isfinite(v).all()
+    assert rel(v, exact).median() > 0.1
+
+
 def test_warm_start_reduces_iterations():
     field, x, f = rotation3(3, resolution=16)
     edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
@@ -287,6 +319,10 @@ def test_bad_input():
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, isometry_weight=-1.0)
     with pytest.raises(ValueError, match="preconditioner"):
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, preconditioner="amg")
+    with pytest.raises(ValueError, match="curvature_weight"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, curvature_weight=-1.0)
+    with pytest.raises(ValueError, match="curvature_weight"):
+        ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, curvature_weight=0.0, prioritised=True)
     with pytest.raises(ValueError, match="coarse_cell"):
         ts.surface_velocity(field, x, 0.0, method="isometric", edges=edges, coarse_cell=0.0)
     with pytest.raises(ValueError, match="v0 must have shape"):

@@ -73,11 +73,11 @@ def register_method(name: str):
     return METHODS.register(name)
 
 
-def _check_weight(total_weight) -> float:
-    tw = float(total_weight)
-    if not tw >= 0 or tw == float("inf"):
-        raise ValueError(f"total_weight must be a finite number >= 0, got {total_weight!r}")
-    return tw
+def _check_weight(weight, name: str = "total_weight") -> float:
+    w = float(weight)
+    if not w >= 0 or w == float("inf"):
+        raise ValueError(f"{name} must be a finite number >= 0, got {weight!r}")
+    return w
 
 
 @register_method("normal")
@@ -112,7 +112,7 @@ def _paper() -> MethodRows:
 
 
 @register_method("isometric")
-def _isometric(total_weight: float = 0.0, prioritised: bool = False) -> MethodRows:
+def _isometric(total_weight: float = 0.0, prioritised: bool = False, curvature_weight: float = 1.0) -> MethodRows:
     """Beyond the paper: the curvature rows of every vertex plus the edge rows ``ê·(v_i − v_j) = 0`` (and
     Total Velocity × ``total_weight``, default 0), solved together (:mod:`torchsurf.velocity.isometric`).
 
@@ -122,14 +122,24 @@ def _isometric(total_weight: float = 0.0, prioritised: bool = False) -> MethodRo
     fields (keyframed blobs, the SPH fluid) curvature is not carried by the material, well-determined
     curvature rows give large wrong velocities, and without the edge rows to temper them the tracker loses
     vertices (``tests/test_prioritised.py::test_isometric_prioritised_on_a_deforming_field``). The default
-    (``False``) lets every row compete in one weighted sum, as before."""
+    (``False``) lets every row compete in one weighted sum, as before.
+
+    ``curvature_weight`` (default 1): weight of the curvature rows. ``0`` leaves the edge rows (and Total
+    Velocity × ``total_weight``) alone: the least-edge-strain tangential motion that satisfies eq 2. With
+    ``total_weight=0`` as well it reads only the order-1 jet (``f, ∇f, f_t``), which on a flow-map field
+    costs about 1/16 of the order-3 one (``benchmarks/jet_order.py``); the curvature rows are exact under
+    rigid motions but wrong where the flow does not carry curvature with the material (the Enright
+    deformation, docs/deforming.md)."""
     tw = _check_weight(total_weight)
-    levels = ({"curvature": 1.0}, {"total": tw}) if prioritised else ({"curvature": 1.0, "total": tw},)
+    cw = _check_weight(curvature_weight, "curvature_weight")
+    if prioritised and cw == 0:
+        raise ValueError("prioritised=True needs curvature rows: curvature_weight must be > 0")
+    levels = ({"curvature": cw}, {"total": tw}) if prioritised else ({"curvature": cw, "total": tw},)
     return MethodRows(levels, (), solver="isometric", needs_edges=True)
 
 
 #: Options some method takes (kept for callers that pick method options out of a mixed dict).
-METHOD_OPTIONS = ("total_weight", "prioritised")
+METHOD_OPTIONS = ("total_weight", "prioritised", "curvature_weight")
 
 
 def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[Dict, Dict, str, MethodRows]:
