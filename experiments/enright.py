@@ -14,7 +14,9 @@ marching-cubes slivers do not count against the methods. Every method in ``metho
 Per method, ``metrics.json`` has the issue's keys (volume change against the start mesh at T/2 and T, the
 volume error against the exact, incompressible sphere volume, the minimum angle over every step and per saved
 frame, the fraction of triangles below 20° per frame, vertices per frame, material error rms/max at T/2 and
-T relative to the sphere's diameter and ``_abs``, NaN and lost-vertex counts, wall seconds) plus per-step
+T relative to the sphere's diameter and ``_abs``, the distortion of the carried checker texture
+(``checker_mismatch_half``, ``_end``, ``_per_frame``: the fraction of vertices whose checker colour from
+``X`` is not the colour of their exact start position ``Φ(x; t → 0)``), NaN and lost-vertex counts, wall seconds) plus per-step
 curves (``steps``: t, min angle, volume change, vertices).
 Figures: ``enright_shapes.png`` (t = 0, T/4, T/2, 3T/4, T per method, the checker texture of ``X``),
 ``enright.gif`` (every saved frame), ``enright_min_angle.png``, ``enright_volume.png``,
@@ -116,6 +118,20 @@ def material_error(field, x: torch.Tensor, X: torch.Tensor, t: float) -> torch.T
         return torch.linalg.vector_norm(x - field.material_position(X, t), dim=-1)
 
 
+def checker_mismatch(field, x: torch.Tensor, X: torch.Tensor, t: float, cell: float) -> float:
+    """The distortion of the carried checker texture (:func:`experiments.render.checker_colors`, cell edge
+    ``cell``): the fraction of vertices whose colour from the carried ``X`` is not the colour of their exact
+    start position ``Φ(x; t → 0)``, i.e. of the material at ``x``. 0 for a perfect tracker. Not monotone in the
+    error beyond a cell: a shift by one cell along one axis gives every vertex the other colour (1), an ``X``
+    unrelated to the material about half of them (0.5)."""
+    with torch.no_grad():
+        if x.shape[0] == 0:
+            return 0.0
+        exact = field.back_to_start(x, t)
+        parity = lambda p: torch.floor(p / cell).long().sum(-1) % 2  # noqa: E731  (checker_colors' rule)
+        return float((parity(X) != parity(exact)).double().mean())
+
+
 def run(cfg: DictConfig, out_dir: Path) -> Dict:
     out = current_run(out_dir, cfg)
     out_dir = out.out_dir
@@ -185,7 +201,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             err = material_error(field, fr.vertices, fr.attributes["X"], fr.t)
             s.update({"t": fr.t, "step": fr.step, "volume_change": (s["volume"] - vol0) / abs(vol0),
                       "volume_error_vs_exact": (s["volume"] - vol_exact) / vol_exact,
-                      "material_error_rms_abs": float(err.pow(2).mean().sqrt()), "material_error_max_abs": float(err.max())})
+                      "material_error_rms_abs": float(err.pow(2).mean().sqrt()), "material_error_max_abs": float(err.max()),
+                      "checker_mismatch": checker_mismatch(field, fr.vertices, fr.attributes["X"], fr.t, colors_cell)})
             per.append(s)
         per_frames = list(zip(res.frames, per))
         # "half" is T/2, where the issue judges the estimators; a run that stops before T/2 reports its midpoint
@@ -210,6 +227,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             "material_error_max_half_abs": half["material_error_max_abs"],
             "material_error_rms_end_abs": end["material_error_rms_abs"],
             "material_error_max_end_abs": end["material_error_max_abs"],
+            "checker_mismatch_half": half["checker_mismatch"], "checker_mismatch_end": end["checker_mismatch"],
+            "checker_mismatch_per_frame": [p["checker_mismatch"] for p in per],
             "half_time": half["t"], "end_time": end["t"],
             "wall_seconds": wall,
             "nan_vertices": max(max(curve["nan_vertices"]), max(p["nan_vertices"] for p in per)),
@@ -316,7 +335,8 @@ def _limits(results: Dict):
 
 
 TABLE_KEYS = ("volume_change_half", "volume_change_end", "min_angle_deg", "material_error_rms_half",
-              "material_error_rms_end", "material_error_max_half", "nan_vertices", "lost_vertices", "wall_seconds")
+              "material_error_rms_end", "material_error_max_half", "checker_mismatch_half", "nan_vertices",
+              "lost_vertices", "wall_seconds")
 
 
 def combine(run_dirs, out_dir: Path) -> Dict[str, Dict]:
@@ -347,4 +367,4 @@ if __name__ == "__main__":
     merged = combine(args.runs, Path(args.out))
     print("method | " + " | ".join(TABLE_KEYS))
     for n, m in merged.items():
-        print(n + " | " + " | ".join(f"{m[k]:.4g}" for k in TABLE_KEYS))
+        print(n + " | " + " | ".join(f"{m.get(k, float('nan')):.4g}" for k in TABLE_KEYS))  # older runs lack some

@@ -26,7 +26,8 @@ KEYS = ("volume_change_half", "volume_change_end", "volume_error_vs_exact", "min
         "min_angle_deg_per_frame", "fraction_below_20deg", "vertices_per_frame", "material_error_rms_half",
         "material_error_max_half", "material_error_rms_end", "material_error_max_end",
         "material_error_rms_half_abs", "material_error_max_half_abs", "material_error_rms_end_abs",
-        "material_error_max_end_abs", "wall_seconds", "nan_vertices", "lost_vertices")
+        "material_error_max_end_abs", "checker_mismatch_half", "checker_mismatch_end", "checker_mismatch_per_frame",
+        "wall_seconds", "nan_vertices", "lost_vertices")
 
 FAST = ["progress=false", "experiment=enright", "mesh.resolution=8", "experiment.box_pad=0.04", "experiment.period=0.6",
         "experiment.steps=24", "experiment.save_every=3", "experiment.max_step=0.04"]
@@ -103,6 +104,10 @@ def test_fast_variant(tmp_path):
     # the oracle follows the material; normal only moves along the normal
     assert mat["material_error_rms_half"] < 0.5 * nor["material_error_rms_half"]
     assert mat["material_error_max_half"] < nor["material_error_max_half"]
+    # the carried texture: the oracle's checker cells are (nearly) the material's, normal's are not
+    for m in (mat, nor):
+        assert m["checker_mismatch_per_frame"][0] == 0.0 and all(0.0 <= c <= 1.0 for c in m["checker_mismatch_per_frame"])
+    assert mat["checker_mismatch_half"] < 0.5 * nor["checker_mismatch_half"]
 
 
 @pytest.mark.slow
