@@ -86,6 +86,7 @@ def make_remesher(cfg: DictConfig, target_length: float):
                             adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
                             max_volume_change=r.get("max_volume_change"),
+                            max_normal_change=float(r.get("max_normal_change", 60.0)),
                             collapse=str(r.get("collapse", "midpoint")),
                             interpolation=str(r.get("interpolation", "linear")),
                             surface_attributes={str(n): 0.0 for n in r.get("surface_attributes", None) or []} or None,

@@ -69,6 +69,9 @@ def test_remesher_attribute_options_from_the_config():
     assert make_remesher(cfg, 0.01).options["material_exempt_angle"] == 20.0
     with pytest.raises(ValueError, match="material_stretch"):
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.material_stretch=0"]), 0.01)
+    assert make_remesher(compose_cfg(["experiment=enright"]), 0.01).options["max_normal_change"] == 60.0
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.max_normal_change=90"])
+    assert make_remesher(cfg, 0.01).options["max_normal_change"] == 90.0
 
 
 def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):

@@ -44,6 +44,7 @@ experiment:
     relax_weight: 0.0   # no relaxation: on the thin sheet it lost volume and re-interpolated X every step
                         # (benchmarks/remesh_attributes.py --steps 40 --t1 1.5, docs/deforming.md); 0.5 before
     max_volume_change: 0.001
+    max_normal_change: 60.0 # degrees a collapse or flip may turn a face normal (the remesher's default)
     collapse: half_edge     # the kept endpoint keeps x and X exactly; "midpoint" before
     interpolation: linear   # "gradient": 8-14x smaller remesher error early, unstable on the sheet (docs/deforming.md)
     surface_attributes: [X] # interpolated X projected back onto the start sphere f(·, 0) = 0; [] before
