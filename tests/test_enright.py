@@ -74,6 +74,18 @@ def test_remesher_attribute_options_from_the_config():
     assert make_remesher(cfg, 0.01).options["max_normal_change"] == 90.0
 
 
+def test_isometric_edge_rows_alone_from_the_config():
+    """``+method.curvature_weight=0`` reaches the isometric method: its tracker reads the order-1 jet."""
+    from experiments.enright import make_field, make_tracker
+
+    cfg = compose_cfg(FAST)
+    field = make_field(cfg)
+    assert make_tracker(cfg, field, "isometric", None).jet_order == 3
+    cfg = compose_cfg(FAST + ["+method.curvature_weight=0"])
+    assert make_tracker(cfg, field, "isometric", None).jet_order == 1
+    assert make_tracker(cfg, field, "curvature", None).jet_order == 3  # only isometric takes the option
+
+
 def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):
     """A run to T/2 (``end_fraction=0.5``, how the estimators are judged) reports its T/2 frame as "half",
     not its own midpoint T/4."""
