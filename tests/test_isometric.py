@@ -440,6 +440,19 @@ def _float32(field):
     return copy.deepcopy(field).float()
 
 
+def test_edge_rows_alone_in_float32():
+    """``curvature_weight=0`` in float32 on the 3D rotation3 scene: float32 output, converged CG, the rigid
+    velocity to float32 accuracy (measured: median 3.8e-6, largest 8.5e-5; float64 2.1e-8)."""
+    field, x, f = rotation3(3, resolution=20)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = field.material_velocity(x, 0.0)
+    v, info = ts.surface_velocity(_float32(field), x.float(), 0.0, method="isometric", edges=edges,
+                                  curvature_weight=0.0, return_info=True)
+    assert v.dtype == torch.float32 and torch.isfinite(v).all() and info["cg_status"] != "max_iter"
+    e = rel(v.double(), exact)
+    assert e.median() < 5e-5 and e.max() < 1e-3, (float(e.median()), float(e.max()))
+
+
 def test_float32_rotation_converges_in_few_iterations_and_is_accurate():
     """rotation3 in float32: CG stops at its tolerance or the attainable accuracy in at most twice the
     float64 iterations (not at max_iter), with the median velocity error of the exact rotation below 1e-5
