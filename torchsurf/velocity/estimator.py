@@ -129,7 +129,9 @@ def _isometric(total_weight: float = 0.0, prioritised: bool = False, curvature_w
     ``total_weight=0`` as well it reads only the order-1 jet (``f, ∇f, f_t``), which on a flow-map field
     costs about 1/16 of the order-3 one (``benchmarks/jet_order.py``); the curvature rows are exact under
     rigid motions but wrong where the flow does not carry curvature with the material (the Enright
-    deformation, docs/deforming.md)."""
+    deformation, docs/deforming.md). Without them a rigid motion of a closed surface in 3D is still
+    recovered, one of a closed polyline in 2D is not (a polygon with fixed edge lengths is flexible;
+    docs/isometric.md). ``prioritised=True`` needs ``curvature_weight > 0``."""
     tw = _check_weight(total_weight)
     cw = _check_weight(curvature_weight, "curvature_weight")
     if prioritised and cw == 0:
