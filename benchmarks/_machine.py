@@ -21,3 +21,17 @@ def timed(fn, repeat: int):
         fn()
         best = min(best, time.perf_counter() - t0)
     return best, out
+
+
+def best_times(fns, repeat: int) -> dict:
+    """Best wall time of each ``fns[name]()`` over ``repeat`` rounds, the rounds interleaved (the machine's
+    state moves every variant alike), after one warm-up call each."""
+    for fn in fns.values():
+        fn()
+    best = {k: float("inf") for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best

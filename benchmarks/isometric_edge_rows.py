@@ -20,17 +20,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
-import time
 
 import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import torchsurf as ts  # noqa: E402
-from _machine import machine  # noqa: E402
+from _machine import best_times, machine  # noqa: E402
 
 F64 = torch.float64
 
@@ -55,13 +53,8 @@ def main():
     calls = {k: (lambda kw=kw: ts.surface_velocity(field, x, a.t, **kw)) for k, kw in variants.items()}
     out = dict(machine=machine(), resolution=a.resolution, t=a.t, vertices=int(x.shape[0]),
                edges=int(edges.shape[0]), variants={})
-    vel = {k: fn() for k, fn in calls.items()}  # warm-up and the results
-    best = {k: math.inf for k in calls}
-    for _ in range(a.repeat):
-        for k, fn in calls.items():
-            t0 = time.perf_counter()
-            fn()
-            best[k] = min(best[k], time.perf_counter() - t0)
+    vel = {k: fn() for k, fn in calls.items()}  # the results
+    best = best_times(calls, a.repeat)
     for k, kw in variants.items():
         e = torch.linalg.vector_norm(vel[k] - u, dim=-1) / torch.linalg.vector_norm(u, dim=-1)
         opts = {n: v for n, v in kw.items() if n not in ("method", "edges")}

@@ -24,10 +24,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import os
 import sys
-import time
 
 import torch
 
@@ -35,23 +33,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import torchsurf as ts  # noqa: E402
 import torchsurf.velocity.estimator as estimator  # noqa: E402
-from _machine import machine  # noqa: E402
+from _machine import best_times, machine  # noqa: E402
 from torchsurf.geometry.jet import ORDER_KEYS  # noqa: E402
 
 F64 = torch.float64
-
-
-def best_times(fns, repeat):
-    """Best wall time of each ``fns[name]()``, rounds interleaved (the machine's state moves them alike)."""
-    for fn in fns.values():
-        fn()  # warm-up
-    best = {k: math.inf for k in fns}
-    for _ in range(repeat):
-        for k, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            best[k] = min(best[k], time.perf_counter() - t0)
-    return best
 
 
 @contextlib.contextmanager

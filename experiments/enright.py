@@ -38,7 +38,7 @@ import torchsurf as ts
 
 from .config import device_of, dtype_of, make_fairing, method_names, method_options
 from .output import current_run, log, save_ply
-from .render import checker_colors, method_label, plot_lines
+from .render import checker_colors, checker_parity, method_label, plot_lines
 from .rigid import method_iter
 from .sph_stairs import render_frame, signed_volume, write_gif
 
@@ -129,8 +129,7 @@ def checker_mismatch(field, x: torch.Tensor, X: torch.Tensor, t: float, cell: fl
         if x.shape[0] == 0:
             return 0.0
         exact = field.back_to_start(x, t)
-        parity = lambda p: torch.floor(p / cell).long().sum(-1) % 2  # noqa: E731  (checker_colors' rule)
-        return float((parity(X) != parity(exact)).double().mean())
+        return float((checker_parity(X, cell) != checker_parity(exact, cell)).double().mean())
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Dict:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["PAPER_METHODS", "method_label", "checker_colors", "robust_max", "robust_limits", "panel_limits",
+__all__ = ["PAPER_METHODS", "method_label", "checker_parity", "checker_colors", "robust_max", "robust_limits", "panel_limits",
            "error_colors",
            "ax3d", "render_meshes", "plot_lines"]
 
@@ -36,10 +36,15 @@ def method_label(name: str) -> str:
     return f"{name} ({'paper' if name in PAPER_METHODS else 'beyond the paper'})"
 
 
+def checker_parity(x0: Tensor, cell: float) -> Tensor:
+    """Which of the two checker colours each start position ``x0`` ``(V, D)`` gets: ``(V,)`` long, 0 or 1."""
+    return torch.floor(x0 / cell).long().sum(-1) % 2
+
+
 def checker_colors(x0: Tensor, cell: float) -> Tensor:
     """A 3D (or 2D) checker texture of the start positions ``x0`` ``(V, D)``, carried by the vertices:
     ``(V, 3)`` in [0, 1], on ``x0``'s device and dtype."""
-    k = torch.floor(x0 / cell).long().sum(-1) % 2
+    k = checker_parity(x0, cell)
     light = torch.tensor([0.95, 0.85, 0.30], dtype=x0.dtype, device=x0.device)
     dark = torch.tensor([0.15, 0.30, 0.65], dtype=x0.dtype, device=x0.device)
     return torch.where(k[:, None] == 0, light, dark)
