@@ -45,7 +45,9 @@ at every new or moved vertex: a split's at the edge midpoint (``split_attributes
 old face at the projected position (``"projected"``), a relaxed vertex's in the old face that holds its
 tangential step, a midpoint collapse's as the average of both endpoints. ``interpolation="linear"`` uses
 those weights; ``"gradient"`` adds a correction from per-vertex tangential gradients (quadratic fit over
-the one-ring) that follows the projection off the chord. Measurements on the Enright test:
+the one-ring) that follows the projection off the chord; ``"jacobian"`` the same correction from a Jacobian
+the caller carries as another attribute (``jacobians={"X": "J"}``, e.g. ``∂X/∂x`` advanced by the tracker's
+``material_jacobian``), so no fit on the mesh is involved. Measurements on the Enright test:
 ``docs/deforming.md`` (``benchmarks/remesh_attributes.py``).
 
 Differentiability: the connectivity decisions are made on detached values; new positions (midpoints, then
@@ -84,7 +86,8 @@ COLLAPSE_MODES = ("midpoint", "half_edge", "half_edge_first")
 SPLIT_ATTRIBUTES = ("midpoint", "projected")
 #: How attributes are interpolated at a new or moved vertex (``interpolation=``): linearly (weights of the
 #: edge or face), or with a gradient correction that follows the vertex's projection off the chord.
-INTERPOLATIONS = ("linear", "gradient")
+#: "jacobian": the correction uses a carried Jacobian attribute (``jacobians=``) instead of a one-ring fit.
+INTERPOLATIONS = ("linear", "gradient", "jacobian")
 _RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
@@ -286,16 +289,51 @@ def _attr_gradients(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm
     return out
 
 
+def _grads(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm: Optional[Tensor] = None):
+    """The gradients ``{name: (V, C, D)}`` of the interpolation correction, or ``None`` (``"linear"``): fitted
+    on the one-ring (``"gradient"``) or read from the attributes ``jacobians`` names (``"jacobian"``)."""
+    if not attrs or ctx.interpolation == "linear":
+        return None
+    if ctx.interpolation == "gradient":
+        return _attr_gradients(x, faces, attrs, ctx, nrm)
+    V, D = x.shape
+    return _Carried({name: attrs[jac].reshape(V, -1, D) for name, jac in ctx.jacobians.items()})
+
+
+class _Carried(dict):
+    """Gradients read from carried Jacobian attributes (``interpolation="jacobian"``): full ``∂A/∂x``, not
+    tangential fits, so :func:`_interp_at` applies them to the whole offset off the chord, unlimited."""
+
+
 def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tensor, x: Tensor) -> Dict[str, Tensor]:
     """:func:`_interp`, plus with ``grads`` (``interpolation="gradient"``) the correction
     ``½ Σ_k w_k G_k (q − x_k)``: exact for quadratic attributes in the plane (the Hermite midpoint on an
-    edge) when the gradients are, so an attribute follows the projection of ``q`` off the chord."""
+    edge) when the gradients are, so an attribute follows the projection of ``q`` off the chord.
+
+    With carried Jacobians (``interpolation="jacobian"``, :class:`_Carried`) the correction is
+    ``½ Σ_k w_k G_k (m − x_k) + Ḡ (q − m)``, ``m = Σ_k w_k x_k``, ``Ḡ = Σ_k w_k G_k``: exact for every
+    quadratic attribute of space (Taylor at ``m``: the first term is the quadratic part, the second the
+    offset of ``q`` off the chord, which for a tangential fit is nearly zero and is halved above, but for
+    ``∂X/∂x`` of a material position is the larger part: measured per split on the Enright sheet at T/4,
+    40x less error with it than without, ``docs/deforming.md``)."""
     out = _interp(attrs, idx, w)
     if grads is None:
         return out
+    carried = isinstance(grads, _Carried)
     dq = q[:, None, :] - x[idx]  # (N, K, 3)
+    if carried:
+        m = (x[idx] * w[..., None].to(x.dtype)).sum(1)  # (N, 3)
+        dm = m[:, None, :] - x[idx]
     for name, a in out.items():
+        if name not in grads:  # interpolation="jacobian": only the attributes named in jacobians
+            continue
         G = grads[name][idx]  # (N, K, C, 3)
+        if carried:
+            wG = w.to(G.dtype)
+            corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dm.to(G.dtype), wG) \
+                + torch.einsum("nkcd,nd,nk->nc", G, (q - m).to(G.dtype), wG)
+            out[name] = a + corr.reshape(a.shape)
+            continue
         corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dq.to(G.dtype), w.to(G.dtype))
         # Limiter: |correction| ≤ half the corners' spread around the linear value (norm over the channels).
         # A smooth attribute's correction is O(h²) (a sphere's sagitta: h/8R of the spread), far below; where
@@ -466,7 +504,7 @@ def _split3(x, faces, attrs, tgt, ctx):
         w = torch.where(use1, w1, w0).clamp_min(0)
         w = w / w.sum(1, keepdim=True).clamp_min(ctx.tiny)
         idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
-    grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+    grads = _grads(x, faces, attrs, ctx)
     am = _to_surface(_interp_at(attrs, grads, idx, w, xm, x), ctx)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
@@ -598,7 +636,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         ma, mb = a[ms_], b[ms_]
         w = torch.full((ms_.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)
         xm = m[ms_] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[ma] + x[mb]))
-        grads = _attr_gradients(x, faces, attrs, ctx) if (ctx.interpolation == "gradient" and attrs) else None
+        grads = _grads(x, faces, attrs, ctx)
         am = _to_surface(_interp_at(attrs, grads, torch.stack([ma, mb], 1), w, xm, x), ctx)
         x, attrs = _assign(x, attrs, ma, xm, am)
         tgt = tgt.index_copy(0, ma, _touched(0.5 * (tgt[ma] + tgt[mb])))
@@ -725,7 +763,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
     if attrs:  # interpolated at the weights of the tangential point, corrected (gradient) to the projected one
-        grads = _attr_gradients(x, faces, attrs, ctx, nrm) if ctx.interpolation == "gradient" else None
+        grads = _grads(x, faces, attrs, ctx, nrm)
         moved = _interp_at(attrs, grads, bidx, wb, y, x)
     # guard: a vertex does not move where that would invert a face or make it a sliver (two rounds, since
     # keeping one vertex in place changes its neighbours' faces)
@@ -778,7 +816,9 @@ def _split2(x, faces, attrs, tgt, ctx):
     ea, eb = a[sel], b[sel]
     m = V + torch.arange(ns, device=x.device)
     xm = ctx.project(0.5 * (x[ea] + x[eb]))
-    am = _to_surface(_interp(attrs, torch.stack([ea, eb], 1), torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)), ctx)
+    grads = _grads(x, faces, attrs, ctx) if ctx.interpolation == "jacobian" else None  # no one-ring fit in 2D
+    am = _to_surface(_interp_at(attrs, grads, torch.stack([ea, eb], 1),
+                                torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device), xm, x), ctx)
     tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
     x, attrs = _append(x, attrs, xm, am)
     faces = faces.index_copy(0, sel, torch.stack([ea, m], 1))
@@ -843,7 +883,9 @@ def _collapse2(x, faces, attrs, tgt, ctx):
         tgt = tgt.index_copy(0, sa, _touched(tgt[src]))
     else:
         xm = m[sel] if not ctx.needs_grad(x) else ctx.project(0.5 * (x[sa] + x[sb]))
-        am = _to_surface(_interp(attrs, torch.stack([sa, sb], 1), torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device)), ctx)
+        grads = _grads(x, faces, attrs, ctx) if ctx.interpolation == "jacobian" else None
+        am = _to_surface(_interp_at(attrs, grads, torch.stack([sa, sb], 1),
+                                    torch.full((sel.shape[0], 2), 0.5, dtype=x.dtype, device=x.device), xm, x), ctx)
         x, attrs = _assign(x, attrs, sa, xm, am)
         tgt = tgt.index_copy(0, sa, _touched(0.5 * (tgt[sa] + tgt[sb])))
     faces = torch.arange(V, device=x.device).index_copy(0, sb, sa)[faces]
@@ -965,6 +1007,34 @@ def _check_material(material, material_stretch, attrs=None, V=None) -> Optional[
     return material
 
 
+def _check_jacobians(jacobians, interpolation, attrs=None, x=None) -> Dict[str, str]:
+    """Validate ``jacobians`` against ``interpolation``; with ``attrs``, also that both names of every pair are
+    passed and the Jacobian is ``(V, C, D)``. Returns the dict (empty unless ``"jacobian"``)."""
+    if jacobians is None:
+        if interpolation == "jacobian":
+            raise ValueError('interpolation="jacobian" needs jacobians={attribute: its Jacobian attribute}, '
+                             'e.g. {"X": "J"}')
+        return {}
+    if interpolation != "jacobian":
+        raise ValueError(f'jacobians is only used with interpolation="jacobian", got interpolation={interpolation!r}')
+    if not isinstance(jacobians, dict) or not jacobians:
+        raise TypeError(f"jacobians must be a non-empty dict {{attribute: Jacobian attribute}}, got {jacobians!r}")
+    for name, jac in jacobians.items():
+        if not isinstance(name, str) or not isinstance(jac, str) or name == jac:
+            raise TypeError(f"jacobians must map an attribute name to another attribute's name, got {name!r}: {jac!r}")
+        if attrs is None:
+            continue
+        for n in (name, jac):
+            if n not in attrs:
+                raise ValueError(f"jacobians names {n!r}, which is not among the attributes {sorted(attrs)}")
+        V, D = x.shape
+        C = attrs[name][0].numel()
+        if tuple(attrs[jac].shape) != (V, C, D):
+            raise ValueError(f"attributes[{jac!r}] is the Jacobian of {name!r} and must have shape ({V}, {C}, {D}), "
+                             f"got {tuple(attrs[jac].shape)}")
+    return dict(jacobians)
+
+
 def _check_exempt(angle) -> float:
     if angle is None or isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 <= float(angle) < 60.0:
         raise ValueError(f"material_exempt_angle must be a number of degrees in [0, 60), got {angle!r}")
@@ -1042,7 +1112,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
            interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None,
            material: Optional[str] = None, material_stretch: float = 2.0,
-           material_exempt_angle: float = 0.0) -> RemeshResult:
+           material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1112,8 +1182,12 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             an attribute with jumps (a checker colour) can overshoot its range, and over many remeshes
             of a sheet curved at the edge length the errors grow instead of damping
             (``docs/deforming.md``). Positions and connectivity do not depend on it. Triangle meshes
-            only; polylines always
-            interpolate linearly.
+            only; polylines interpolate linearly. ``"jacobian"``: the same correction, with ``G_k`` read
+            from a Jacobian the caller carries as another attribute (``jacobians``) instead of fitted on
+            the mesh, for the attributes ``jacobians`` names (the others: linear); triangle meshes and
+            polylines. With the exact ``∂X/∂x`` of a material position it is the cubic Hermite midpoint
+            of a split, and nothing of it depends on the mesh's other values, so its errors do not feed
+            back into the next remesh as the one-ring fit's do.
         surface_attributes: optional ``{name: t_a}``: attributes that are points on the field's zero set
             at time ``t_a``, shape ``(V, D)`` like the vertices. The material start position ``X`` of a
             tracked surface lies on ``f(·, t₀) = 0``; an average of such points leaves it (a chord of the
@@ -1131,6 +1205,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         material_exempt_angle: degrees in ``[0, 60)``; a collapse or flip whose old faces already hold an
             angle below it is exempt from the material guard (default 0: none is), so where the guard has
             left narrow triangles the remesher may still repair them. Triangle meshes only.
+        jacobians: with ``interpolation="jacobian"`` (and only then), ``{name: jacobian_name}``: the
+            attribute ``jacobian_name`` ``(V, C, D)`` holds the Jacobian ``∂A/∂x`` of attribute ``name``
+            ``(V, ...)`` (``C`` its channels, ``D`` the vertices' dimension), e.g. ``{"X": "J"}`` with
+            ``J = ∂X/∂x`` ``(V, 3, 3)``, as :class:`~torchsurf.SurfaceTracker`'s ``material_jacobian``
+            advances it. The Jacobian itself is interpolated linearly.
 
     Returns:
         :class:`RemeshResult` ``(vertices (V', D), faces (F', 3) or (E', 2), attributes, info)``.
@@ -1145,7 +1224,9 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``split_attributes`` or ``interpolation``; ``surface_attributes`` without a field, naming an
             attribute that is not passed or not of the vertices' shape, or with a non-finite time;
             ``material`` naming an attribute that is not passed or not of shape ``(V, k)``, or
-            ``material_stretch`` not a positive number, ``material_exempt_angle`` outside ``[0, 60)``.
+            ``material_stretch`` not a positive number, ``material_exempt_angle`` outside ``[0, 60)``;
+            ``interpolation="jacobian"`` without ``jacobians``, ``jacobians`` with another interpolation,
+            or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1193,6 +1274,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.material, ctx.material_stretch = _check_material(material, material_stretch, attrs, x.shape[0]), float(material_stretch)
     ctx.material_exempt = math.radians(_check_exempt(material_exempt_angle))
+    ctx.jacobians = _check_jacobians(jacobians, interpolation, attrs, x)
     ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
     for ta in ctx.surface.values():
         check_field_time(field, ta)
@@ -1250,8 +1332,8 @@ class Remesher(nn.Module):
             submodule, so the remesher holds no parameters of its own).
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
-        split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle:
-            as :func:`remesh`.
+        split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle,
+        jacobians: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1269,7 +1351,7 @@ class Remesher(nn.Module):
                  split_attributes: str = "midpoint", interpolation: str = "linear",
                  surface_attributes: Optional[Dict[str, float]] = None, material: Optional[str] = None,
                  material_stretch: float = 2.0, material_exempt_angle: float = 0.0,
-                 field: Optional[Field] = None) -> None:
+                 jacobians: Optional[Dict[str, str]] = None, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1283,7 +1365,8 @@ class Remesher(nn.Module):
                             split_attributes=split_attributes, interpolation=interpolation,
                             surface_attributes=_check_surface_attributes(surface_attributes) or None,
                             material=_check_material(material, material_stretch), material_stretch=material_stretch,
-                            material_exempt_angle=_check_exempt(material_exempt_angle))
+                            material_exempt_angle=_check_exempt(material_exempt_angle),
+                            jacobians=_check_jacobians(jacobians, interpolation) or None)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
