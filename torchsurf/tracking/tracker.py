@@ -241,6 +241,15 @@ class SurfaceTracker(nn.Module):
             :meth:`track` after every ``topology_every`` steps, before the remesh; counted per step in
             ``info["topology_events"]``.
         topology_every: steps between topology repairs (int >= 1).
+        material_jacobian: with ``method="material"``, the name of an attribute ``(V, k, D)`` that holds the
+            Jacobian ``∂X/∂x`` of a material attribute ``X`` (``(V, k)``, e.g. the start position, so ``J = I``
+            at ``t0``). :meth:`track` advances it with the known velocity ``u`` (``velocity=`` or the field's
+            ``material_velocity``) after every step, by ``dJ/dt = −J ∇u`` along the vertex path:
+            ``J ← J expm(−dt Ā)``, ``Ā`` Simpson's average of ``∇u`` at the step's start, midpoint and end
+            (``∇u`` by autograd, so ``u`` must be differentiable and act row by row). A remesher with
+            ``interpolation="jacobian", jacobians={"X": "J"}`` then interpolates ``X`` at new vertices with
+            it (the cubic Hermite midpoint of a split). Advanced without gradient (it steers only that
+            interpolation). ``None`` (default): nothing is advanced.
         **velocity_options: options of the velocity method and its solver (``solver``, ``backend``,
             ``total_weight``, ``tol``, ``isometry_weight``, ...), checked here, at construction, by building
             :attr:`estimator` (a :class:`~torchsurf.velocity.VelocityEstimator`) and against the method's and
@@ -287,7 +296,8 @@ class SurfaceTracker(nn.Module):
         TypeError: an unknown velocity option, ``steps`` (or ``remesh_every``, ``topology_every``) not an int
             (``True`` included), times not numbers, ``field``/``fairing``/``remesh``/``topology``/``callback``
             not callable.
-        RuntimeError: calling the tracker (``forward``) with ``remesh`` or ``topology`` set.
+        RuntimeError: calling the tracker (``forward``) with ``remesh``, ``topology`` or
+            ``material_jacobian`` set.
 
     Example:
         >>> import torch
@@ -311,7 +321,7 @@ class SurfaceTracker(nn.Module):
                  progress: Optional[bool] = None, warm_start: str = "carried", check_surface: Optional[str] = "warn",
                  remesh: Optional[Callable[..., Any]] = None, remesh_every: int = 1,
                  topology: Optional[Callable[..., Any]] = None, topology_every: int = 1,
-                 **velocity_options) -> None:
+                 material_jacobian: Optional[str] = None, **velocity_options) -> None:
         super().__init__()
         if not callable(field):
             raise TypeError(f"field must be callable f(x, t), got {type(field).__name__}")
@@ -363,6 +373,14 @@ class SurfaceTracker(nn.Module):
         self.warm_start = warm_start
         self.check_surface = check_surface
         self.remesh, self.topology = remesh, topology
+        if material_jacobian is not None:
+            if not isinstance(material_jacobian, str):
+                raise TypeError(f"material_jacobian must be None or an attribute name (str), "
+                                f"got {type(material_jacobian).__name__}")
+            if method != "material":
+                raise ValueError(f"material_jacobian needs method='material' (the known velocity u, whose "
+                                 f"Jacobian advances it), got method={method!r}")
+        self.material_jacobian = material_jacobian
         self.velocity_options = dict(velocity_options)
         self.info: Dict[str, Any] = {}
         self._edges: Optional[Tensor] = None  # set per call, for methods that solve over the whole mesh
@@ -453,6 +471,36 @@ class SurfaceTracker(nn.Module):
         vn = torch.where(frame.valid.unsqueeze(-1), frame.normal_velocity, torch.zeros_like(v))
         v = torch.where(bad.unsqueeze(-1), vn.to(v.dtype), v)
         return (v, bad, out[1]) if return_info else (v, bad)
+
+    # ------------------------------------------------------------------------------------------ material jacobian
+    def _velocity_gradient(self, y: Tensor, s: float) -> Tensor:
+        """``∇u`` ``(N, D, D)`` (``[n, i, j] = ∂u_i/∂x_j``) of the known velocity at ``y`` ``(N, D)``, time ``s``:
+        ``D`` backward passes through ``u`` (which acts row by row), detached."""
+        u_fn = self.estimator.options.get("velocity") or getattr(self.field, "material_velocity", None)
+        if not callable(u_fn):
+            raise ValueError("material_jacobian needs velocity=callable(x, t) -> (N, D), or a field with a "
+                             f"material_velocity method; {type(self.field).__name__} has none")
+        with torch.enable_grad():
+            yy = y.detach().requires_grad_(True)
+            u = u_fn(yy, torch.as_tensor(s, dtype=y.dtype, device=y.device))
+            if not isinstance(u, Tensor) or u.shape != y.shape:
+                got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
+                raise ValueError(f"velocity(x, t) must return a tensor of shape {tuple(y.shape)} (N, D), got {got}")
+            if not u.requires_grad:  # a velocity that does not depend on x (a uniform translation)
+                return torch.zeros(y.shape + (y.shape[1],), dtype=y.dtype, device=y.device)
+            rows = [torch.autograd.grad(u[:, i].sum(), yy, retain_graph=i + 1 < y.shape[1], allow_unused=True)[0]
+                    for i in range(y.shape[1])]
+        rows = [r if r is not None else torch.zeros_like(y) for r in rows]
+        return torch.stack(rows, 1).to(y.dtype)
+
+    def _advance_jacobian(self, J: Tensor, x0: Tensor, x1: Tensor, t: float, dt: float) -> Tensor:
+        """``J ← J expm(−dt Ā)`` (``dJ/dt = −J ∇u``, ``J = ∂X/∂x``): ``Ā`` Simpson's rule over the step."""
+        with torch.no_grad():
+            a = self._velocity_gradient(x0, t)
+            a = a + 4.0 * self._velocity_gradient(0.5 * (x0.detach() + x1.detach()), t + 0.5 * dt)
+            a = a + self._velocity_gradient(x1, t + dt)
+            step = torch.linalg.matrix_exp(-(dt / 6.0) * a)
+            return (J.detach() @ step.to(J.dtype)).to(J.dtype)
 
     # ------------------------------------------------------------------------------------------ checks
     def _check_input(self, vertices: Tensor, faces, t0, t1, steps) -> Tuple[Tensor, MeshTopology, float, float]:
@@ -591,6 +639,9 @@ class SurfaceTracker(nn.Module):
     def forward(self, vertices: Tensor, faces: Union[Tensor, MeshTopology], t0: float, t1: float, steps: int,
                 attributes: Optional[Tensor] = None,
                 rest_lengths: Optional[Tensor] = None) -> Union[Tensor, Tuple[Tensor, Tensor]]:
+        if self.material_jacobian is not None:
+            raise RuntimeError("material_jacobian is an attribute that track() advances: use tracker.track(vertices, "
+                               "faces, t0, t1, steps, attributes={..., name: J})")
         if self.remesh is not None or self.topology is not None:
             raise RuntimeError("this SurfaceTracker remeshes or repairs topology, so the vertex count can change "
                                "and there is no (steps + 1, V, D) trajectory: use tracker.track(vertices, faces, t0, "
@@ -745,6 +796,12 @@ class SurfaceTracker(nn.Module):
             lists = {k: list(v) for k, v in st.info.items()}
             frames = [TrackFrame(**fr) for fr in st.frames]
         lists["_single"] = [single]
+        if self.material_jacobian is not None:
+            J = attrs.get(self.material_jacobian) if not single else None
+            if J is None or J.dim() != 3 or J.shape[2] != x.shape[1]:
+                got = tuple(J.shape) if J is not None else "absent"
+                raise ValueError(f"material_jacobian={self.material_jacobian!r} names the attribute holding dX/dx, "
+                                 f"shape (V, k, {x.shape[1]}); got {got} (attributes must be a dict holding it)")
         self._set_mesh(topo)
         dt = (t1 - t0) / steps
         with_info = self.callback is not None and _takes_info(self.callback)
@@ -752,7 +809,10 @@ class SurfaceTracker(nn.Module):
         self.info = {}
         for k in self._progress(steps, start):
             t, tn = t0 + k * dt, t0 + (k + 1) * dt
+            x_old = x
             x, d = self._step(x, topo, rest, t, tn, dt)
+            if self.material_jacobian is not None:
+                attrs[self.material_jacobian] = self._advance_jacobian(attrs[self.material_jacobian], x_old, x, t, dt)
             events = 0
             if self.topology is not None and (k + 1) % self.topology_every == 0:
                 x, topo, attrs, events, changed = self._new_mesh("topology", x, topo, attrs, tn)
