@@ -18,7 +18,8 @@ variant says otherwise).
   ``interpolation="gradient"``, ``relax``,
   ``relax_weight``, ``surface_attributes={"X": 0.0}``: ``X`` projected back onto the start sphere, ``adaptive``,
   ``material="X"`` with ``material_stretch`` 1-4: the material guard of collapses and flips; ``_exempt15`` /
-  ``_exempt20``: with ``material_exempt_angle``).
+  ``_exempt20``: with ``material_exempt_angle``; ``_jacobian``: ``interpolation="jacobian"`` with the exact
+  ``J = ∂X/∂x`` of the flow map at every step).
   Besides the
   error: its component along the surface normal at ``x`` (``normal_rms``), how far ``X`` left the start
   sphere (``X_off_sphere_rms``, ``| |X − c| − r |``), the smallest triangle angle over all steps, the
@@ -29,10 +30,12 @@ variant says otherwise).
   ``min_angle_deg_end`` are the last quarter's and the final mesh's.
 - ``tracker`` (``--tracker``): the measurement of the issue, ``SurfaceTracker(method="material")``
   without remeshing, with the default remesher and with ``collapse="half_edge_first",
-  interpolation="gradient"``;
+  interpolation="gradient"`` (``--tracker-rows`` picks others; a ``_jacobian`` row advances ``J`` in the
+  tracker, ``material_jacobian="J"``);
   about 20-25 s per row on a 2-core machine at resolution 12.
 
-    python benchmarks/remesh_attributes.py [--resolution 12] [--steps 12] [--t1 0.45] [--tracker] [--all | --only NAME ...]
+    python benchmarks/remesh_attributes.py [--resolution 12] [--steps 12] [--t1 0.45] [--tracker [--tracker-rows NAME ...]]
+        [--all | --only NAME ...]
 
 Without ``--all`` / ``--only`` only the rows of ``DEFAULT_ROWS`` run (about 2 minutes on a 2-core machine).
 """
@@ -102,6 +105,14 @@ VARIANTS = {
     **{f"half_edge_no_relax_surface_material{k:g}_exempt{a:g}": {
         **BASE, "collapse": "half_edge", "relax_weight": 0.0, "surface_attributes": {"X": 0.0}, "material": "X",
         "material_stretch": float(k), "material_exempt_angle": float(a)} for k in (2, 3) for a in (15, 20)},
+    # X from its Jacobian J = ∂X/∂x (interpolation="jacobian"): exact J here (autograd through the flow map,
+    # every step), the tracker rows advance it (SurfaceTracker(material_jacobian="J"))
+    **{f"{base}_jacobian": {**opts, "interpolation": "jacobian", "jacobians": {"X": "J"}}
+       for base, opts in (("half_edge_no_relax_surface", {**BASE, "collapse": "half_edge", "relax_weight": 0.0,
+                                                          "surface_attributes": {"X": 0.0}}),
+                          ("half_edge_no_relax_surface_material2_exempt20", {
+                              **BASE, "collapse": "half_edge", "relax_weight": 0.0, "surface_attributes": {"X": 0.0},
+                              "material": "X", "material_stretch": 2.0, "material_exempt_angle": 20.0}))},
     "half_edge_no_relax_gradient": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "interpolation": "gradient"},
     "adaptive": {**BASE, "adaptive": True},
     "half_edge_no_relax_adaptive": {**BASE, "collapse": "half_edge", "relax_weight": 0.0, "adaptive": True},
@@ -135,6 +146,19 @@ def errors(field, x, X, t):
     return {"rms": rms(err), "max": float(err.max()) / DIAMETER, "normal_rms": rms(nrm), "X_off_sphere_rms": rms(off)}
 
 
+def exact_jacobian(field, x, t):
+    """``∂Φ⁻¹(x; t → 0)/∂x`` ``(V, 3, 3)``: autograd through the field's flow map, one pass per row."""
+    with torch.enable_grad():
+        xx = x.detach().requires_grad_(True)
+        X = field.back_to_start(xx, t)
+        rows = [torch.autograd.grad(X[:, i].sum(), xx, retain_graph=i < 2)[0] for i in range(3)]
+    return torch.stack(rows, 1)
+
+
+def uses_jacobian(opts):
+    return opts is not None and opts.get("interpolation") == "jacobian"
+
+
 def exact_flow(field, v0, f0, L, opts, steps, t1):
     x, f, X = v0.clone(), f0, v0.clone()
     ops = {"splits": 0, "collapses": 0, "flips": 0}
@@ -147,7 +171,8 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
             ta, tb = t1 * k / steps, t1 * (k + 1) / steps
             x = field.material_position(field.back_to_start(x, ta), tb)
             if opts is not None:
-                r = ts.mesh.remesh(x, f, field, tb, attributes={"X": X}, target_length=L, **opts)
+                attrs = {"X": X, "J": exact_jacobian(field, x, tb)} if uses_jacobian(opts) else {"X": X}
+                r = ts.mesh.remesh(x, f, field, tb, attributes=attrs, target_length=L, **opts)
                 x, f, X = r.vertices, r.faces, r.attributes["X"]
                 for key in ops:
                     ops[key] += r.info[key]
@@ -173,10 +198,14 @@ def exact_flow(field, v0, f0, L, opts, steps, t1):
 def tracker_run(field, v0, f0, L, opts, steps, t1):
     remesher = ts.mesh.Remesher(target_length=L, **opts) if opts is not None else None
     extra = {"remesh": remesher, "remesh_every": 1} if remesher is not None else {}
+    attrs = {"X": v0.clone()}
+    if uses_jacobian(opts):  # J = ∂X/∂x advanced by the tracker with the known velocity
+        extra["material_jacobian"] = "J"
+        attrs["J"] = torch.eye(3, dtype=v0.dtype).expand(v0.shape[0], 3, 3).clone()
     tr = ts.SurfaceTracker(field, method="material", fairing_iterations=0, progress=False, **extra)
     t0 = time.perf_counter()
     with torch.no_grad():
-        res = tr.track(v0, f0, 0.0, t1, steps, attributes={"X": v0.clone()})
+        res = tr.track(v0, f0, 0.0, t1, steps, attributes=attrs)
     out = errors(field, res.vertices, res.attributes["X"], t1)
     out.update(min_angle_deg=math.degrees(float(ts.mesh.min_triangle_angle(res.vertices, res.faces))),
                vertices=int(res.vertices.shape[0]), seconds=time.perf_counter() - t0)
@@ -189,6 +218,8 @@ def main():
     p.add_argument("--steps", type=int, default=12)
     p.add_argument("--t1", type=float, default=0.45)
     p.add_argument("--tracker", action="store_true", help="also run SurfaceTracker(method='material') rows")
+    p.add_argument("--tracker-rows", nargs="*", default=["none", "default", "half_edge_first_gradient"],
+                   help="variants of the tracker rows (default: none default half_edge_first_gradient)")
     p.add_argument("--all", action="store_true", help="every exact_flow row (about 10 minutes)")
     p.add_argument("--only", nargs="*", default=None, help="exact_flow rows to run (default: DEFAULT_ROWS)")
     a = p.parse_args()
@@ -206,7 +237,7 @@ def main():
         print(f"# {name}: {result['exact_flow'][name]}", file=sys.stderr, flush=True)
     if a.tracker:
         result["tracker"] = {}
-        for name in ("none", "default", "half_edge_first_gradient"):
+        for name in a.tracker_rows:
             result["tracker"][name] = tracker_run(field, v0, f0, L, VARIANTS[name], a.steps, a.t1)
             print(f"# tracker {name}: {result['tracker'][name]}", file=sys.stderr, flush=True)
     print(json.dumps(result, indent=1))

@@ -78,17 +78,29 @@ def mean_edge(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
     return torch.linalg.vector_norm(v[e[:, 0]] - v[e[:, 1]], dim=-1).mean()
 
 
-def make_remesher(cfg: DictConfig, target_length: float):
+def carries_jacobian(cfg: DictConfig, method: str) -> bool:
+    """``experiment.remesh.interpolation: jacobian``: for ``material`` the tracker advances ``J = ∂X/∂x`` with
+    the known velocity (``material_jacobian``) and the remesher interpolates ``X`` with it; the estimators have
+    no velocity whose Jacobian is known, so they interpolate linearly."""
+    r = cfg.experiment.remesh
+    return bool(r.enabled) and str(r.get("interpolation", "linear")) == "jacobian" and method == "material"
+
+
+def make_remesher(cfg: DictConfig, target_length: float, method: str = "material"):
     r = cfg.experiment.remesh
     if not bool(r.enabled):
         return None
+    interpolation = str(r.get("interpolation", "linear"))
+    if interpolation == "jacobian" and not carries_jacobian(cfg, method):
+        interpolation = "linear"
     return ts.mesh.Remesher(target_length=target_length, lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations),
                             adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
                             max_volume_change=r.get("max_volume_change"),
                             max_normal_change=float(r.get("max_normal_change", 60.0)),
                             collapse=str(r.get("collapse", "midpoint")),
-                            interpolation=str(r.get("interpolation", "linear")),
+                            interpolation=interpolation,
+                            jacobians={"X": "J"} if interpolation == "jacobian" else None,
                             surface_attributes={str(n): 0.0 for n in r.get("surface_attributes", None) or []} or None,
                             material=r.get("material", None), material_stretch=float(r.get("material_stretch", 2.0)),
                             material_exempt_angle=float(r.get("material_exempt_angle", 0.0)))
@@ -100,7 +112,9 @@ def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTra
                              integrator=str(cfg.integrator.name),
                              projection_iterations=int(cfg.integrator.projection_iterations),
                              anchor_determined=bool(cfg.fairing.get("anchor_determined", False)),
-                             progress=bool(cfg.progress), **extra, **method_options(cfg, method))
+                             progress=bool(cfg.progress),
+                             material_jacobian="J" if carries_jacobian(cfg, method) else None,
+                             **extra, **method_options(cfg, method))
 
 
 def mesh_stats(v: torch.Tensor, f: torch.Tensor) -> Dict[str, float]:
@@ -165,7 +179,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
     for name in method_iter(method_names(cfg), cfg):
         label = f"enright: {name}"
         out.at(f"{label}, tracking {steps} steps")
-        tracker = make_tracker(cfg, field, name, make_remesher(cfg, L))
+        tracker = make_tracker(cfg, field, name, make_remesher(cfg, L, name))
         curve: Dict[str, List[float]] = {"t": [0.0], "min_angle_deg": [start["min_angle_deg"]],
                                          "volume_change": [0.0], "vertices": [int(v0.shape[0])],
                                          "nan_vertices": [start["nan_vertices"]]}
@@ -187,11 +201,16 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                 log.info("%s: %d vertices, min angle %.2f°, volume change %.3g", out.where, s["vertices"],
                          s["min_angle_deg"], curve["volume_change"][-1])
 
-        m: Dict = {"complete": False, "steps": curve}
+        m: Dict = {"complete": False, "steps": curve,
+                   "interpolation": "jacobian" if carries_jacobian(cfg, name) else
+                   (str(e.remesh.get("interpolation", "linear")).replace("jacobian", "linear") if e.remesh.enabled else None)}
         metrics["methods"][name] = m
         t_run = time.perf_counter()
         with torch.no_grad():
-            res = tracker.track(v0, f0, 0.0, t1, steps, attributes={"X": v0.clone()}, save_every=save_every,
+            attrs0 = {"X": v0.clone()}
+            if carries_jacobian(cfg, name):  # J = ∂X/∂x, the identity at t = 0
+                attrs0["J"] = torch.eye(v0.shape[1], dtype=v0.dtype, device=v0.device).expand(v0.shape[0], -1, -1).clone()
+            res = tracker.track(v0, f0, 0.0, t1, steps, attributes=attrs0, save_every=save_every,
                                 callback=callback)
         wall = time.perf_counter() - t_run
         out.at(f"{label}: frame metrics")

@@ -86,6 +86,32 @@ def test_isometric_edge_rows_alone_from_the_config():
     assert make_tracker(cfg, field, "curvature", None).jet_order == 3  # only isometric takes the option
 
 
+def test_jacobian_interpolation_from_the_config(tmp_path):
+    """``experiment.remesh.interpolation=jacobian``: ``material`` carries ``J = ∂X/∂x`` and interpolates ``X``
+    with it; an estimator, which has no known velocity, interpolates linearly. On the fast variant the
+    carried ``X`` is closer to the material than with linear weights (measured: 1.1e-4 against 2.6e-3 of the
+    diameter at T/2, 2.9e-4 against 5.2e-3 at T, the same mesh)."""
+    from experiments.enright import make_field, make_remesher, make_tracker
+
+    cfg = compose_cfg(FAST + ["experiment.remesh.interpolation=jacobian"])
+    field = make_field(cfg)
+    rm = make_remesher(cfg, 0.01, "material")
+    assert rm.options["interpolation"] == "jacobian" and rm.options["jacobians"] == {"X": "J"}
+    assert make_tracker(cfg, field, "material", rm).material_jacobian == "J"
+    rm = make_remesher(cfg, 0.01, "normal")
+    assert rm.options["interpolation"] == "linear" and rm.options["jacobians"] is None
+    assert make_tracker(cfg, field, "normal", rm).material_jacobian is None
+    run = lambda extra, name: run_experiment(compose_cfg(FAST + ["method.names=[material]", "render=false",  # noqa: E731
+                                                                 "save_meshes=false"] + extra), tmp_path / name)
+    jac = run(["experiment.remesh.interpolation=jacobian"], "jac")["methods"]["material"]
+    lin = run([], "lin")["methods"]["material"]
+    assert jac["interpolation"] == "jacobian" and lin["interpolation"] == "linear"
+    assert jac["material_error_rms_half"] < 0.2 * lin["material_error_rms_half"]
+    assert jac["material_error_rms_end"] < 0.2 * lin["material_error_rms_end"]
+    assert jac["min_angle_deg"] == lin["min_angle_deg"]  # the mesh does not depend on the interpolation
+    assert jac["nan_vertices"] == 0 and jac["lost_vertices"] == 0
+
+
 def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):
     """A run to T/2 (``end_fraction=0.5``, how the estimators are judged) reports its T/2 frame as "half",
     not its own midpoint T/4."""
