@@ -166,3 +166,11 @@ def test_module_checks_at_construction():
         Remesher(interpolation="jacobian")
     with pytest.raises(ValueError, match="only used with"):
         Remesher(jacobians={"X": "J"})
+
+
+def test_a_float64_jacobian_keeps_a_float32_attribute_float32():
+    v, f = coarse_ellipsoid(torch.float32)
+    A, J = quad(v)
+    out = remesh(v, f, ellipsoid, attributes={"A": A, "J": J.double()}, target_length=0.3, interpolation="jacobian",
+                 jacobians={"A": "J"}, **split_only())
+    assert out.attributes["A"].dtype == torch.float32 and out.attributes["J"].dtype == F64

@@ -311,11 +311,11 @@ def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tenso
     edge) when the gradients are, so an attribute follows the projection of ``q`` off the chord.
 
     With carried Jacobians (``interpolation="jacobian"``, :class:`_Carried`) the correction is
-    ``½ Σ_k w_k G_k (m − x_k) + Ḡ (q − m)``, ``m = Σ_k w_k x_k``, ``Ḡ = Σ_k w_k G_k``: exact for every
-    quadratic attribute of space (Taylor at ``m``: the first term is the quadratic part, the second the
-    offset of ``q`` off the chord, which for a tangential fit is nearly zero and is halved above, but for
-    ``∂X/∂x`` of a material position is the larger part: measured per split on the Enright sheet at T/4,
-    40x less error with it than without, ``docs/deforming.md``)."""
+    ``½ Σ_k w_k G_k (m − x_k) + Ḡ (q − m)``, ``m = Σ_k w_k x_k``, ``Ḡ = Σ_k w_k G_k``: exact for attributes
+    linear in space, and for quadratic ones up to ``½ (q − m)ᵀ H (q − m)`` (Taylor at ``m``: the first term
+    is the quadratic part, the second the offset of ``q`` off the chord, which for a tangential fit is
+    nearly zero and is halved above, but for ``∂X/∂x`` of a material position is the larger part: per split
+    on the Enright sheet at T/4, about 40x less error with it in full, ``docs/deforming.md``)."""
     out = _interp(attrs, idx, w)
     if grads is None:
         return out
@@ -332,7 +332,7 @@ def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tenso
             wG = w.to(G.dtype)
             corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dm.to(G.dtype), wG) \
                 + torch.einsum("nkcd,nd,nk->nc", G, (q - m).to(G.dtype), wG)
-            out[name] = a + corr.reshape(a.shape)
+            out[name] = a + corr.reshape(a.shape).to(a.dtype)
             continue
         corr = 0.5 * torch.einsum("nkcd,nkd,nk->nc", G, dq.to(G.dtype), w.to(G.dtype))
         # Limiter: |correction| ≤ half the corners' spread around the linear value (norm over the channels).
@@ -1185,9 +1185,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             only; polylines interpolate linearly. ``"jacobian"``: the same correction, with ``G_k`` read
             from a Jacobian the caller carries as another attribute (``jacobians``) instead of fitted on
             the mesh, for the attributes ``jacobians`` names (the others: linear); triangle meshes and
-            polylines. With the exact ``∂X/∂x`` of a material position it is the cubic Hermite midpoint
-            of a split, and nothing of it depends on the mesh's other values, so its errors do not feed
-            back into the next remesh as the one-ring fit's do.
+            polylines. It adds the whole offset of the projected point off the chord, ``Ḡ (x' − m)`` with
+            ``m`` the chord point, where ``"gradient"`` adds half (harmless for a tangential fit, not for
+            the full ``∂X/∂x`` of a material position); on an edge the rest is the cubic Hermite midpoint.
+            Nothing of it depends on the mesh's other values, so its errors do not feed back into the next
+            remesh as the one-ring fit's do.
         surface_attributes: optional ``{name: t_a}``: attributes that are points on the field's zero set
             at time ``t_a``, shape ``(V, D)`` like the vertices. The material start position ``X`` of a
             tracked surface lies on ``f(·, t₀) = 0``; an average of such points leaves it (a chord of the

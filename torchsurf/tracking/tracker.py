@@ -248,8 +248,8 @@ class SurfaceTracker(nn.Module):
             ``J ← J expm(−dt Ā)``, ``Ā`` Simpson's average of ``∇u`` at the step's start, midpoint and end
             (``∇u`` by autograd, so ``u`` must be differentiable and act row by row). A remesher with
             ``interpolation="jacobian", jacobians={"X": "J"}`` then interpolates ``X`` at new vertices with
-            it (the cubic Hermite midpoint of a split). Advanced without gradient (it steers only that
-            interpolation). ``None`` (default): nothing is advanced.
+            it (a Taylor step from the endpoints, exact for ``X`` linear in space). Advanced without gradient
+            (it steers only that interpolation). ``None`` (default): nothing is advanced.
         **velocity_options: options of the velocity method and its solver (``solver``, ``backend``,
             ``total_weight``, ``tol``, ``isometry_weight``, ...), checked here, at construction, by building
             :attr:`estimator` (a :class:`~torchsurf.velocity.VelocityEstimator`) and against the method's and
