@@ -8,7 +8,8 @@ marching-cubes slivers do not count against the methods. Every method in ``metho
 0 to T in ``experiment.steps`` steps with ``SurfaceTracker.track`` and a :class:`torchsurf.mesh.Remesher`
 (``experiment.remesh``; target length: the start mesh's mean edge unless set) every
 ``experiment.remesh.every`` steps. Each vertex carries its material start position ``X`` as an attribute
-(interpolated by the remesher); its material error at ``t`` is ``|x − Φ(X; 0 → t)|``
+(interpolated by the remesher; for ``material`` from the ``J = ∂X/∂x`` the tracker advances with the known
+velocity, ``experiment.remesh.interpolation: jacobian``); its material error at ``t`` is ``|x − Φ(X; 0 → t)|``
 (``field.material_position``), at ``T`` where the flow map is the identity ``|x − X|``.
 
 Per method, ``metrics.json`` has the issue's keys (volume change against the start mesh at T/2 and T, the

@@ -51,7 +51,8 @@ def test_remesher_attribute_options_from_the_config():
     cfg = compose_cfg(["experiment=enright"])
     opts = make_remesher(cfg, 0.01).options
     # the measured best on the sheet (docs/deforming.md): half-edge collapses, no relaxation, X on the start sphere
-    assert opts["collapse"] == "half_edge" and opts["interpolation"] == "linear" and opts["relax_weight"] == 0.0
+    assert opts["collapse"] == "half_edge" and opts["interpolation"] == "jacobian" and opts["relax_weight"] == 0.0
+    assert opts["jacobians"] == {"X": "J"} and make_remesher(cfg, 0.01, "normal").options["interpolation"] == "linear"
     assert opts["surface_attributes"] == {"X": 0.0}
     cfg = compose_cfg(["experiment=enright", "experiment.remesh.surface_attributes=[]"])
     assert make_remesher(cfg, 0.01).options["surface_attributes"] is None
@@ -87,13 +88,13 @@ def test_isometric_edge_rows_alone_from_the_config():
 
 
 def test_jacobian_interpolation_from_the_config(tmp_path):
-    """``experiment.remesh.interpolation=jacobian``: ``material`` carries ``J = ∂X/∂x`` and interpolates ``X``
+    """``experiment.remesh.interpolation: jacobian`` (the default): ``material`` carries ``J = ∂X/∂x`` and interpolates ``X``
     with it; an estimator, which has no known velocity, interpolates linearly. On the fast variant the
     carried ``X`` is closer to the material than with linear weights (measured: 1.1e-4 against 2.6e-3 of the
     diameter at T/2, 2.9e-4 against 5.2e-3 at T, the same mesh)."""
     from experiments.enright import make_field, make_remesher, make_tracker
 
-    cfg = compose_cfg(FAST + ["experiment.remesh.interpolation=jacobian"])
+    cfg = compose_cfg(FAST)  # the config's default since 2026-12-23
     field = make_field(cfg)
     rm = make_remesher(cfg, 0.01, "material")
     assert rm.options["interpolation"] == "jacobian" and rm.options["jacobians"] == {"X": "J"}
@@ -103,8 +104,8 @@ def test_jacobian_interpolation_from_the_config(tmp_path):
     assert make_tracker(cfg, field, "normal", rm).material_jacobian is None
     run = lambda extra, name: run_experiment(compose_cfg(FAST + ["method.names=[material]", "render=false",  # noqa: E731
                                                                  "save_meshes=false"] + extra), tmp_path / name)
-    jac = run(["experiment.remesh.interpolation=jacobian"], "jac")["methods"]["material"]
-    lin = run([], "lin")["methods"]["material"]
+    jac = run([], "jac")["methods"]["material"]
+    lin = run(["experiment.remesh.interpolation=linear"], "lin")["methods"]["material"]
     assert jac["interpolation"] == "jacobian" and lin["interpolation"] == "linear"
     assert jac["material_error_rms_half"] < 0.2 * lin["material_error_rms_half"]
     assert jac["material_error_rms_end"] < 0.2 * lin["material_error_rms_end"]

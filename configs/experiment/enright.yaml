@@ -46,8 +46,9 @@ experiment:
     max_volume_change: 0.001
     max_normal_change: 60.0 # degrees a collapse or flip may turn a face normal (the remesher's default)
     collapse: half_edge     # the kept endpoint keeps x and X exactly; "midpoint" before
-    interpolation: linear   # "gradient": 8-14x smaller remesher error early, unstable on the sheet; "jacobian" (material
-                            # only): X from the J = dX/dx the tracker advances (docs/deforming.md)
+    interpolation: jacobian # material: X from the J = dX/dx the tracker advances (25x less error at T/2 at resolution
+                            # 28; the estimators, with no known velocity, interpolate linearly); "linear" until
+                            # 2026-12-23; "gradient": a one-ring fit, unstable on the sheet (docs/deforming.md)
     surface_attributes: [X] # interpolated X projected back onto the start sphere f(·, 0) = 0; [] before
     material: null          # "X": collapses and flips may not join points further apart in X than
     material_stretch: 2.0   # material_stretch · hi · L (keeps the sheet's material for the way back; docs/deforming.md)
