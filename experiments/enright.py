@@ -104,7 +104,9 @@ def make_remesher(cfg: DictConfig, target_length: float, method: str = "material
                             jacobians={"X": "J"} if interpolation == "jacobian" else None,
                             surface_attributes={str(n): 0.0 for n in r.get("surface_attributes", None) or []} or None,
                             material=r.get("material", None), material_stretch=float(r.get("material_stretch", 2.0)),
-                            material_exempt_angle=float(r.get("material_exempt_angle", 0.0)))
+                            material_exempt_angle=float(r.get("material_exempt_angle", 0.0)),
+                            poor_collapse_angle=float(r.get("poor_collapse_angle", 0.0)),
+                            poor_collapse_hi=float(r.get("poor_collapse_hi", 1.5)))
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

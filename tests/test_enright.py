@@ -73,6 +73,11 @@ def test_remesher_attribute_options_from_the_config():
     assert make_remesher(compose_cfg(["experiment=enright"]), 0.01).options["max_normal_change"] == 60.0
     cfg = compose_cfg(["experiment=enright", "experiment.remesh.max_normal_change=90"])
     assert make_remesher(cfg, 0.01).options["max_normal_change"] == 90.0
+    assert make_remesher(compose_cfg(["experiment=enright"]), 0.01).options["poor_collapse_angle"] == 0.0
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.poor_collapse_angle=15",
+                       "experiment.remesh.poor_collapse_hi=1.6"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["poor_collapse_angle"] == 15.0 and opts["poor_collapse_hi"] == 1.6
 
 
 def test_isometric_edge_rows_alone_from_the_config():

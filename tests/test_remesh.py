@@ -904,3 +904,59 @@ def test_unknown_option_raises():
         Remesher(iteration=3)
     with pytest.raises(TypeError):
         remesh(V3, F3, iteration=3)
+
+
+# ------------------------------------------------------------------------------------------ needles
+def needle_patch():
+    """A planar patch whose interior edge a-b (0.29 L) is the short side of two 13.2° needles; every
+    half-edge collapse of it joins a vertex to a neighbour 1.435 L away, above ``hi · L = 4/3 L``."""
+    P = torch.tensor([[0, 0], [0.29, 0], [0.145, 1.257], [0.145, -1.257], [-1.0, 0.63], [-1.0, -0.63], [1.29, 0.63],
+                      [1.29, -0.63]], dtype=F64)
+    v = torch.cat([P, torch.zeros(8, 1, dtype=F64)], 1)
+    f = torch.tensor([[0, 1, 2], [1, 0, 3], [0, 2, 4], [0, 4, 5], [0, 5, 3], [1, 6, 2], [1, 7, 6], [1, 3, 7]])
+    p = v[f]
+    up = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] > 0
+    return v, torch.where(up[:, None], f, f[:, [0, 2, 1]])
+
+
+class TestPoorCollapse:
+    OPTS = dict(target_length=1.0, iterations=2, relax_weight=0.0, collapse="half_edge")
+
+    def test_needle_kept_by_the_long_edge_bound_alone(self):
+        v, f = needle_patch()
+        assert 13.0 < min_angle_deg(v, f) < 13.3
+        kept = remesh(v, f, **self.OPTS)
+        assert kept.info["collapses"] == 0 and min_angle_deg(kept.vertices, kept.faces) < 13.3
+        fixed = remesh(v, f, poor_collapse_angle=15.0, **self.OPTS)
+        assert fixed.info["collapses"] == 1 and fixed.info["splits"] > 0
+        assert_healthy(fixed.vertices, fixed.faces, closed=False)
+        assert min_angle_deg(fixed.vertices, fixed.faces) > 25.0  # measured 29.7°
+        assert float(edge_lengths(fixed.vertices, fixed.faces).max()) <= 4.0 / 3.0  # the next split pass halves them
+        # a bound too tight for the needle's collapse (1.435 L) keeps it, and one below hi is hi
+        assert remesh(v, f, poor_collapse_angle=15.0, poor_collapse_hi=1.4, **self.OPTS).info["collapses"] == 0
+        assert remesh(v, f, poor_collapse_angle=15.0, poor_collapse_hi=1.1, **self.OPTS).info["collapses"] == 0
+        # an angle below the needle's keeps the old bound
+        assert remesh(v, f, poor_collapse_angle=13.0, **self.OPTS).info["collapses"] == 0
+
+    def test_off_by_default(self):
+        v, f = stretched_sphere(2)
+        a = remesh(v, f, ellipsoid, attributes={"X": v}, iterations=2)
+        b = remesh(v, f, ellipsoid, attributes={"X": v}, iterations=2, poor_collapse_angle=0.0, poor_collapse_hi=3.0)
+        assert torch.equal(a.faces, b.faces) and torch.equal(a.vertices, b.vertices)
+
+    def test_module_equals_function(self):
+        v, f = needle_patch()
+        a = Remesher(poor_collapse_angle=15.0, **self.OPTS)(v, f)
+        b = remesh(v, f, poor_collapse_angle=15.0, **self.OPTS)
+        assert torch.equal(a.faces, b.faces) and torch.equal(a.vertices, b.vertices)
+
+    @pytest.mark.parametrize("kw, match", [(dict(poor_collapse_angle=60.0), "poor_collapse_angle"),
+                                           (dict(poor_collapse_angle=-1.0), "poor_collapse_angle"),
+                                           (dict(poor_collapse_hi=1.0), "poor_collapse_hi"),
+                                           (dict(poor_collapse_hi=float("inf")), "poor_collapse_hi")])
+    def test_bad_input(self, kw, match):
+        v, f = needle_patch()
+        with pytest.raises(ValueError, match=match):
+            remesh(v, f, **kw)
+        with pytest.raises(ValueError, match=match):
+            Remesher(**kw)

@@ -53,6 +53,8 @@ experiment:
     material: null          # "X": collapses and flips may not join points further apart in X than
     material_stretch: 2.0   # material_stretch · hi · L (keeps the sheet's material for the way back; docs/deforming.md)
     material_exempt_angle: 0.0  # degrees: stars already holding a smaller angle are exempt from that guard
+    poor_collapse_angle: 0.0    # degrees: a collapse of a star holding a smaller angle (a needle) may make edges
+    poor_collapse_hi: 1.5       # up to poor_collapse_hi · L instead of hi · L (docs/deforming.md); 0: off
   gif_fps: 4.0
   view: {elev: 25.0, azim: -50.0}
 

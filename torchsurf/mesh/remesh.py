@@ -588,7 +588,12 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     new_min = torch.full((n,), math.pi, dtype=x.dtype, device=x.device).scatter_reduce(0, kop, ang_new, "amin")
     e_new = torch.stack([_sq(new[:, 1] - new[:, 0]), _sq(new[:, 2] - new[:, 1]), _sq(new[:, 0] - new[:, 2])], -1)
     e_new = e_new.max(-1).values.sqrt()
-    long_new = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), e_new > ctx.hi * le[kop], accumulate=True)
+    # a collapse whose star already holds an angle below poor_collapse_angle (a needle) may make edges up to
+    # poor_collapse_hi · L: a needle whose short edge no split touches is otherwise kept by this bound alone
+    # (measured on the Enright sheet, docs/deforming.md); the next split pass halves the longer edges
+    bound = torch.where(old_min < ctx.poor_angle, torch.full_like(old_min, ctx.poor_hi), torch.full_like(old_min, ctx.hi))
+    long_new = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), e_new > bound[kop] * le[kop],
+                                                                           accumulate=True)
     if ctx.material is not None:
         # material guard: the new edges, measured between the endpoints' material positions (the merged
         # vertex: the kept endpoint's, or the endpoints' average for a midpoint collapse)
@@ -1035,6 +1040,14 @@ def _check_jacobians(jacobians, interpolation, attrs=None, x=None) -> Dict[str, 
     return dict(jacobians)
 
 
+def _check_poor(angle, poor_hi, hi) -> Tuple[float, float]:
+    if angle is None or isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 <= float(angle) < 60.0:
+        raise ValueError(f"poor_collapse_angle must be a number of degrees in [0, 60), got {angle!r}")
+    if isinstance(poor_hi, bool) or not isinstance(poor_hi, (int, float)) or not 1.0 < float(poor_hi) < math.inf:
+        raise ValueError(f"poor_collapse_hi must be a finite number > 1, got {poor_hi!r}")
+    return float(angle), max(float(hi), float(poor_hi))  # never below the bound of other collapses
+
+
 def _check_exempt(angle) -> float:
     if angle is None or isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 <= float(angle) < 60.0:
         raise ValueError(f"material_exempt_angle must be a number of degrees in [0, 60), got {angle!r}")
@@ -1112,7 +1125,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            max_passes: int = 4, collapse: str = "midpoint", split_attributes: str = "midpoint",
            interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None,
            material: Optional[str] = None, material_stretch: float = 2.0,
-           material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None) -> RemeshResult:
+           material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None,
+           poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1207,6 +1221,13 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         material_exempt_angle: degrees in ``[0, 60)``; a collapse or flip whose old faces already hold an
             angle below it is exempt from the material guard (default 0: none is), so where the guard has
             left narrow triangles the remesher may still repair them. Triangle meshes only.
+        poor_collapse_angle: degrees in ``[0, 60)`` (default 0: off). A collapse whose old faces already
+            hold an angle below it (a needle) may create edges up to ``max(hi, poor_collapse_hi) · L``
+            instead of ``hi · L``; the split pass of the next iteration halves any that exceed ``hi · L``. On the
+            Enright sheet a needle (short edge 0.29 L, angle 13°) whose collapse every orientation would
+            join to a neighbour 1.4-1.5 L away was otherwise kept by that bound alone
+            (``docs/deforming.md``). Triangle meshes only.
+        poor_collapse_hi: see ``poor_collapse_angle``; a finite number ``> 1`` (default 1.5).
         jacobians: with ``interpolation="jacobian"`` (and only then), ``{name: jacobian_name}``: the
             attribute ``jacobian_name`` ``(V, C, D)`` holds the Jacobian ``∂A/∂x`` of attribute ``name``
             ``(V, ...)`` (``C`` its channels, ``D`` the vertices' dimension), e.g. ``{"X": "J"}`` with
@@ -1228,7 +1249,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``material`` naming an attribute that is not passed or not of shape ``(V, k)``, or
             ``material_stretch`` not a positive number, ``material_exempt_angle`` outside ``[0, 60)``;
             ``interpolation="jacobian"`` without ``jacobians``, ``jacobians`` with another interpolation,
-            or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``.
+            or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``;
+            ``poor_collapse_angle`` outside ``[0, 60)``, ``poor_collapse_hi`` not a finite number ``> 1``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1276,6 +1298,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.material, ctx.material_stretch = _check_material(material, material_stretch, attrs, x.shape[0]), float(material_stretch)
     ctx.material_exempt = math.radians(_check_exempt(material_exempt_angle))
+    pa, ctx.poor_hi = _check_poor(poor_collapse_angle, poor_collapse_hi, hi)
+    ctx.poor_angle = math.radians(pa)
     ctx.jacobians = _check_jacobians(jacobians, interpolation, attrs, x)
     ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
     for ta in ctx.surface.values():
@@ -1335,7 +1359,7 @@ class Remesher(nn.Module):
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
         split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle,
-        jacobians: as :func:`remesh`.
+        jacobians, poor_collapse_angle, poor_collapse_hi: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1353,7 +1377,8 @@ class Remesher(nn.Module):
                  split_attributes: str = "midpoint", interpolation: str = "linear",
                  surface_attributes: Optional[Dict[str, float]] = None, material: Optional[str] = None,
                  material_stretch: float = 2.0, material_exempt_angle: float = 0.0,
-                 jacobians: Optional[Dict[str, str]] = None, field: Optional[Field] = None) -> None:
+                 jacobians: Optional[Dict[str, str]] = None, poor_collapse_angle: float = 0.0,
+                 poor_collapse_hi: float = 1.5, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1368,7 +1393,9 @@ class Remesher(nn.Module):
                             surface_attributes=_check_surface_attributes(surface_attributes) or None,
                             material=_check_material(material, material_stretch), material_stretch=material_stretch,
                             material_exempt_angle=_check_exempt(material_exempt_angle),
-                            jacobians=_check_jacobians(jacobians, interpolation) or None)
+                            jacobians=_check_jacobians(jacobians, interpolation) or None,
+                            poor_collapse_angle=_check_poor(poor_collapse_angle, poor_collapse_hi, hi)[0],
+                            poor_collapse_hi=poor_collapse_hi)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
