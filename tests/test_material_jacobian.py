@@ -134,3 +134,25 @@ def test_jacobian_of_the_identity_flow_stays_identity():
     tr = ts.SurfaceTracker(field, method="material", fairing_iterations=0, material_jacobian="J")
     res = tr.track(v, f, 0.0, 1.0, 2, attributes={"X": v.clone(), "J": eye(v.shape[0])})
     assert torch.equal(res.attributes["J"], eye(v.shape[0])) and not math.isnan(float(res.attributes["J"].sum()))
+
+
+def test_2d_single_vortex_polyline():
+    # the 2D single vortex (period 2) to t = 0.5, a 68-segment circle remeshed every step (63 splits):
+    # measured 2.0e-6 against 3.9e-4 of the diameter (rms) with linear weights, the same polyline
+    field = ts.fields.single_vortex(period=2.0)
+    v, f = ts.from_field(field, 0.0, resolution=24, bounds=torch.tensor([[0.3, 0.55], [0.7, 0.95]], dtype=F64),
+                         project_iterations=5, dtype=F64)
+    L = float((v[f[:, 1]] - v[f[:, 0]]).norm(dim=-1).mean())
+    common = dict(target_length=L, iterations=2, collapse="half_edge", surface_attributes={"X": 0.0})
+    out = {}
+    for mode in ("linear", "jacobian"):
+        rm = ts.mesh.Remesher(**common, **(dict(interpolation="jacobian", jacobians={"X": "J"}) if mode == "jacobian" else {}))
+        tr = ts.SurfaceTracker(field, method="material", fairing_iterations=0, remesh=rm,
+                               material_jacobian="J" if mode == "jacobian" else None)
+        with torch.no_grad():
+            out[mode] = tr.track(v, f, 0.0, 0.5, 20, attributes={"X": v.clone(), "J": eye(v.shape[0], 2)})
+        assert sum(r["splits"] for r in tr.info["remesh"]) > 30
+    assert torch.equal(out["linear"].faces, out["jacobian"].faces)
+    err = {k: float((r.vertices - field.material_position(r.attributes["X"], 0.5)).norm(dim=-1).pow(2).mean().sqrt())
+           for k, r in out.items()}
+    assert err["jacobian"] < 0.05 * err["linear"]
