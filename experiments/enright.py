@@ -204,9 +204,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
                 log.info("%s: %d vertices, min angle %.2f°, volume change %.3g", out.where, s["vertices"],
                          s["min_angle_deg"], curve["volume_change"][-1])
 
-        m: Dict = {"complete": False, "steps": curve,
-                   "interpolation": "jacobian" if carries_jacobian(cfg, name) else
-                   (str(e.remesh.get("interpolation", "linear")).replace("jacobian", "linear") if e.remesh.enabled else None)}
+        m: Dict = {"complete": False, "steps": curve,  # the interpolation this method's remesher uses
+                   "interpolation": tracker.remesh.options["interpolation"] if tracker.remesh is not None else None}
         metrics["methods"][name] = m
         t_run = time.perf_counter()
         with torch.no_grad():
