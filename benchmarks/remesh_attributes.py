@@ -53,6 +53,7 @@ import torch
 sys.path.insert(0, os.path.dirname(__file__))
 import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
+from torchsurf.geometry.flow_map_jet import flow_map_variations  # noqa: E402
 from torchsurf.mesh.projection import field_value_and_grad  # noqa: E402
 from torchsurf.mesh.remesh import _signed_volume  # noqa: E402
 
@@ -147,12 +148,10 @@ def errors(field, x, X, t):
 
 
 def exact_jacobian(field, x, t):
-    """``∂Φ⁻¹(x; t → 0)/∂x`` ``(V, 3, 3)``: autograd through the field's flow map, one pass per row."""
-    with torch.enable_grad():
-        xx = x.detach().requires_grad_(True)
-        X = field.back_to_start(xx, t)
-        rows = [torch.autograd.grad(X[:, i].sum(), xx, retain_graph=i < 2)[0] for i in range(3)]
-    return torch.stack(rows, 1)
+    """``∂Φ⁻¹(x; t → 0)/∂x`` ``(V, 3, 3)``: the variational equations along the field's own RK4 steps (what its
+    ``"flow_map"`` jet carries, :func:`torchsurf.geometry.flow_map_jet.flow_map_variations`)."""
+    _, flow_jet, s_t, s_0, steps = field.integration(torch.as_tensor(t, dtype=x.dtype, device=x.device))
+    return flow_map_variations(flow_jet, x, s_t, s_0, steps, 1)[1]
 
 
 def uses_jacobian(opts):

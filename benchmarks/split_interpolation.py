@@ -10,8 +10,11 @@ autograd), so only the interpolation differs:
 
 - ``linear``: the endpoints' average;
 - ``hermite_chord``: plus ``(J_a − J_b) d / 8`` (the cubic Hermite midpoint of the chord, no offset term);
-- ``gradient_formula``: ``½ Σ_k w_k J_k (q − x_k)`` (``interpolation="gradient"``'s correction with these ``J``);
+- ``gradient_formula``: ``½ Σ_k w_k J_k (q − x_k)`` (``interpolation="gradient"``'s correction and limiter, with
+  these ``J`` in place of its fit);
 - ``jacobian``: ``½ Σ_k w_k J_k (m − x_k) + J̄ (q − m)`` (``interpolation="jacobian"``).
+
+The last two call the remesher's own interpolation (``torchsurf.mesh.remesh._interp_at``).
 
     python benchmarks/split_interpolation.py [--resolution 12] [--steps 19]
 """
@@ -29,6 +32,7 @@ import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
 from remesh_attributes import DIAMETER, VARIANTS, exact_jacobian, start_mesh  # noqa: E402
 from torchsurf.mesh.projection import project  # noqa: E402
+from torchsurf.mesh.remesh import _Carried, _interp_at  # noqa: E402
 
 
 def main():
@@ -59,11 +63,13 @@ def main():
         q = project(field, m, torch.tensor(t, dtype=x.dtype), iterations=5)
         exact = field.back_to_start(q, t)
     mv = lambda A, y: (A @ y[:, :, None]).squeeze(-1)  # noqa: E731
-    lin = 0.5 * (X[ea] + X[eb])
+    idx, w = torch.stack([ea, eb], 1), torch.full((ea.shape[0], 2), 0.5, dtype=x.dtype)
+    lib = lambda grads: _interp_at({"X": X}, grads, idx, w, q, x)["X"]  # noqa: E731  the remesher's own code
+    lin = lib(None)
     rows = {"linear": lin,
             "hermite_chord": lin + mv(J[ea] - J[eb], d) / 8,
-            "gradient_formula": lin + 0.25 * (mv(J[ea], q - x[ea]) + mv(J[eb], q - x[eb])),
-            "jacobian": lin + mv(J[ea] - J[eb], d) / 8 + mv(0.5 * (J[ea] + J[eb]), q - m)}
+            "gradient_formula": lib({"X": J}),  # interpolation="gradient"'s correction (and limiter), with J
+            "jacobian": lib(_Carried({"X": J}))}
     c, rad = field.initial.center, field.initial.radius
     out = {"machine": machine(), "setup": {"resolution": a.resolution, "t": t, "target_length": L,
                                            "vertices": int(x.shape[0]), "edges_split": int(sel.sum()),

@@ -320,10 +320,11 @@ def _interp_at(attrs: Dict[str, Tensor], grads, idx: Tensor, w: Tensor, q: Tenso
     if grads is None:
         return out
     carried = isinstance(grads, _Carried)
-    dq = q[:, None, :] - x[idx]  # (N, K, 3)
     if carried:
         m = (x[idx] * w[..., None].to(x.dtype)).sum(1)  # (N, 3)
         dm = m[:, None, :] - x[idx]
+    else:
+        dq = q[:, None, :] - x[idx]  # (N, K, 3)
     for name, a in out.items():
         if name not in grads:  # interpolation="jacobian": only the attributes named in jacobians
             continue
