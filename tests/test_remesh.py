@@ -884,6 +884,11 @@ V3, F3 = ts.icosphere(0, dtype=F64)
     ((V3, F3), {"collapse": None}, ValueError, "collapse"),
     ((V3, F3), {"split_attributes": "closest"}, ValueError, "split_attributes"),
     ((V3, F3), {"interpolation": "cubic"}, ValueError, "interpolation"),
+    ((V3, F3), {"chord_error": 0.01}, ValueError, "adaptive=True"),
+    ((V3, F3), {"gradation": 0.5}, ValueError, "adaptive=True"),
+    ((V3, F3), {"adaptive": True, "chord_error": 0.0}, ValueError, "chord_error"),
+    ((V3, F3), {"adaptive": True, "gradation": -1.0}, ValueError, "gradation"),
+    ((V3, F3), {"adaptive": True, "chord_error": float("inf")}, ValueError, "chord_error"),
     ((V3, F3, circle), {}, ValueError, None),
 ])
 def test_bad_input(args, kwargs, err, match):
@@ -960,3 +965,104 @@ class TestPoorCollapse:
             remesh(v, f, **kw)
         with pytest.raises(ValueError, match=match):
             Remesher(**kw)
+
+
+# ------------------------------------------------------------------------------ chord-error sizing
+def sphere(x, t):
+    return 1.0 - (x * x).sum(-1)
+
+
+def _kappa_max_ellipsoid(p):
+    """Largest principal curvature of the (3, 1, 1) ellipsoid at the points ``p`` (on it), from the field."""
+    from torchsurf.mesh.remesh import _field_kappa
+    return _field_kappa(ellipsoid, p, torch.zeros((), dtype=p.dtype))
+
+
+class TestChordError:
+    """``adaptive=True, chord_error=c``: targets ``sqrt(8 c L / |κ|)`` (the chord whose sagitta is ``c · L``),
+    and ``gradation`` (a Lipschitz bound on the target along the mesh)."""
+
+    OPTS = dict(iterations=4, relax_weight=0.0, collapse="half_edge")
+
+    def test_above_the_spheres_sagitta_it_is_the_uniform_remesh(self):
+        v, f = ts.icosphere(3, dtype=F64)
+        L = float(edge_lengths(v, f).mean())
+        plain = remesh(v, f, sphere, target_length=L, **self.OPTS)
+        loose = remesh(v, f, sphere, target_length=L, adaptive=True, chord_error=2 * L / 8, **self.OPTS)
+        assert torch.equal(plain.vertices, loose.vertices) and torch.equal(plain.faces, loose.faces)
+
+    def test_the_volume_deficit_follows_the_chord_error(self):
+        v, f = ts.icosphere(3, dtype=F64)
+        L = float(edge_lengths(v, f).mean())
+        exact = 4.0 / 3.0 * math.pi
+        deficit, verts = [], []
+        for c in (L / 8, L / 32):  # the sphere's own sagitta at L, then a quarter of it: targets L and L / 2
+            out = remesh(v, f, sphere, target_length=L, adaptive=True, chord_error=c, **self.OPTS)
+            assert_healthy(out.vertices, out.faces)
+            deficit.append(exact - float(_signed_volume(out.vertices, out.faces, torch.zeros(3, dtype=F64))))
+            verts.append(out.vertices.shape[0])
+        assert deficit[1] > 0 and 2.5 < deficit[0] / deficit[1] < 6.0, deficit  # a quarter of the sagitta
+        assert 2.5 < verts[1] / verts[0] < 6.0, verts
+
+    def test_targets_shrink_as_the_root_of_the_curvature(self):
+        v, f = stretched_sphere(3)
+        L = float(edge_lengths(v, f).mean())
+        out = remesh(v, f, ellipsoid, target_length=L, adaptive=True, chord_error=0.01, min_scale=0.05, **self.OPTS)
+        assert_healthy(out.vertices, out.faces)
+        e = edges_of(out.faces)
+        mid = out.vertices[e].mean(1)
+        le = edge_lengths(out.vertices, out.faces)
+        tips, waist = le[mid[:, 0].abs() > 2.85].mean(), le[mid[:, 0].abs() < 0.5].mean()
+        # |κ| = 3 at the tips and 1 at the waist (both below L's own sagitta bound there): ratio √3 = 1.73;
+        # the 1 / (1 + |κ| L) rule would give (1 + 3 L) / (1 + L)
+        assert 1.4 < float(waist / tips) < 2.1, float(waist / tips)
+        sag = le ** 2 * _kappa_max_ellipsoid(mid / (mid / torch.tensor(AXES, dtype=F64)).norm(dim=1, keepdim=True)) / 8
+        assert float(sag.quantile(0.95)) <= (4.0 / 3.0) ** 2 * 0.01 * L  # edges stay below hi · target
+
+    def test_ellipse_polyline(self):
+        ang = torch.linspace(0, 2 * math.pi, 201, dtype=F64)[:-1]
+        v = torch.stack([3 * ang.cos(), ang.sin()], 1)
+        f = torch.stack([torch.arange(200), torch.arange(200).roll(-1)], 1)
+        field = lambda x, t: 1.0 - (x[..., 0] / 3) ** 2 - x[..., 1] ** 2
+        out = remesh(v, f, field, target_length=0.3, adaptive=True, chord_error=0.002, min_scale=0.05)
+        assert_healthy(out.vertices, out.faces)
+        mid = out.vertices[out.faces].mean(1)[:, 0].abs()
+        le = edge_lengths(out.vertices, out.faces)
+        # |κ| = b/a² = 1/9 at the waist and a/b² = 3 at the tips: ratio √27 = 5.2
+        assert 4.2 < float(le[mid < 0.5].mean() / le[mid > 2.9].mean()) < 6.2
+
+    def test_gradation_is_a_lipschitz_bound(self):
+        from torchsurf.mesh.remesh import _grade, _HalfEdges
+        v, f = ts.icosphere(2, dtype=F64)
+        e = _HalfEdges(f, v.shape[0]).edges
+        g = torch.Generator().manual_seed(0)
+        h = 0.05 + torch.rand(v.shape[0], generator=g, dtype=F64)
+        out = _grade(h, v, e, 0.5)
+        le = (v[e[:, 0]] - v[e[:, 1]]).norm(dim=1)
+        assert (out <= h).all() and (out > 0).all()
+        assert (out[e[:, 0]] <= out[e[:, 1]] + 0.5 * le + 1e-12).all()
+        assert (out[e[:, 1]] <= out[e[:, 0]] + 0.5 * le + 1e-12).all()
+        assert torch.equal(_grade(out, v, e, 0.5), out)  # a graded target is a fixed point
+        assert out.min() == h.min()  # the smallest target is never touched
+
+    def test_gradation_widens_the_fine_band(self):
+        v, f = stretched_sphere(3)
+        L = float(edge_lengths(v, f).mean())
+        opts = dict(target_length=L, adaptive=True, chord_error=0.004, min_scale=0.05, **self.OPTS)
+        free, graded = remesh(v, f, ellipsoid, **opts), remesh(v, f, ellipsoid, gradation=0.01, **opts)
+        assert_healthy(graded.vertices, graded.faces)
+        assert graded.vertices.shape[0] > free.vertices.shape[0]  # the limit only ever shortens targets
+        assert min_angle_deg(graded.vertices, graded.faces) >= min_angle_deg(free.vertices, free.faces) - 1.0
+
+    def test_module_equals_function(self):
+        v, f = stretched_sphere(2)
+        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01, gradation=0.3)
+        a = remesh(v, f, ellipsoid, 0.0, {"X": v}, **opts)
+        b = Remesher(**opts)(v, f, ellipsoid, 0.0, {"X": v})
+        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
+
+    @pytest.mark.parametrize("dtype", [torch.float32, F64])
+    def test_dtypes(self, dtype):
+        v, f = stretched_sphere(2, dtype)
+        out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, gradation=0.3)
+        assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()

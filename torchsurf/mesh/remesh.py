@@ -66,6 +66,7 @@ from torch.func import grad, jacfwd, vmap
 from .._checks import as_time, check_tensor, strict_options
 from ..fields.base import Field, check_field_time, field_dim
 from ..geometry.curvature import gaussian_curvature, mean_curvature, curve_curvature
+from ..geometry.jet import _auto_backend, jet as surface_jet
 from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
@@ -905,9 +906,15 @@ def _collapse2(x, faces, attrs, tgt, ctx):
 # ------------------------------------------------------------------------------------ curvature targets
 def _field_kappa(field, x: Tensor, t: Tensor) -> Tensor:
     """Largest principal curvature magnitude of the level set through each point ``(V,)``, from the field."""
-    g_fn = grad(lambda xi: field(xi, t))
-    q = vmap(g_fn)(x)
-    h = vmap(jacfwd(g_fn))(x)
+    if _auto_backend(field) != "autodiff":
+        # the field's own order-2 jet (a flow map's variational equations): torch.func through its integrator
+        # cost 100x more at T/2 of the Enright flow
+        j = surface_jet(field, x, t, order=2)
+        q, h = j.grad, j.hess
+    else:
+        g_fn = grad(lambda xi: field(xi, t))
+        q = vmap(g_fn)(x)
+        h = vmap(jacfwd(g_fn))(x)
     if x.shape[1] == 2:
         return curve_curvature(q, h).abs()
     H, K = mean_curvature(q, h), gaussian_curvature(q, h)
@@ -1049,6 +1056,46 @@ def _check_poor(angle, poor_hi, hi) -> Tuple[float, float]:
     return float(angle), max(float(hi), float(poor_hi))  # never below the bound of other collapses
 
 
+def _check_sizing(chord_error, gradation, adaptive) -> Tuple[Optional[float], Optional[float]]:
+    """Validate ``chord_error`` / ``gradation``: positive finite numbers or None, and only with ``adaptive``."""
+    for name, val in (("chord_error", chord_error), ("gradation", gradation)):
+        if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
+                                or not 0.0 < float(val) < math.inf):
+            raise ValueError(f"{name} must be None or a finite number > 0, got {val!r}")
+        if val is not None and not adaptive:
+            raise ValueError(f"{name} sets the curvature-adaptive target and needs adaptive=True")
+    return (None if chord_error is None else float(chord_error)), (None if gradation is None else float(gradation))
+
+
+def _adaptive_target(kap: Tensor, L: float, curvature_factor: float, min_scale: float,
+                     chord_error: Optional[float]) -> Tensor:
+    """Per-vertex target length ``(V,)`` from the largest principal curvature magnitude ``kap`` ``(V,)``.
+
+    Without ``chord_error``: ``L / (1 + c·|κ|·L)``. With it: the longest chord whose sagitta on a circle of
+    radius ``1/|κ|`` is ``chord_error · L``, ``sqrt(8 · chord_error · L / |κ|)`` (sagitta ``h²|κ|/8``), never
+    above ``L``. Both clamped below at ``min_scale · L``."""
+    if chord_error is None:
+        scale = 1.0 / (1.0 + curvature_factor * kap * L)
+    else:
+        scale = (8.0 * chord_error / (kap * L).clamp_min(torch.finfo(kap.dtype).tiny)).sqrt().clamp_max(1.0)
+    return L * scale.clamp_min(min_scale)
+
+
+def _grade(h: Tensor, x: Tensor, edges: Tensor, gradation: float, sweeps: int = 64) -> Tensor:
+    """Limit the growth of the target ``h`` ``(V,)`` along the mesh: ``h_v ≤ h_u + gradation · |x_v − x_u|``
+    for every edge ``(u, v)`` of ``edges`` ``(E, 2)``. Jacobi sweeps of the min over neighbours, stopped when
+    nothing changes (a shortest-path bound, so it converges in at most the graph's diameter sweeps); without
+    it a fine rim next to a coarse sheet makes the split triangles of the transition slivers."""
+    a, b = edges[:, 0], edges[:, 1]
+    w = gradation * torch.linalg.vector_norm(x[a] - x[b], dim=-1)
+    for _ in range(sweeps):
+        new = h.scatter_reduce(0, a, h[b] + w, reduce="amin").scatter_reduce(0, b, h[a] + w, reduce="amin")
+        if torch.equal(new, h):
+            break
+        h = new
+    return h
+
+
 def _check_exempt(angle) -> float:
     if angle is None or isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 <= float(angle) < 60.0:
         raise ValueError(f"material_exempt_angle must be a number of degrees in [0, 60), got {angle!r}")
@@ -1127,7 +1174,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            interpolation: str = "linear", surface_attributes: Optional[Dict[str, float]] = None,
            material: Optional[str] = None, material_stretch: float = 2.0,
            material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None,
-           poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5) -> RemeshResult:
+           poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
+           gradation: Optional[float] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1154,6 +1202,15 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             the curve in 2D) or, without a field, estimated on the mesh; recomputed every iteration.
             An edge's target is the smaller of its endpoints'.
         curvature_factor, min_scale: see ``adaptive``.
+        chord_error: with ``adaptive``, the target is instead the longest chord whose sagitta on the
+            osculating circle is ``chord_error · L``: ``sqrt(8 · chord_error · L / |κ|)``, at most ``L`` and
+            at least ``min_scale · L``. The chord error (and the volume an inscribed mesh lacks, which is its
+            integral) is then the same wherever the surface is curved, at the fewest vertices: the target
+            shrinks as ``|κ|^(-1/2)`` instead of ``|κ|^(-1)``. A sphere of radius ``r`` meshed at ``L`` has
+            a sagitta of about ``L / (8r)`` in units of ``L``.
+        gradation: with ``adaptive``, limit how fast the target grows along the mesh,
+            ``L_v ≤ L_u + gradation · |x_v − x_u|`` on every edge, so that a finely meshed rim next to a coarse
+            sheet is joined by a graded band rather than by slivers. ``None``: no limit.
         flip: ``"delaunay"`` (flip when the smallest angle of the two triangles grows, Lawson's max-min
             angle criterion), ``"valence"`` (when the valences get closer to 6, 4 on a boundary) or ``None``.
         relax_weight: fraction of the tangential step to the area-weighted one-ring centroid, in ``[0, 1]``
@@ -1251,7 +1308,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``material_stretch`` not a positive number, ``material_exempt_angle`` outside ``[0, 60)``;
             ``interpolation="jacobian"`` without ``jacobians``, ``jacobians`` with another interpolation,
             or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``;
-            ``poor_collapse_angle`` outside ``[0, 60)``, ``poor_collapse_hi`` not a finite number ``> 1``.
+            ``poor_collapse_angle`` outside ``[0, 60)``, ``poor_collapse_hi`` not a finite number ``> 1``;
+            ``chord_error`` or ``gradation`` not a finite number ``> 0``, or given without ``adaptive``.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1266,6 +1324,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                                            flip, relax_weight, relax, project_iterations, sliver_angle,
                                            max_normal_change, max_volume_change, max_passes, collapse, split_attributes,
                                            interpolation)
+    chord_error, gradation = _check_sizing(chord_error, gradation, adaptive)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     surface = _check_surface_attributes(surface_attributes)
@@ -1316,7 +1375,10 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             with torch.no_grad():
                 kap = _field_kappa(field, x.detach(), tt) if field is not None else _mesh_kappa(x.detach(), faces)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
-                tgt = torch.stack([L * (1.0 / (1.0 + curvature_factor * kap * L)).clamp_min(min_scale), tgt[:, 1]], 1)
+                h = _adaptive_target(kap, L, curvature_factor, min_scale, chord_error)
+                if gradation is not None:
+                    h = _grade(h, x.detach(), faces if D == 2 else _HalfEdges(faces, x.shape[0]).edges, gradation)
+                tgt = torch.stack([h, tgt[:, 1]], 1)
         ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
         if D == 3 and flip is not None:
             ops.append((lambda *args: _flip3(*args, flip), "flips"))
@@ -1360,7 +1422,7 @@ class Remesher(nn.Module):
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
         split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle,
-        jacobians, poor_collapse_angle, poor_collapse_hi: as :func:`remesh`.
+        jacobians, poor_collapse_angle, poor_collapse_hi, chord_error, gradation: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1379,7 +1441,8 @@ class Remesher(nn.Module):
                  surface_attributes: Optional[Dict[str, float]] = None, material: Optional[str] = None,
                  material_stretch: float = 2.0, material_exempt_angle: float = 0.0,
                  jacobians: Optional[Dict[str, str]] = None, poor_collapse_angle: float = 0.0,
-                 poor_collapse_hi: float = 1.5, field: Optional[Field] = None) -> None:
+                 poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
+                 gradation: Optional[float] = None, field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1397,6 +1460,7 @@ class Remesher(nn.Module):
                             jacobians=_check_jacobians(jacobians, interpolation) or None,
                             poor_collapse_angle=_check_poor(poor_collapse_angle, poor_collapse_hi, hi)[0],
                             poor_collapse_hi=poor_collapse_hi)
+        self.options["chord_error"], self.options["gradation"] = _check_sizing(chord_error, gradation, adaptive)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
