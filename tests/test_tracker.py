@@ -623,6 +623,8 @@ def test_speed_guard_warns_once_with_count_and_fraction(blowup):
 def test_speed_guard_default_per_method_and_why(rotating_small):
     field, v, f = rotating_small
     assert SurfaceTracker(field, method="isometric").max_displacement is None  # a global, smooth solve
+    assert SurfaceTracker(field, method="material").max_displacement is None  # a given velocity
+    assert SurfaceTracker(field, method="material", max_displacement=4.0).max_displacement == 4.0
     for m in ("normal", "total", "curvature"):
         assert SurfaceTracker(field, method=m).max_displacement == 4.0
     assert SurfaceTracker(field, method="isometric", max_displacement=4.0).max_displacement == 4.0

@@ -179,7 +179,10 @@ class SurfaceTracker(nn.Module):
 
     The default ``max_displacement="auto"`` is :data:`DEFAULT_MAX_DISPLACEMENT` (4.0) for the per-vertex
     methods and ``None`` (off) for a method solved over the whole mesh (one that needs the mesh's edges,
-    ``"isometric"``). Measured by ``python benchmarks/tracker.py --guard-only`` (``fairing_iterations=0``, RK4):
+    ``"isometric"``) and for ``"material"``, whose velocity is given rather than estimated. (On the Enright
+    flow with a curvature-adaptive remesh, ``chord_error=0.015`` at resolution 28, the mean edge shrank to a
+    fraction of the start's while the speed did not, and a guard of 4 mean edges replaced 80 of 4659 exact
+    velocities in one step at t = 0.28 by normal ones, which folded 15 pairs of triangles.) Measured by ``python benchmarks/tracker.py --guard-only`` (``fairing_iterations=0``, RK4):
 
     - where it prevents a blow-up: ``random_rigid_motion(blob_cluster(), 0)``, ``from_field`` resolution 8
       (122 vertices), ``method="total"``, t = 0 → 0.2 in 2 steps (dt = 0.1): unguarded, 4 vertices leave the
@@ -354,7 +357,9 @@ class SurfaceTracker(nn.Module):
         self.needs_edges, self.takes_warm_start = self._capabilities(method, velocity_options)
         self.estimator = VelocityEstimator(method=method, **velocity_options)
         if max_displacement == "auto":
-            max_displacement = None if self.needs_edges else DEFAULT_MAX_DISPLACEMENT
+            # off for a global solve, and for "material", whose velocity is given, not estimated: the guard's
+            # bound is the mesh's mean edge, which a curvature-adaptive remesh shrinks while the speed stays
+            max_displacement = None if self.needs_edges or method == "material" else DEFAULT_MAX_DISPLACEMENT
         if max_displacement is not None:
             if isinstance(max_displacement, bool) or not isinstance(max_displacement, (int, float)) \
                     or not (0.0 < float(max_displacement) < float("inf")):
