@@ -78,6 +78,14 @@ def test_remesher_attribute_options_from_the_config():
                        "experiment.remesh.poor_collapse_hi=1.6"])
     opts = make_remesher(cfg, 0.01).options
     assert opts["poor_collapse_angle"] == 15.0 and opts["poor_collapse_hi"] == 1.6
+    opts = make_remesher(compose_cfg(["experiment=enright"]), 0.01).options
+    assert not opts["adaptive"] and opts["chord_error"] is None and opts["gradation"] is None
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
+                       "experiment.remesh.gradation=0.5", "experiment.remesh.min_scale=0.1"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["adaptive"] and opts["chord_error"] == 0.015 and opts["gradation"] == 0.5 and opts["min_scale"] == 0.1
+    with pytest.raises(ValueError, match="adaptive=True"):
+        make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.chord_error=0.015"]), 0.01)
 
 
 def test_isometric_edge_rows_alone_from_the_config():

@@ -39,7 +39,11 @@ experiment:
     hi: 1.3333333333333333
     iterations: 2
     adaptive: false
-    curvature_factor: 1.0
+    curvature_factor: 1.0   # adaptive: target L / (1 + curvature_factor·|κ|·L), at least min_scale·L
+    min_scale: 0.2
+    chord_error: null       # adaptive: instead the chord of sagitta chord_error·L, sqrt(8·chord_error·L/|κ|) (the
+                            # start sphere's own sagitta at resolution 28: L/(8r) = 0.0088; docs/deforming.md)
+    gradation: null         # adaptive: targets grow by at most gradation × distance along the mesh
     relax: touched      # which vertices relaxation moves (with relax_weight > 0)
     relax_weight: 0.0   # no relaxation: on the thin sheet it lost volume and re-interpolated X every step
                         # (benchmarks/remesh_attributes.py --steps 40 --t1 1.5, docs/deforming.md); 0.5 before
