@@ -1066,3 +1066,19 @@ class TestChordError:
         v, f = stretched_sphere(2, dtype)
         out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, gradation=0.3)
         assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()
+
+
+def test_material_guard_scales_with_the_calls_target_not_the_adaptive_one():
+    """With adaptive targets the material guard's bound stays ``material_stretch · hi · L`` with the call's
+    ``L``: ``X`` lies on the start surface, meshed at about ``L``, whatever the targets are now. Targets all
+    clamped at ``min_scale · L = L / 2`` equal a uniform remesh at ``L / 2`` whose stretch is doubled."""
+    v, f = ts.icosphere(3, dtype=F64)
+    X = v * torch.tensor([4.0, 1.0, 1.0], dtype=F64)  # long in the material along x
+    L = float(edge_lengths(v, f).mean())
+    opts = dict(attributes={"X": X}, iterations=3, relax_weight=0.0, collapse="half_edge", material="X", lo=0.7)
+    adaptive = remesh(v, f, sphere, target_length=L, adaptive=True, chord_error=1e-6, min_scale=0.5,
+                      material_stretch=2.0, **opts)
+    same = remesh(v, f, sphere, target_length=L / 2, material_stretch=4.0, **opts)
+    local = remesh(v, f, sphere, target_length=L / 2, material_stretch=2.0, **opts)
+    assert torch.equal(adaptive.vertices, same.vertices) and torch.equal(adaptive.faces, same.faces)
+    assert not torch.equal(adaptive.faces, local.faces) or adaptive.vertices.shape != local.vertices.shape

@@ -32,7 +32,8 @@ than ``hi · L`` and not change the enclosed volume (2D: area) by more than ``ma
 volume at the start of the call. A flip must not create an existing edge, must keep its endpoints'
 valence at least 3 (2 on a boundary), and passes the same normal, sliver and volume guards. With
 ``material="X"`` (an attribute holding each vertex's material start position), a collapse or flip also may
-not create an edge whose endpoints lie further apart in ``X`` than ``material_stretch · hi · L`` (a flip
+not create an edge whose endpoints lie further apart in ``X`` than ``material_stretch · hi · L`` (``L`` the
+call's target, not an adaptive one; a flip
 may where the edge it replaces was longer there): where the material is compressed, joining points that
 were far apart on it loses the material between them, and when it expands again no vertex is left there
 (``docs/deforming.md``, the Enright sheet). Boundary
@@ -412,6 +413,12 @@ class _Ctx:
         self.angle_tol = 16.0 * torch.finfo(dtype).eps ** 0.5
         self.tiny = torch.finfo(dtype).tiny ** 0.5
         self.material, self.material_stretch, self.material_exempt = None, 2.0, 0.0  # remesh() sets them
+        self.material_L: Optional[float] = None  # remesh() sets it: the material guard's length
+
+    def material_len(self, le: Tensor) -> Tensor:
+        """The length the material guard scales: the call's target ``L``, not an edge's adaptive target
+        (``X`` lies on the start surface, meshed at about ``L``; ``le`` ``(n,)`` the edges' targets)."""
+        return le if self.material_L is None else torch.full_like(le, self.material_L)
 
     def outward(self, x: Tensor) -> Tensor:
         """``−∇f`` at ``x`` ``(N, D)``, times the mesh's orientation sign: the side the faces' normals
@@ -605,7 +612,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         Xn = torch.where((on_a | on_b)[keep][..., None], Xm[kop][:, None, :], XA[faces[kfc]])
         m_new = torch.linalg.vector_norm(Xn - Xn.roll(1, dims=1), dim=-1).max(-1).values
         long_mat = torch.zeros(n, dtype=torch.bool, device=x.device).index_put(
-            (kop,), m_new > ctx.material_stretch * ctx.hi * le[kop], accumulate=True)
+            (kop,), m_new > ctx.material_stretch * ctx.hi * ctx.material_len(le[kop]), accumulate=True)
         long_new |= long_mat & ~(old_min < ctx.material_exempt)  # a star that is already poor is exempt
     dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_add(
         0, kop, _tet(new[:, 0] - o, new[:, 1] - o, new[:, 2] - o) - fvol_all[kfc])
@@ -704,7 +711,8 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
         XA = attrs[ctx.material].detach().flatten(1)
         m_cd = torch.linalg.vector_norm(XA[c] - XA[d], dim=-1)
         m_ab = torch.linalg.vector_norm(XA[a] - XA[b], dim=-1)
-        guard &= ((m_cd <= ctx.material_stretch * ctx.hi * torch.minimum(tgt[c, 0], tgt[d, 0])) | (m_cd <= m_ab)
+        guard &= ((m_cd <= ctx.material_stretch * ctx.hi * ctx.material_len(torch.minimum(tgt[c, 0], tgt[d, 0])))
+                  | (m_cd <= m_ab)
                   | (old_min < ctx.material_exempt))
     rejected = int((want & ~guard).sum())
     go = want & guard
@@ -868,7 +876,7 @@ def _collapse2(x, faces, attrs, tgt, ctx):
     if ctx.material is not None:  # the material guard of _collapse3, on the two new segments
         XA = attrs[ctx.material].detach().flatten(1)
         Xm = torch.where(keep_b[:, None], XA[b], XA[a]) if half else 0.5 * (XA[a] + XA[b])
-        bound = ctx.material_stretch * ctx.hi * le
+        bound = ctx.material_stretch * ctx.hi * ctx.material_len(le)
         ok &= (torch.linalg.vector_norm(Xm - XA[p], dim=-1) <= bound) & (torch.linalg.vector_norm(XA[q] - Xm, dim=-1) <= bound)
     dA = (_cross2(xp - o, m - o) + _cross2(m - o, xq - o)
           - _cross2(xp - o, xa - o) - _cross2(xa - o, xb - o) - _cross2(xb - o, xq - o))
@@ -1269,7 +1277,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``project_iterations`` eq-11 steps; rows no operation touched stay bit for bit. Needs a field.
         material: optional name of an attribute ``(V, k)`` that holds each vertex's material (start)
             position, such as ``"X"``. Then a collapse or a flip may not create an edge whose endpoints lie
-            further apart in it than ``material_stretch · hi · L`` (``L`` the edge's target length); a flip
+            further apart in it than ``material_stretch · hi · L`` (``L`` the call's target length, also
+            with ``adaptive`` targets: the material lies on the start surface, meshed at about ``L``); a flip
             still may where the diagonal it replaces was longer there. It keeps the material sampled where
             the surface is compressed: on the Enright test, collapses and flips on the thin sheet at T/2
             otherwise join points 3-9 L apart on the start sphere, and when the sheet thickens again the
@@ -1358,6 +1367,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx.collapse, ctx.split, ctx.interpolation = collapse, split_attributes, interpolation
     ctx.material, ctx.material_stretch = _check_material(material, material_stretch, attrs, x.shape[0]), float(material_stretch)
     ctx.material_exempt = math.radians(_check_exempt(material_exempt_angle))
+    ctx.material_L = L
     pa, ctx.poor_hi = _check_poor(poor_collapse_angle, poor_collapse_hi, hi)
     ctx.poor_angle = math.radians(pa)
     ctx.jacobians = _check_jacobians(jacobians, interpolation, attrs, x)
