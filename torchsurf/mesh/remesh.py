@@ -916,7 +916,7 @@ def _field_kappa(field, x: Tensor, t: Tensor) -> Tensor:
     """Largest principal curvature magnitude of the level set through each point ``(V,)``, from the field."""
     if _auto_backend(field) != "autodiff":
         # the field's own order-2 jet (a flow map's variational equations): torch.func through its integrator
-        # cost 100x more at T/2 of the Enright flow
+        # cost 9x more at T/2 of the Enright flow (3000 points: 7.2 s against 0.78 s)
         j = surface_jet(field, x, t, order=2)
         q, h = j.grad, j.hess
     else:
@@ -1091,9 +1091,10 @@ def _adaptive_target(kap: Tensor, L: float, curvature_factor: float, min_scale: 
 
 def _grade(h: Tensor, x: Tensor, edges: Tensor, gradation: float, sweeps: int = 64) -> Tensor:
     """Limit the growth of the target ``h`` ``(V,)`` along the mesh: ``h_v ≤ h_u + gradation · |x_v − x_u|``
-    for every edge ``(u, v)`` of ``edges`` ``(E, 2)``. Jacobi sweeps of the min over neighbours, stopped when
-    nothing changes (a shortest-path bound, so it converges in at most the graph's diameter sweeps); without
-    it a fine rim next to a coarse sheet makes the split triangles of the transition slivers."""
+    for every edge ``(u, v)`` of ``edges`` ``(E, 2)``. Jacobi sweeps of the min over neighbours (a shortest-path
+    bound), stopped when nothing changes or after ``sweeps``; a target only reaches as far as
+    ``(max h − min h) / gradation``, a few edges. It joins a fine rim to a coarse sheet by a graded band
+    instead of a jump in the targets."""
     a, b = edges[:, 0], edges[:, 1]
     w = gradation * torch.linalg.vector_norm(x[a] - x[b], dim=-1)
     for _ in range(sweeps):
@@ -1213,7 +1214,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         chord_error: with ``adaptive``, the target is instead the longest chord whose sagitta on the
             osculating circle is ``chord_error · L``: ``sqrt(8 · chord_error · L / |κ|)``, at most ``L`` and
             at least ``min_scale · L``. The chord error (and the volume an inscribed mesh lacks, which is its
-            integral) is then the same wherever the surface is curved, at the fewest vertices: the target
+            integral) is then about the same wherever the surface is curved, at fewer vertices: the target
             shrinks as ``|κ|^(-1/2)`` instead of ``|κ|^(-1)``. A sphere of radius ``r`` meshed at ``L`` has
             a sagitta of about ``L / (8r)`` in units of ``L``.
         gradation: with ``adaptive``, limit how fast the target grows along the mesh,

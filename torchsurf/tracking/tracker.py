@@ -182,7 +182,8 @@ class SurfaceTracker(nn.Module):
     ``"isometric"``) and for ``"material"``, whose velocity is given rather than estimated. (On the Enright
     flow with a curvature-adaptive remesh, ``chord_error=0.015`` at resolution 28, the mean edge shrank to a
     fraction of the start's while the speed did not, and a guard of 4 mean edges replaced 80 of 4659 exact
-    velocities in one step at t = 0.28 by normal ones, which folded 15 pairs of triangles.) Measured by ``python benchmarks/tracker.py --guard-only`` (``fairing_iterations=0``, RK4):
+    velocities in one step at t = 0.28 by normal ones, which folded 15 pairs of triangles.) Measured by
+    ``python benchmarks/tracker.py --guard-only`` (``fairing_iterations=0``, RK4):
 
     - where it prevents a blow-up: ``random_rigid_motion(blob_cluster(), 0)``, ``from_field`` resolution 8
       (122 vertices), ``method="total"``, t = 0 → 0.2 in 2 steps (dt = 0.1): unguarded, 4 vertices leave the
