@@ -14,7 +14,7 @@ run's start mesh (``material_step0000.ply``, the volume reference of ``volume_ch
   ``adaptive=True, chord_error=c, gradation=0.5`` for each ``--chord-error c``: vertices, the volume change
   against the start mesh, and the min angle. ``X`` is the exact ``Φ(x; t → 0)``.
 
-The start sphere's own sagitta at the anchor's resolution (28) is ``L / (8 r) = 0.0088 L``; a chord error above
+The start sphere's own sagitta at the anchor's resolution (28) is ``L / (8 r) = 0.0091 L``; a chord error above
 it leaves the start mesh unchanged.
 
     python benchmarks/chord_sizing.py RUN_DIR [--step 80] [--t 1.5] [--chord-error 0.015 0.0088] [--iterations 2]

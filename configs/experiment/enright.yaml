@@ -42,7 +42,7 @@ experiment:
     curvature_factor: 1.0   # adaptive: target L / (1 + curvature_factor·|κ|·L), at least min_scale·L
     min_scale: 0.2
     chord_error: null       # adaptive: instead the chord of sagitta chord_error·L, sqrt(8·chord_error·L/|κ|) (the
-                            # start sphere's own sagitta at resolution 28: L/(8r) = 0.0088; docs/deforming.md)
+                            # start sphere's own sagitta at resolution 28: L/(8r) = 0.0091; docs/deforming.md)
     gradation: null         # adaptive: targets grow by at most gradation × distance along the mesh
     relax: touched      # which vertices relaxation moves (with relax_weight > 0)
     relax_weight: 0.0   # no relaxation: on the thin sheet it lost volume and re-interpolated X every step
