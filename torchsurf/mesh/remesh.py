@@ -1066,13 +1066,12 @@ def _check_poor(angle, poor_hi, hi) -> Tuple[float, float]:
 
 def _check_sizing(chord_error, gradation, adaptive) -> Tuple[Optional[float], Optional[float]]:
     """Validate ``chord_error`` / ``gradation``: positive finite numbers or None, and only with ``adaptive``."""
+    out = []
     for name, val in (("chord_error", chord_error), ("gradation", gradation)):
-        if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
-                                or not 0.0 < float(val) < math.inf):
-            raise ValueError(f"{name} must be None or a finite number > 0, got {val!r}")
+        out.append(_check_unit(val, name, lo=0.0, allow_none=True))
         if val is not None and not adaptive:
             raise ValueError(f"{name} sets the curvature-adaptive target and needs adaptive=True")
-    return (None if chord_error is None else float(chord_error)), (None if gradation is None else float(gradation))
+    return out[0], out[1]
 
 
 def _adaptive_target(kap: Tensor, L: float, curvature_factor: float, min_scale: float,
