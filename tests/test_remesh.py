@@ -418,6 +418,23 @@ class TestPolyline:
         assert a.info["splits"] > 0 and b.info["splits_rejected"] == a.info["splits_rejected"] == 0
         assert b.info["volume_after"] == pytest.approx(-a.info["volume_after"], rel=0.02)
 
+    def test_orientation_of_a_large_mesh_from_a_sample(self, monkeypatch):
+        """Above ``_ORIENT_SAMPLE`` vertices the orientation sign is read from a sample of them: the same
+        remesh as from every vertex, in both orientations."""
+        import importlib
+
+        R = importlib.import_module("torchsurf.mesh.remesh")  # the module; ts.mesh.remesh is the function
+        v, f = stretched_sphere(4)  # 2562 vertices
+        assert v.shape[0] > R._ORIENT_SAMPLE
+        sample = R._ORIENT_SAMPLE
+        for faces in (f, f.flip(1)):
+            a = remesh(v, faces, ellipsoid, target_length=0.1, relax_weight=0.0, iterations=1)
+            monkeypatch.setattr(R, "_ORIENT_SAMPLE", 10 ** 9)  # every vertex
+            b = remesh(v, faces, ellipsoid, target_length=0.1, relax_weight=0.0, iterations=1)
+            monkeypatch.setattr(R, "_ORIENT_SAMPLE", sample)
+            assert a.info["splits"] > 0 and a.info["splits_rejected"] == 0
+            assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces)
+
     def test_triangle_loop_is_not_collapsed(self):
         v = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=F64)
         f = torch.tensor([[0, 1], [1, 2], [2, 0]])

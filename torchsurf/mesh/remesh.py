@@ -90,6 +90,7 @@ SPLIT_ATTRIBUTES = ("midpoint", "projected")
 #: edge or face), or with a gradient correction that follows the vertex's projection off the chord.
 #: "jacobian": the correction uses a carried Jacobian attribute (``jacobians=``) instead of a one-ring fit.
 INTERPOLATIONS = ("linear", "gradient", "jacobian")
+_ORIENT_SAMPLE = 512  # vertices whose field gradient decides a call's orientation sign (_Ctx.orient)
 _RELAX_ANGLE = math.radians(30.0)  # relax='touched': corners of triangles with a smaller angle are relaxed too
 
 
@@ -440,7 +441,13 @@ class _Ctx:
             else:
                 n = _seg_normal(xd[faces[:, 0]], xd[faces[:, 1]])
             nv = torch.zeros_like(xd).index_add(0, faces.reshape(-1), n.repeat_interleave(faces.shape[1], 0))
-            s = float((nv * self.outward(xd)).sum())
+            # one sign for the whole call: the gradient at up to _ORIENT_SAMPLE vertices spread over the index
+            # range decides it (on a consistently oriented mesh every vertex agrees); the field at every vertex
+            # cost 0.9 s of a 2.2-3.1 s remesh call on a 12.5k-vertex Enright mesh (flow map; 512 of them: 0.1 s)
+            used = torch.unique(faces)
+            if used.shape[0] > _ORIENT_SAMPLE:
+                used = used[torch.linspace(0, used.shape[0] - 1, _ORIENT_SAMPLE, device=used.device).long()]
+            s = float((nv[used] * self.outward(xd[used])).sum())
         self.sign = -1.0 if s < 0 else 1.0
 
     def needs_grad(self, x: Tensor) -> bool:
