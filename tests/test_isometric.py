@@ -77,8 +77,9 @@ def test_edge_rows_alone_recover_a_rigid_rotation_in_3d_from_the_order_1_jet():
                                                               curvature_weight=0.0))
 
 
-# derandomized: a CI run on 2026-12-23 drew seed=255 (see CHANGELOG), where the median error is 2.0e-5, an
-# open finding of issue 18; the same examples every run keep CI's verdict about the change under test
+# derandomized: a CI run on 2026-12-23 drew seed=255, where the median error is 2.0e-5: the default Tikhonov
+# term's bias on a nearly free mode of that shape (the test below); the same examples every run keep CI's
+# verdict about the change under test
 @settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(seed=st.integers(0, 10_000), family=st.sampled_from(["dense", "particles"]))
 def test_edge_rows_alone_follow_random_rigid_motions_in_3d(seed, family):
@@ -96,6 +97,26 @@ def test_edge_rows_alone_follow_random_rigid_motions_in_3d(seed, family):
     e = rel(v, exact)
     assert e.median() < 1e-5 and e.max() < 1e-4, (float(e.median()), float(e.max()))
     assert rel(ts.surface_velocity(motion, x, 0.0, method="normal"), exact).median() > 1e-2
+
+
+def test_the_soft_shape_ci_drew_is_held_back_by_the_tikhonov_term_alone():
+    """The draw ``seed=255, family="dense"`` (a CI run, 2026-12-23) misses the test above's median 1e-5
+    (2.0e-5). Its shape has a nearly free tangential mode, and the error is the bias of the default
+    ``ε = 1e-10`` along it: linear in ``ε`` (measured 2.03e-5 at 1e-10, 2.03e-8 at 1e-13), with CG converged
+    in both, so the rows themselves hold the rigid motion."""
+    seed = 255
+    motion = ts.scenes.random_rigid_motion(ts.scenes.dense_cluster(3, n_blobs=4 + seed % 5, seed=seed), seed, 3)
+    x, f = ts.from_field(motion, 0.0, resolution=14)
+    edges = ts.MeshTopology(f, num_vertices=x.shape[0]).edges
+    exact = motion.material_velocity(x, 0.0)
+    err = {}
+    for eps in (1e-10, 1e-13):
+        v, info = ts.surface_velocity(motion, x, 0.0, method="isometric", edges=edges, curvature_weight=0.0,
+                                      tikhonov=eps, return_info=True)
+        assert info["cg_status"] == "converged"
+        err[eps] = rel(v, exact).median()
+    assert err[1e-13] < 1e-7
+    assert 300.0 < err[1e-10] / err[1e-13] < 3000.0  # the bias scales with ε (1000x)
 
 
 def test_edge_rows_alone_leave_a_closed_polyline_free_to_slide():
