@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Dict, List
 
+import numpy as np
 import torch
 from omegaconf import DictConfig
 
@@ -233,6 +234,9 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         t_half = T / 2 if t1 >= T / 2 * (1 - 1e-9) else t1 / 2
         half_fr, half = min(per_frames, key=lambda p: abs(p[0].t - t_half))
         end_fr, end = per_frames[-1]
+        # per remesh call (one per step): where a dip in the angle curve comes from without a replay
+        per_call = {k: [int(r.get(k, 0)) for r in res.info.get("remesh", [])]
+                    for k in ("splits", "collapses", "flips", "splits_rejected", "collapses_rejected", "flips_rejected")}
         m.update({
             "volume_change_half": half["volume_change"], "volume_change_end": end["volume_change"],
             "volume_error_vs_exact": {"start": (vol0 - vol_exact) / vol_exact, "half": half["volume_error_vs_exact"],
@@ -261,8 +265,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             "frames": per,
             "speed_guard_fallbacks_total": int(sum(int(x) for x in torch.as_tensor(res.info["fallback"]).tolist()))
             if "fallback" in res.info else None,
-            "remesh_operations": {k: int(sum(r.get(k, 0) for r in res.info.get("remesh", [])))
-                                  for k in ("splits", "collapses", "flips")},
+            "remesh_per_call": per_call,
+            "remesh_operations": {k: sum(per_call[k]) for k in ("splits", "collapses", "flips")},
             "complete": True})
         log.info("%s done in %.1f s: volume change %.3g (t = %.4g) %.3g (t = %.4g), min angle %.2f°, material error "
                  "rms %.3g (t = %.4g) %.3g (t = %.4g) of the diameter", label, wall, m["volume_change_half"],
@@ -314,6 +318,21 @@ def render_all(cfg: DictConfig, out_dir: Path, results: Dict, metrics: Dict, cel
     write_gif(out_dir / "enright.gif", pngs, fps=float(e.get("gif_fps", 4.0)))
     # The shapes at 0, T/4, T/2, 3T/4, T: rows = methods, columns = times.
     T = float(e.period)
+    rows = {}
+    for n in names:
+        rows[n] = []
+        for tq in (q * T for q in (0.0, 0.25, 0.5, 0.75, 1.0)):
+            fr = min(results[n].frames, key=lambda fr: abs(fr.t - tq))
+            rows[n].append((fr.t, fr.vertices.detach().cpu().numpy(), fr.faces.cpu().numpy(),
+                            checker_colors(fr.attributes["X"], cell).cpu().numpy()))
+    plot_shapes(out_dir / "enright_shapes.png", rows, view, lim)
+    plot_curves(out_dir, metrics["methods"], metrics["diameter"])
+
+
+def plot_shapes(path: Path, rows: Dict[str, List], view, lim, title: str = "Enright test with remeshing "
+                "(checker texture carried by X)") -> None:
+    """One row per method, one column per saved time: ``rows = {method: [(t, v (V, 3), f (F, 3), vertex
+    colours (V, 3)), ...]}`` as NumPy arrays; each face takes its vertices' mean colour."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -322,20 +341,49 @@ def render_all(cfg: DictConfig, out_dir: Path, results: Dict, metrics: Dict, cel
 
     from .render import ax3d
 
-    times = [q * T for q in (0.0, 0.25, 0.5, 0.75, 1.0)]
-    fig = plt.figure(figsize=(3.0 * len(times), 3.0 * len(names)))
+    names = list(rows)
+    cols = max(len(r) for r in rows.values())
+    fig = plt.figure(figsize=(3.0 * cols, 3.0 * len(names)))
     for i, n in enumerate(names):
-        for j, tq in enumerate(times):
-            fr = min(results[n].frames, key=lambda fr: abs(fr.t - tq))
-            ax = ax3d(fig, (len(names), len(times), i * len(times) + j + 1), f"{n}, t = {fr.t:.2f}", view, lim)
-            v, f = fr.vertices.detach().cpu().numpy(), fr.faces.cpu().numpy()
-            fc = checker_colors(fr.attributes["X"], cell).cpu().numpy()[f].mean(1)
-            ax.add_collection3d(Poly3DCollection(v[f], facecolors=fc, edgecolors=(0, 0, 0, 0.1), linewidths=0.1))
-    fig.suptitle("Enright test with remeshing (checker texture carried by X)", fontsize=11)
+        for j, (t, v, f, col) in enumerate(rows[n]):
+            ax = ax3d(fig, (len(names), cols, i * cols + j + 1), f"{n}, t = {t:.2f}", view, lim)
+            ax.add_collection3d(Poly3DCollection(v[f], facecolors=col[f].mean(1), edgecolors=(0, 0, 0, 0.1),
+                                                 linewidths=0.1))
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(out_dir / "enright_shapes.png", dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    plot_curves(out_dir, metrics["methods"], metrics["diameter"])
+
+
+def shapes_from_runs(run_dirs, path: Path, view=None) -> None:
+    """:func:`plot_shapes` from the PLY meshes a run saved (``save_meshes``: the checker colours of ``X``
+    at every ``save_every`` step), one row per method of every run directory, at the saved steps nearest to
+    0, T/4, T/2, 3T/4 and T (those the run reached)."""
+    import json
+
+    import trimesh
+
+    from .render import robust_limits
+
+    rows: Dict[str, List] = {}
+    for d in run_dirs:
+        d = Path(d)
+        m = json.loads((d / "metrics.json").read_text())
+        dt, T, t1 = float(m["dt"]), float(m["period"]), float(m["t1"])
+        for n in m["methods"]:
+            saved = {int(p.stem.rsplit("step", 1)[1]): p for p in (d / "meshes").glob(f"{n}_step*.ply")}
+            # the saved frames nearest to 0, T/4, T/2, 3T/4, T (those the run reached), as render_all picks
+            picked = sorted({min(saved, key=lambda k: abs(k * dt - q * T)) for q in (0.0, 0.25, 0.5, 0.75, 1.0)
+                             if q * T <= t1 + 1e-9} if saved else set())
+            rows[n] = []
+            for step in picked:
+                tm = trimesh.load(str(saved[step]), process=False)
+                col = np.asarray(tm.visual.vertex_colors)[:, :3] / 255.0
+                rows[n].append((step * dt, np.asarray(tm.vertices), np.asarray(tm.faces), col))
+    if not any(rows.values()):
+        raise ValueError(f"no saved meshes (meshes/<method>_step*.ply) under {list(map(str, run_dirs))}")
+    lim = robust_limits([torch.as_tensor(v) for r in rows.values() for _, v, _, _ in r])
+    plot_shapes(path, {n: r for n, r in rows.items() if r}, view or {"elev": 25.0, "azim": -50.0}, lim)
 
 
 def plot_curves(out_dir: Path, ms: Dict[str, Dict], diameter: float) -> None:
@@ -386,8 +434,12 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description="merge one-method Enright runs into the curves of every method")
     parser.add_argument("runs", nargs="+", help="run directories holding metrics.json")
     parser.add_argument("--out", default="docs/figures")
+    parser.add_argument("--shapes", action="store_true",
+                        help="also enright_shapes.png from the runs' saved meshes (save_meshes=true)")
     args = parser.parse_args()
     merged = combine(args.runs, Path(args.out))
+    if args.shapes:
+        shapes_from_runs(args.runs, Path(args.out) / "enright_shapes.png")
     print("method | " + " | ".join(TABLE_KEYS))
     for n, m in merged.items():
         print(n + " | " + " | ".join(f"{m.get(k, float('nan')):.4g}" for k in TABLE_KEYS))  # older runs lack some

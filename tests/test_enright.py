@@ -126,6 +126,28 @@ def test_jacobian_interpolation_from_the_config(tmp_path):
     assert jac["nan_vertices"] == 0 and jac["lost_vertices"] == 0
 
 
+def test_shapes_figure_from_saved_meshes(tmp_path):
+    """``python -m experiments.enright RUN ... --shapes`` draws the shapes figure from a run's saved PLYs (for
+    runs made with ``render=false``, e.g. one method per process): one column per saved frame, the faces in
+    the carried checker colours, at the saved frames nearest to 0, T/4, T/2, 3T/4, T."""
+    import matplotlib.image as mpimg
+
+    from experiments.enright import shapes_from_runs
+
+    out = tmp_path / "run"
+    run_experiment(compose_cfg(FAST + ["method.names=[material]", "render=false", "save_meshes=true"]), out)
+    assert len(list((out / "meshes").glob("material_step*.ply"))) == 9
+    png = tmp_path / "shapes.png"
+    shapes_from_runs([out], png)
+    img = mpimg.imread(png)
+    assert 4 * img.shape[0] < img.shape[1] < 6 * img.shape[0]  # one row of 5 of the 9 saved frames
+    bare = tmp_path / "bare"  # a run made with save_meshes=false
+    bare.mkdir()
+    (bare / "metrics.json").write_text((out / "metrics.json").read_text())
+    with pytest.raises(ValueError, match="no saved meshes"):
+        shapes_from_runs([bare], tmp_path / "x.png")
+
+
 def test_half_is_T_over_2_when_the_run_stops_there(tmp_path):
     """A run to T/2 (``end_fraction=0.5``, how the estimators are judged) reports its T/2 frame as "half",
     not its own midpoint T/4."""
@@ -151,6 +173,9 @@ def test_fast_variant(tmp_path):
         n = len(m["frame_times"])
         assert n == 9 and len(m["min_angle_deg_per_frame"]) == n and len(m["vertices_per_frame"]) == n
         assert len(m["steps"]["min_angle_deg"]) == metrics["steps"] + 1
+        per_call = m["remesh_per_call"]  # one remesh per step; the totals are its sums
+        assert all(len(per_call[k]) == metrics["steps"] for k in per_call)
+        assert all(sum(per_call[k]) == m["remesh_operations"][k] for k in ("splits", "collapses", "flips"))
         # the remesher keeps the mesh healthy (the start mesh after its remesh has ~30°)
         assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg"])
         assert all(np.isfinite(m[k]) for k in ("volume_change_half", "volume_change_end", "material_error_rms_half"))
