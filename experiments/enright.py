@@ -56,7 +56,8 @@ def make_field(cfg: DictConfig) -> ts.FlowMapField:
 
 def start_mesh(cfg: DictConfig, field):
     """``(vertices, faces, target_length)``: marching cubes on ``experiment.box`` (default: the sphere's
-    box padded by ``experiment.box_pad``), eq-11 projection, and (``experiment.start_remesh``) one remesh at ``t = 0``."""
+    box padded by ``experiment.box_pad``), eq-11 projection, and (``experiment.start_remesh``) one remesh at ``t = 0``
+    with ``experiment.start_remesh_iterations`` iterations (null: ``experiment.remesh.iterations``)."""
     e, dtype, device = cfg.experiment, dtype_of(cfg), device_of(cfg)
     if e.get("box") is not None:
         box = torch.tensor([list(e.box[0]), list(e.box[1])], dtype=dtype, device=device)
@@ -69,7 +70,9 @@ def start_mesh(cfg: DictConfig, field):
     L = e.remesh.get("target_length")
     L = float(L) if L is not None else float(mean_edge(v, f))
     if bool(e.get("start_remesh", True)):
-        r = ts.mesh.remesh(v, f, field, 0.0, target_length=L, iterations=int(e.remesh.iterations),
+        it = e.get("start_remesh_iterations")
+        it = int(e.remesh.iterations) if it is None else int(it)
+        r = ts.mesh.remesh(v, f, field, 0.0, target_length=L, iterations=it,
                            lo=float(e.remesh.lo), hi=float(e.remesh.hi), relax="all")
         v, f = r.vertices, r.faces
     return v, f, L

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,6 +125,23 @@ def test_jacobian_interpolation_from_the_config(tmp_path):
     assert jac["material_error_rms_end"] < 0.2 * lin["material_error_rms_end"]
     assert jac["min_angle_deg"] == lin["min_angle_deg"]  # the mesh does not depend on the interpolation
     assert jac["nan_vertices"] == 0 and jac["lost_vertices"] == 0
+
+
+def test_start_remesh_iterations_decouple_the_start_mesh():
+    """``experiment.start_remesh_iterations`` sets the start remesh's iterations apart from the steps'
+    (``remesh.iterations``, its default), so a change of the latter keeps the start mesh, the reference of
+    ``volume_change_*``."""
+    from experiments.enright import make_field, start_mesh
+
+    base = FAST[1:5]
+    cfg = compose_cfg(base + ["experiment.remesh.iterations=1"])
+    v1, f1, L1 = start_mesh(cfg, make_field(cfg))
+    cfg = compose_cfg(base + ["experiment.remesh.iterations=3", "experiment.start_remesh_iterations=1"])
+    v2, f2, L2 = start_mesh(cfg, make_field(cfg))
+    assert L1 == L2 and torch.equal(f1, f2) and torch.equal(v1, v2)
+    cfg = compose_cfg(base + ["experiment.remesh.iterations=3"])  # null: the steps' iterations
+    v3, f3, _ = start_mesh(cfg, make_field(cfg))
+    assert not (v3.shape == v1.shape and torch.equal(v3, v1))
 
 
 def test_shapes_figure_from_saved_meshes(tmp_path):

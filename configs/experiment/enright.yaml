@@ -30,6 +30,8 @@ experiment:
   box: null             # marching-cubes box [[lo x, y, z], [hi x, y, z]]; null: the sphere's box ± box_pad
   box_pad: 0.01         # tight box [0.19, 0.51]^3: at resolution 28 the anchor's size (below)
   start_remesh: true    # one remesh at t = 0 (marching cubes leaves ~2° slivers)
+  start_remesh_iterations: null  # that remesh's iterations; null: remesh.iterations (the volume change is
+                                 # relative to the start mesh, so this moves its reference; docs/deforming.md)
   checker_cell: 0.2     # checker cell of the texture of X, in sphere diameters
   remesh:
     enabled: true
