@@ -1,6 +1,8 @@
 # FlowMapField: (a) the field's own error against a 4x finer RK4 integration at zero-set points, (b) jet
 # cost per point of the "flow_map" backend vs the generic "autodiff" backend (2D and 3D), (c) one
-# SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend.
+# SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend, (d)
+# "layout": the order-1 derivatives (value_and_grad: projection, remesh; the order-1 jet: eq 4, edge rows)
+# on the Enright field at T/2 with the channels-first RK4 against the batched (N, D, D) one, same process.
 # Prints one JSON object. Usage: python benchmarks/flow_map.py [--quick] [--threads N]
 from __future__ import annotations
 
@@ -108,12 +110,42 @@ def tracker_step(substeps, resolution, t0, dt):
     return out
 
 
+def without_channels_first(field):
+    # The same field with its velocity jet seen only through (N, D) inputs: the batched (N, D, D) RK4.
+    integration = field.integration
+
+    def plain(t):
+        vel, jet, *rest = integration(t)
+        return (vel, lambda y, s, order: jet(y, s, order), *rest)
+
+    field.integration = plain
+    return field
+
+
+def layout(n, t, repeat):
+    tt = torch.tensor(t, dtype=F64)
+    x = 0.2 + 0.4 * torch.rand(n, 3, generator=torch.Generator().manual_seed(2), dtype=F64)
+    fields = {"channels_first": ts.fields.enright(), "batched": without_channels_first(ts.fields.enright())}
+    out = dict(points=n, t=t, steps=fields["batched"].steps(tt))
+    vals = {}
+    for name, fl in fields.items():
+        with torch.no_grad():
+            out[name + "_value_and_grad_seconds"] = best_time(lambda: fl.value_and_grad(x, tt), repeat)
+            out[name + "_order1_jet_seconds"] = best_time(lambda: flow_map_derivatives(fl, x, tt, order=1), repeat)
+            vals[name] = flow_map_derivatives(fl, x, tt, order=1)
+    for k in ("value_and_grad", "order1_jet"):
+        out[k + "_speedup"] = out[f"batched_{k}_seconds"] / out[f"channels_first_{k}_seconds"]
+    out["bitwise_equal"] = all(torch.equal(vals["batched"][k], vals["channels_first"][k]) for k in vals["batched"])
+    return out
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--quick", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--parts", default="error,jet,tracker", help="comma-separated subset of error,jet,tracker")
+    p.add_argument("--parts", default="error,jet,tracker,layout",
+                   help="comma-separated subset of error,jet,tracker,layout")
     a = p.parse_args()
     parts = set(a.parts.split(","))
     torch.set_num_threads(a.threads)
@@ -133,6 +165,8 @@ def main():
         }
     if "tracker" in parts:
         res["tracker_step"] = tracker_step(24, 120, 0.0, 0.05)  # 140 vertices on the initial disc
+    if "layout" in parts:  # 12,500 points: the size of the Enright mesh at T/2 with uniform targets
+        res["layout"] = [layout(m, 1.5, a.repeat) for m in ((141, 2000) if a.quick else (141, 2000, 12500))]
     print(json.dumps(res, indent=1))
 
 

@@ -315,3 +315,27 @@ def test_enright_field_and_its_jet_take_zero_points():
     assert f(x, 0.5).shape == (0,)
     assert ts.project(f, x, 0.5).shape == (0, 3)
     assert [tuple(p.shape) for p in f.velocity.jet(x, 0.5, 3)] == [(0, 3), (0, 3, 3), (0, 3, 3, 3), (0, 3, 3, 3, 3)]
+
+
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+@pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
+def test_channels_first_order1_path_equals_the_batched_one(make, dtype):
+    """The separable fields' order-1 variations run channels first (``jet.channels_first``, D multiply-adds
+    of contiguous rows); the result is that of the batched ``(N, D, D)`` RK4 to rounding (bit for bit on
+    the CPU here, ``benchmarks/flow_map.py --parts layout``), and so are ``value_and_grad`` and the jet."""
+    from torchsurf.geometry.flow_map_jet import flow_map_variations
+
+    field = make(substeps=5, dtype=dtype)
+    x, t = _points(field.dim, n=40, dtype=dtype), torch.tensor(0.7, dtype=dtype)
+    _, jet, s_t, s_0, steps = field.integration(t)
+    assert callable(jet.channels_first)
+    cf = flow_map_variations(jet, x, s_t, s_0, steps, order=1)
+    batched = flow_map_variations(lambda y, s, order: jet(y, s, order), x, s_t, s_0, steps, order=1)
+    eps = torch.finfo(dtype).eps
+    for a, b in zip(cf, batched):
+        assert a.shape == b.shape and a.is_contiguous() and a.dtype == dtype
+        torch.testing.assert_close(a, b, rtol=10 * eps, atol=10 * eps)
+    # order 1 through the fast path against the batched order-3 path's first derivatives
+    d1, d3 = flow_map_derivatives(field, x, t, order=1), flow_map_derivatives(field, x, t, order=3)
+    for k in ("f", "grad", "f_t"):
+        torch.testing.assert_close(d1[k], d3[k], rtol=1e3 * eps, atol=1e2 * eps)

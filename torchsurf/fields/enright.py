@@ -125,16 +125,16 @@ class SeparableVelocity(nn.Module):
         # Gather plan of jet(): all derivatives up to order m are products over the coordinates c of one entry
         # each of the table (kind, k, c) -> φ^{(k)}(x_c), flattened as kind·4·D + k·D + c. For every order
         # m ≤ 3, idx[m][c] lists those entries for every (a, b_1 … b_m) of orders 0..m, (Σ A·D^j,).
-        K = 4
+        # The table of order m holds k ≤ m only (K = m + 1 derivatives per kind): no rows of zeros to stack.
         kind = [[0 if k == "sq" else 1 for k in r] for r in self.kinds]
-        entries = []  # per order j: (A·D^j, C) table indices
-        for j in range(4):
-            rows = []
-            for a in range(D):
-                for idx in itertools.product(range(D), repeat=j):
-                    rows.append([kind[a][c] * K * D + idx.count(c) * D + c for c in range(D)])
-            entries.append(torch.tensor(rows, dtype=torch.long))
-        self._plan = [torch.cat(entries[: m + 1]).t().contiguous() for m in range(4)]  # (C, Σ A·D^j)
+
+        def entries(j, K):  # (A·D^j, C) table indices of order j, in a table of K derivatives per kind
+            return torch.tensor([[kind[a][c] * K * D + idx.count(c) * D + c for c in range(D)]
+                                 for a in range(D) for idx in itertools.product(range(D), repeat=j)],
+                                dtype=torch.long)
+
+        self._plan = [torch.cat([entries(j, m + 1) for j in range(m + 1)]).t().contiguous()
+                      for m in range(4)]  # (C, Σ A·D^j)
         self._sizes = [D * D ** j for j in range(4)]
         self._coef_rows = [torch.tensor([c for j in range(m + 1) for c in self.coefs for _ in range(D ** j)],
                                         dtype=torch.float64)[:, None] for m in range(4)]
@@ -145,18 +145,15 @@ class SeparableVelocity(nn.Module):
             return torch.cos(math.pi / self.period * t)
         return torch.sin(2.0 * math.pi / self.period * t)
 
-    def _table(self, x: Tensor, order: int) -> Tensor:
-        """``φ^{(k)}(x_c)`` for both kinds, ``k ≤ 3``, flattened to ``(2·4·C, N)`` (the gather plan's layout)."""
-        w = (2.0 * math.pi) * x.t()  # (C, N)
+    def _table(self, xc: Tensor, order: int) -> Tensor:
+        """``φ^{(k)}(x_c)`` for both kinds, ``k ≤ order``, at channels-first ``xc (C, N)``, flattened to
+        ``(2·(order + 1)·C, N)`` (the gather plan's layout)."""
+        w = (2.0 * math.pi) * xc  # (C, N)
         S, C = torch.sin(w), torch.cos(w)
         pi = math.pi
-        z = torch.zeros_like(S)
-        sq = [(1.0 - C) * 0.5, pi * S, (2 * pi ** 2) * C, (-4 * pi ** 3) * S]  # d^k sin²(πs)
-        s = [S, (2 * pi) * C, (-4 * pi ** 2) * S, (-8 * pi ** 3) * C]  # d^k sin(2πs)
-        if order < 3:  # unused entries: zeros are cheaper than the products
-            sq[order + 1:] = [z] * (3 - order)
-            s[order + 1:] = [z] * (3 - order)
-        return torch.stack(sq + s).reshape(2 * 4 * S.shape[0], S.shape[-1])  # explicit: N may be 0
+        sq = [(1.0 - C) * 0.5, pi * S, (2 * pi ** 2) * C, (-4 * pi ** 3) * S][: order + 1]  # d^k sin²(πs)
+        s = [S, (2 * pi) * C, (-4 * pi ** 2) * S, (-8 * pi ** 3) * C][: order + 1]  # d^k sin(2πs)
+        return torch.stack(sq + s).reshape(2 * (order + 1) * S.shape[0], S.shape[-1])  # explicit: N may be 0
 
     def time_integral(self, t: Tensor) -> Tensor:
         """``G(t) = ∫₀ᵗ g``: ``(T/π) sin(πt/T)`` (``"cos"``) or ``(T/2π)(1 − cos(2πt/T))`` (``"sin"``)."""
@@ -172,14 +169,29 @@ class SeparableVelocity(nn.Module):
         """:meth:`jet` of ``U`` (``g ≡ 1``)."""
         return self.jet(x, None, order)
 
+    def autonomous_jet_cf(self, xc: Tensor, order: int = 1) -> Tuple[Tensor, ...]:
+        """:meth:`autonomous_jet` channels first: ``xc (D, N)`` ->
+        ``(U (D, N), DU (D, D, N), ...)[:order + 1]`` (the flow map's order-1 fast path,
+        :func:`~torchsurf.geometry.flow_map_jet.flow_map_variations`)."""
+        if not 0 <= order <= 3:
+            raise ValueError(f"order must be 0..3, got {order!r}")
+        D, N = xc.shape
+        parts = self._products_cf(xc, None, order).split(self._sizes[: order + 1], dim=0)
+        return tuple(p.reshape(*([D] * (m + 1)), N) for m, p in enumerate(parts))
+
     def _products(self, x: Tensor, t: Optional[Tensor], order: int) -> Tensor:
-        """Every ``c_a g(t) Π_c φ`` of orders 0..order (``g ≡ 1`` for ``t = None``), ``(Σ A·D^j, N)``."""
-        table = self._table(x, order)
-        plan = self._plan[order].to(x.device)
+        """Every ``c_a g(t) Π_c φ`` of orders 0..order (``g ≡ 1`` for ``t = None``) at ``x (N, D)``,
+        ``(Σ A·D^j, N)``."""
+        return self._products_cf(x.t(), t, order)
+
+    def _products_cf(self, xc: Tensor, t: Optional[Tensor], order: int) -> Tensor:
+        """:meth:`_products` at channels-first ``xc (D, N)``."""
+        table = self._table(xc, order)
+        plan = self._plan[order].to(xc.device)
         prod = table[plan[0]]
         for c in range(1, self.dim):
             prod = prod * table[plan[c]]
-        coef = self._coef_rows[order].to(dtype=x.dtype, device=x.device)
+        coef = self._coef_rows[order].to(dtype=xc.dtype, device=xc.device)
         return prod * (coef if t is None else coef * self.g(t))
 
     def forward(self, x: Tensor, t: Tensor | float) -> Tensor:

@@ -230,8 +230,13 @@ class FlowMapField(ImplicitField):
         if self._separable:
             v = self.velocity
             s_t, s_0 = v.time_integral(t), v.time_integral(t0)
-            return (lambda y, s: v.autonomous(y)), (lambda y, s, order: v.autonomous_jet(y, order)), s_t, s_0, \
-                rk4_steps(s_t, s_0, self.substeps, self.max_step)
+            def jet(y, s, order):
+                return v.autonomous_jet(y, order)
+
+            if callable(getattr(v, "autonomous_jet_cf", None)):
+                # channels-first (D, N) jet: the order-1 variational RK4 runs on contiguous per-component rows
+                jet.channels_first = lambda yc, s, order: v.autonomous_jet_cf(yc, order)
+            return (lambda y, s: v.autonomous(y)), jet, s_t, s_0, rk4_steps(s_t, s_0, self.substeps, self.max_step)
         return self.velocity, self.velocity_jet, t, t0, rk4_steps(t, t0, self.substeps, self.max_step)
 
     def steps(self, t: Tensor) -> int:

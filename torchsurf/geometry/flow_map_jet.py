@@ -90,6 +90,9 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
+    cf = getattr(vel_jet, "channels_first", None)
+    if order == 1 and cf is not None:
+        return _variations_cf1(cf, x, t_from, t_to, steps)
     N, D = x.shape
     state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
     for m in range(2, order + 1):
@@ -103,6 +106,36 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
         k4 = _rhs(vel_jet, order, *(a + h * b for a, b in zip(state, k3)), s=s + h)
         state = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4)]
     return tuple(state)
+
+
+def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
+    """:func:`_rhs` at order 1 channels first: ``y (D, N)``, ``J (D, D, N)``; ``J' = Du J`` as ``D`` products
+    of contiguous rows, in the same order of summation as the batched ``bmm`` of ``(N, D, D)`` blocks."""
+    u, Du = cf(y, s, 1)
+    dJ = Du[:, 0:1] * J[0:1]
+    for b in range(1, y.shape[0]):
+        dJ = dJ + Du[:, b:b + 1] * J[b:b + 1]
+    return u, dJ
+
+
+def _variations_cf1(cf, x: Tensor, t_from: Tensor, t_to: Tensor, steps: int) -> Tuple[Tensor, Tensor]:
+    """:func:`flow_map_variations` at order 1 for a velocity with a channels-first jet ``cf(yc (D, N), s,
+    order)``: the same RK4 on ``(D, N)`` / ``(D, D, N)`` tensors, whose per-point 3×3 products are D
+    multiply-adds of contiguous rows instead of a ``bmm`` over N tiny blocks (7× faster per product on CPU
+    at N = 12,500, ``benchmarks/flow_map.py``)."""
+    N, D = x.shape
+    y = x.t().contiguous()
+    J = torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N)
+    h = (t_to - t_from) / steps
+    for k in range(steps):
+        s = t_from + k * h
+        u1, J1 = _rhs_cf1(cf, y, J, s)
+        u2, J2 = _rhs_cf1(cf, y + (0.5 * h) * u1, J + (0.5 * h) * J1, s + 0.5 * h)
+        u3, J3 = _rhs_cf1(cf, y + (0.5 * h) * u2, J + (0.5 * h) * J2, s + 0.5 * h)
+        u4, J4 = _rhs_cf1(cf, y + h * u3, J + h * J3, s + h)
+        y = y + (h / 6.0) * (u1 + 2.0 * u2 + 2.0 * u3 + u4)
+        J = J + (h / 6.0) * (J1 + 2.0 * J2 + 2.0 * J3 + J4)
+    return y.t().contiguous(), J.permute(2, 0, 1).contiguous()  # the layout the callers' einsums expect
 
 
 def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
