@@ -123,9 +123,9 @@ class SeparableVelocity(nn.Module):
         self.profile = profile
         # For each derivative order m, the count of each coordinate in every multi-index (b_1 … b_m), (D^m, D).
         # Gather plan of jet(): all derivatives up to order m are products over the coordinates c of one entry
-        # each of the table (kind, k, c) -> φ^{(k)}(x_c), flattened as kind·4·D + k·D + c. For every order
-        # m ≤ 3, idx[m][c] lists those entries for every (a, b_1 … b_m) of orders 0..m, (Σ A·D^j,).
-        # The table of order m holds k ≤ m only (K = m + 1 derivatives per kind): no rows of zeros to stack.
+        # each of the table (kind, k, c) -> φ^{(k)}(x_c), flattened as kind·K·D + k·D + c, where the table of
+        # order m holds k ≤ m only (K = m + 1 derivatives per kind: no rows of zeros to stack). For every
+        # order m ≤ 3, _plan[m][c] lists those entries for every (a, b_1 … b_m) of orders 0..m, (Σ A·D^j,).
         kind = [[0 if k == "sq" else 1 for k in r] for r in self.kinds]
 
         def entries(j, K):  # (A·D^j, C) table indices of order j, in a table of K derivatives per kind

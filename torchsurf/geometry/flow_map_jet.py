@@ -110,7 +110,8 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
 
 def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
     """:func:`_rhs` at order 1 channels first: ``y (D, N)``, ``J (D, D, N)``; ``J' = Du J`` as ``D`` products
-    of contiguous rows, in the same order of summation as the batched ``bmm`` of ``(N, D, D)`` blocks."""
+    of contiguous rows, summed in order b = 0, 1, …, which gave the batched ``bmm``'s values bit for bit on
+    this project's CPU."""
     u, Du = cf(y, s, 1)
     dJ = Du[:, 0:1] * J[0:1]
     for b in range(1, y.shape[0]):
@@ -121,8 +122,9 @@ def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
 def _variations_cf1(cf, x: Tensor, t_from: Tensor, t_to: Tensor, steps: int) -> Tuple[Tensor, Tensor]:
     """:func:`flow_map_variations` at order 1 for a velocity with a channels-first jet ``cf(yc (D, N), s,
     order)``: the same RK4 on ``(D, N)`` / ``(D, D, N)`` tensors, whose per-point 3×3 products are D
-    multiply-adds of contiguous rows instead of a ``bmm`` over N tiny blocks (7× faster per product on CPU
-    at N = 12,500, ``benchmarks/flow_map.py``)."""
+    multiply-adds of contiguous rows instead of a ``bmm`` over N tiny blocks (one product at N = 12,500,
+    one CPU thread: 0.2 ms against 1.4-1.6 ms; the whole order-1 derivatives: ``benchmarks/flow_map.py
+    --parts layout``)."""
     N, D = x.shape
     y = x.t().contiguous()
     J = torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N)
