@@ -126,15 +126,26 @@ def layout(n, t, repeat):
     tt = torch.tensor(t, dtype=F64)
     x = 0.2 + 0.4 * torch.rand(n, 3, generator=torch.Generator().manual_seed(2), dtype=F64)
     fields = {"channels_first": ts.fields.enright(), "batched": without_channels_first(ts.fields.enright())}
-    out = dict(points=n, t=t, steps=fields["batched"].steps(tt))
-    vals = {}
-    for name, fl in fields.items():
-        with torch.no_grad():
-            out[name + "_value_and_grad_seconds"] = best_time(lambda: fl.value_and_grad(x, tt), repeat)
-            out[name + "_order1_jet_seconds"] = best_time(lambda: flow_map_derivatives(fl, x, tt, order=1), repeat)
-            vals[name] = flow_map_derivatives(fl, x, tt, order=1)
-    for k in ("value_and_grad", "order1_jet"):
+    out = dict(points=n, t=t, steps=fields["batched"].steps(tt), repeat=repeat)
+    calls = {"value_and_grad": lambda fl: fl.value_and_grad(x, tt),
+             "order1_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=1)}
+    # the two arms alternate, call by call, so that a change of the machine's speed hits both (timings on
+    # the shared 2-core machine move by 20 % between runs)
+    times = {(a, k): [] for a in fields for k in calls}
+    with torch.no_grad():
+        for _ in range(repeat + 1):
+            for k, call in calls.items():
+                for a, fl in fields.items():
+                    t0 = time.perf_counter()
+                    call(fl)
+                    times[a, k].append(time.perf_counter() - t0)
+        vals = {a: flow_map_derivatives(fl, x, tt, order=1) for a, fl in fields.items()}
+    for (a, k), ts_ in times.items():
+        out[f"{a}_{k}_seconds"] = min(ts_[1:])  # the first call of each warms up
+    for k in calls:
         out[k + "_speedup"] = out[f"batched_{k}_seconds"] / out[f"channels_first_{k}_seconds"]
+        ratios = sorted(b / c for b, c in zip(times["batched", k][1:], times["channels_first", k][1:]))
+        out[k + "_speedup_median_pair"] = ratios[len(ratios) // 2]
     out["bitwise_equal"] = all(torch.equal(vals["batched"][k], vals["channels_first"][k]) for k in vals["batched"])
     return out
 
