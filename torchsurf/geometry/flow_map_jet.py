@@ -81,7 +81,9 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
 
     Args:
         vel_jet: ``(y (N, D), s (), order) -> (u, Du, D²u, D³u)[:order + 1]`` (see
-            :class:`~torchsurf.fields.FlowMapField`).
+            :class:`~torchsurf.fields.FlowMapField`). If it has a ``channels_first`` attribute,
+            ``(yc (D, N), s (), order) -> (u (D, N), Du (D, D, N), ...)``, order 1 runs channels first
+            (the same values; the separable velocities of :mod:`torchsurf.fields.enright` provide it).
         x: ``(N, D)``. t_from, t_to: 0-dim tensors of ``x``'s dtype. steps: number of equal RK4 steps.
         order: 1, 2 or 3.
 
