@@ -92,22 +92,33 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
+    N, D = x.shape
     cf = getattr(vel_jet, "channels_first", None)
     if order == 1 and cf is not None:
-        return _variations_cf1(cf, x, t_from, t_to, steps)
-    N, D = x.shape
+        # channels first: the per-point 3×3 products become D multiply-adds of contiguous rows instead of a
+        # bmm over N tiny blocks (one product at N = 12,500, one CPU thread: 0.2 ms against 1.4-1.6 ms; the
+        # whole order-1 derivatives: benchmarks/flow_map.py --parts layout)
+        state = [x.t().contiguous(), torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N)]
+        y, J = _rk4(lambda y, J, s: _rhs_cf1(cf, y, J, s), state, t_from, t_to, steps)
+        return y.t().contiguous(), J.permute(2, 0, 1).contiguous()  # the layout the callers' einsums expect
     state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
     for m in range(2, order + 1):
         state.append(x.new_zeros((N,) + (D,) * (m + 1)))
+    return tuple(_rk4(lambda *var, s: _rhs(vel_jet, order, *var, s=s), state, t_from, t_to, steps))
+
+
+def _rk4(rhs, state, t_from: Tensor, t_to: Tensor, steps: int):
+    """``steps`` equal classical RK4 steps of ``state' = rhs(*state, s=s)`` (a list of tensors) from
+    ``t_from`` to ``t_to``."""
     h = (t_to - t_from) / steps
     for k in range(steps):
         s = t_from + k * h
-        k1 = _rhs(vel_jet, order, *state, s=s)
-        k2 = _rhs(vel_jet, order, *(a + (0.5 * h) * b for a, b in zip(state, k1)), s=s + 0.5 * h)
-        k3 = _rhs(vel_jet, order, *(a + (0.5 * h) * b for a, b in zip(state, k2)), s=s + 0.5 * h)
-        k4 = _rhs(vel_jet, order, *(a + h * b for a, b in zip(state, k3)), s=s + h)
+        k1 = rhs(*state, s=s)
+        k2 = rhs(*(a + (0.5 * h) * b for a, b in zip(state, k1)), s=s + 0.5 * h)
+        k3 = rhs(*(a + (0.5 * h) * b for a, b in zip(state, k2)), s=s + 0.5 * h)
+        k4 = rhs(*(a + h * b for a, b in zip(state, k3)), s=s + h)
         state = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4)]
-    return tuple(state)
+    return state
 
 
 def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
@@ -119,27 +130,6 @@ def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
     for b in range(1, y.shape[0]):
         dJ = dJ + Du[:, b:b + 1] * J[b:b + 1]
     return u, dJ
-
-
-def _variations_cf1(cf, x: Tensor, t_from: Tensor, t_to: Tensor, steps: int) -> Tuple[Tensor, Tensor]:
-    """:func:`flow_map_variations` at order 1 for a velocity with a channels-first jet ``cf(yc (D, N), s,
-    order)``: the same RK4 on ``(D, N)`` / ``(D, D, N)`` tensors, whose per-point 3×3 products are D
-    multiply-adds of contiguous rows instead of a ``bmm`` over N tiny blocks (one product at N = 12,500,
-    one CPU thread: 0.2 ms against 1.4-1.6 ms; the whole order-1 derivatives: ``benchmarks/flow_map.py
-    --parts layout``)."""
-    N, D = x.shape
-    y = x.t().contiguous()
-    J = torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N)
-    h = (t_to - t_from) / steps
-    for k in range(steps):
-        s = t_from + k * h
-        u1, J1 = _rhs_cf1(cf, y, J, s)
-        u2, J2 = _rhs_cf1(cf, y + (0.5 * h) * u1, J + (0.5 * h) * J1, s + 0.5 * h)
-        u3, J3 = _rhs_cf1(cf, y + (0.5 * h) * u2, J + (0.5 * h) * J2, s + 0.5 * h)
-        u4, J4 = _rhs_cf1(cf, y + h * u3, J + h * J3, s + h)
-        y = y + (h / 6.0) * (u1 + 2.0 * u2 + 2.0 * u3 + u4)
-        J = J + (h / 6.0) * (J1 + 2.0 * J2 + 2.0 * J3 + J4)
-    return y.t().contiguous(), J.permute(2, 0, 1).contiguous()  # the layout the callers' einsums expect
 
 
 def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
