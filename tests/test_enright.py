@@ -144,6 +144,26 @@ def test_start_remesh_iterations_decouple_the_start_mesh():
     assert not (v3.shape == v1.shape and torch.equal(v3, v1))
 
 
+def test_material_targets_preset_is_the_measured_command():
+    """``experiment=enright_material_targets`` is the Enright config with the overrides of the run that met every
+    ``material`` target (docs/deforming.md), key for key, and those reach the remesher and the start mesh."""
+    from experiments.enright import make_remesher
+
+    preset = compose_cfg(["experiment=enright_material_targets"])
+    cmd = compose_cfg(["experiment=enright", "method.names=[material]", "experiment.steps=160",
+                       "experiment.start_remesh_iterations=2", "experiment.remesh.iterations=3",
+                       "experiment.remesh.material=X", "experiment.remesh.material_stretch=2.0",
+                       "experiment.remesh.material_exempt_angle=20", "experiment.remesh.poor_collapse_angle=15",
+                       "experiment.remesh.poor_collapse_hi=2.0", "experiment.remesh.adaptive=true",
+                       "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5"])
+    assert preset.experiment.name == "enright_material_targets"
+    preset.experiment.name = cmd.experiment.name
+    assert preset == cmd
+    opts = make_remesher(preset, 0.01, "material").options
+    assert opts["material"] == "X" and opts["adaptive"] and opts["chord_error"] == 0.015 and opts["iterations"] == 3
+    assert preset.experiment.start_remesh_iterations == 2
+
+
 def test_shapes_figure_from_saved_meshes(tmp_path):
     """``python -m experiments.enright RUN ... --shapes`` draws the shapes figure from a run's saved PLYs (for
     runs made with ``render=false``, e.g. one method per process): one column per saved frame, the faces in
