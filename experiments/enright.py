@@ -34,7 +34,7 @@ from typing import Dict, List
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import torchsurf as ts
 
@@ -91,10 +91,31 @@ def carries_jacobian(cfg: DictConfig, method: str) -> bool:
     return bool(r.enabled) and str(r.get("interpolation", "linear")) == "jacobian" and method == "material"
 
 
+#: The remesher keys that ``experiment.remesh.estimators`` may set apart for the estimators.
+ESTIMATOR_REMESH_KEYS = ("lo", "hi", "iterations", "adaptive", "curvature_factor", "min_scale", "chord_error", "gradation",
+                         "relax", "relax_weight", "max_volume_change", "max_normal_change", "collapse", "interpolation",
+                         "surface_attributes", "material", "material_stretch", "material_exempt_angle",
+                         "poor_collapse_angle", "poor_collapse_hi")
+
+
 def make_remesher(cfg: DictConfig, target_length: float, method: str = "material"):
+    """The Enright run's :class:`~torchsurf.mesh.Remesher` for ``method`` from ``experiment.remesh``.
+
+    ``material`` (and the start mesh) take ``experiment.remesh`` as it is. Every other method (the estimators,
+    which have no known material to keep) takes it with ``experiment.remesh.estimators`` laid over it, a
+    mapping of some of :data:`ESTIMATOR_REMESH_KEYS` (``null`` by default: none); e.g. ``{relax_weight: 0.5, relax:
+    poor}`` relaxes the corners of poor triangles, which the estimators' sheared triangles need and which
+    would re-interpolate ``material``'s ``X`` (docs/deforming.md). Raises ``ValueError`` for another key.
+    """
     r = cfg.experiment.remesh
     if not bool(r.enabled):
         return None
+    over = r.get("estimators", None) or {}
+    bad = sorted(set(over) - set(ESTIMATOR_REMESH_KEYS))
+    if bad:
+        raise ValueError(f"experiment.remesh.estimators may set {', '.join(ESTIMATOR_REMESH_KEYS)}; got {', '.join(bad)}")
+    if method != "material" and over:
+        r = OmegaConf.merge(r, over)
     interpolation = str(r.get("interpolation", "linear"))
     if interpolation == "jacobian" and not carries_jacobian(cfg, method):
         interpolation = "linear"

@@ -89,6 +89,34 @@ def test_remesher_attribute_options_from_the_config():
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.chord_error=0.015"]), 0.01)
 
 
+def test_estimator_remesh_keys_are_set_apart():
+    """``experiment.remesh.estimators`` reaches the estimators' remeshers only; ``material``'s keeps the config's."""
+    from experiments.enright import make_remesher
+
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.estimators={relax_weight: 0.5, relax: poor}"])
+    for m in ("normal", "total", "curvature", "isometric"):
+        opts = make_remesher(cfg, 0.01, m).options
+        assert opts["relax_weight"] == 0.5 and opts["relax"] == "poor" and opts["collapse"] == "half_edge"
+    opts = make_remesher(cfg, 0.01, "material").options
+    assert opts["relax_weight"] == 0.0 and opts["relax"] == "touched"
+    assert make_remesher(compose_cfg(["experiment=enright"]), 0.01, "normal").options["relax_weight"] == 0.0
+    with pytest.raises(ValueError, match="estimators may set"):
+        make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.estimators={every: 2}"]), 0.01, "normal")
+
+
+def test_relaxing_poor_corners_keeps_the_estimators_triangles(tmp_path):
+    """With ``estimators={relax_weight: 0.5, relax: poor}`` ``normal``'s worst triangle over the fast variant is
+    far better than without (measured: 30.2° against 20.6°), at the same material error (it does not know the
+    material either way); no NaN, no lost vertex."""
+    run = lambda extra, name: run_experiment(compose_cfg(FAST + ["method.names=[normal]", "render=false",  # noqa: E731
+                                                                 "save_meshes=false"] + extra), tmp_path / name)["methods"]["normal"]
+    plain = run([], "plain")
+    relaxed = run(["experiment.remesh.estimators={relax_weight: 0.5, relax: poor}"], "relaxed")
+    assert relaxed["min_angle_deg"] > plain["min_angle_deg"] + 5.0 and relaxed["min_angle_deg"] > 25.0
+    assert abs(relaxed["material_error_rms_half"] - plain["material_error_rms_half"]) < 0.05
+    assert relaxed["nan_vertices"] == 0 and relaxed["lost_vertices"] == 0
+
+
 def test_isometric_edge_rows_alone_from_the_config():
     """``+method.curvature_weight=0`` reaches the isometric method: its tracker reads the order-1 jet."""
     from experiments.enright import make_field, make_tracker
