@@ -174,7 +174,7 @@ def test_start_remesh_iterations_decouple_the_start_mesh():
 
 def test_material_targets_preset_is_the_measured_command():
     """``experiment=enright_material_targets`` is the Enright config with the overrides of the run that met every
-    ``material`` target (docs/deforming.md), key for key, and those reach the remesher and the start mesh."""
+    ``material`` target (docs/deforming.md), key for key, and its remesher gets them."""
     from experiments.enright import make_remesher
 
     preset = compose_cfg(["experiment=enright_material_targets"])
