@@ -101,11 +101,12 @@ ESTIMATOR_REMESH_KEYS = ("lo", "hi", "iterations", "adaptive", "curvature_factor
 def make_remesher(cfg: DictConfig, target_length: float, method: str = "material"):
     """The Enright run's :class:`~torchsurf.mesh.Remesher` for ``method`` from ``experiment.remesh``.
 
-    ``material`` (and the start mesh) take ``experiment.remesh`` as it is. Every other method (the estimators,
-    which have no known material to keep) takes it with ``experiment.remesh.estimators`` laid over it, a
-    mapping of some of :data:`ESTIMATOR_REMESH_KEYS` (``null`` by default: none); e.g. ``{relax_weight: 0.5, relax:
-    poor}`` relaxes the corners of poor triangles, which the estimators' sheared triangles need and which
-    would re-interpolate ``material``'s ``X`` (docs/deforming.md). Raises ``ValueError`` for another key.
+    ``material`` takes ``experiment.remesh`` as it is (the start mesh has its own remesh, :func:`start_mesh`).
+    Every other method (the estimators, which have no known material to keep) takes it with
+    ``experiment.remesh.estimators`` laid over it, a mapping of some of :data:`ESTIMATOR_REMESH_KEYS` (``null``
+    by default: none); e.g. ``{relax_weight: 0.5, relax: poor}`` relaxes the corners of poor triangles, which
+    the estimators' sheared triangles need and which would re-interpolate ``material``'s ``X``
+    (docs/deforming.md). Raises ``ValueError`` for another key.
     """
     r = cfg.experiment.remesh
     if not bool(r.enabled):
