@@ -91,11 +91,9 @@ def carries_jacobian(cfg: DictConfig, method: str) -> bool:
     return bool(r.enabled) and str(r.get("interpolation", "linear")) == "jacobian" and method == "material"
 
 
-#: The remesher keys that ``experiment.remesh.estimators`` may set apart for the estimators.
-ESTIMATOR_REMESH_KEYS = ("lo", "hi", "iterations", "adaptive", "curvature_factor", "min_scale", "chord_error", "gradation",
-                         "relax", "relax_weight", "max_volume_change", "max_normal_change", "collapse", "interpolation",
-                         "surface_attributes", "material", "material_stretch", "material_exempt_angle",
-                         "poor_collapse_angle", "poor_collapse_hi")
+#: The keys of ``experiment.remesh`` that are not the remesher's own options, so that
+#: ``experiment.remesh.estimators`` may not set them apart (every other key of the section it may).
+NOT_ESTIMATOR_REMESH_KEYS = ("enabled", "every", "target_length", "estimators")
 
 
 def make_remesher(cfg: DictConfig, target_length: float, method: str = "material"):
@@ -103,18 +101,19 @@ def make_remesher(cfg: DictConfig, target_length: float, method: str = "material
 
     ``material`` takes ``experiment.remesh`` as it is (the start mesh has its own remesh, :func:`start_mesh`).
     Every other method (the estimators, which have no known material to keep) takes it with
-    ``experiment.remesh.estimators`` laid over it, a mapping of some of :data:`ESTIMATOR_REMESH_KEYS` (``null``
-    by default: none); e.g. ``{relax_weight: 0.5, relax: poor}`` relaxes the corners of poor triangles, which
-    the estimators' sheared triangles need and which would re-interpolate ``material``'s ``X``
-    (docs/deforming.md). Raises ``ValueError`` for another key.
+    ``experiment.remesh.estimators`` laid over it, a mapping of some of the section's remesher options (every
+    key but :data:`NOT_ESTIMATOR_REMESH_KEYS`; ``null`` by default: none). E.g. ``{relax_weight: 0.5, relax:
+    poor}`` relaxes the corners of poor triangles, which the estimators' sheared triangles need and which
+    would re-interpolate ``material``'s ``X`` (docs/deforming.md). Raises ``ValueError`` for another key.
     """
     r = cfg.experiment.remesh
     if not bool(r.enabled):
         return None
     over = r.get("estimators", None) or {}
-    bad = sorted(set(over) - set(ESTIMATOR_REMESH_KEYS))
+    allowed = sorted(set(r) - set(NOT_ESTIMATOR_REMESH_KEYS))
+    bad = sorted(set(over) - set(allowed))
     if bad:
-        raise ValueError(f"experiment.remesh.estimators may set {', '.join(ESTIMATOR_REMESH_KEYS)}; got {', '.join(bad)}")
+        raise ValueError(f"experiment.remesh.estimators may set {', '.join(allowed)}; got {', '.join(bad)}")
     if method != "material" and over:
         r = OmegaConf.merge(r, over)
     interpolation = str(r.get("interpolation", "linear"))
