@@ -845,6 +845,68 @@ class TestGradients:
         assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), centers.clone().requires_grad_()),
                                         fast_mode=True)
 
+    def test_gradcheck_relax_poor_with_gradient_interpolation(self):
+        # relax='poor' evaluates the field's normal only at the movable rows; the one-ring attribute fit
+        # ("gradient") still takes every vertex's normal: both stay differentiable in x, X and the field
+        centers = torch.tensor([[0.0, 0.0, 0.0], [0.3, 0.1, 0.05]], dtype=F64)
+        v, f = self.generic_mesh()
+        v = ts.project(ts.BlobField(centers, radii=1.0), 0.4 * v, 0.0, iterations=8)
+        X = torch.randn(v.shape[0], 2, dtype=F64, generator=torch.Generator().manual_seed(1))
+        kw = dict(iterations=1, lo=1e-6, hi=1e6, flip=None, relax="poor", interpolation="gradient")
+        ref = remesh(v, f, ts.BlobField(centers, radii=1.0), 0.0, attributes={"X": X}, **kw)
+        moved = (ref.vertices != v).any(-1)
+        assert 0 < int(moved.sum()) < v.shape[0]
+
+        def fn(x, a, c):
+            out = remesh(x, f, ts.BlobField(c, radii=1.0), 0.0, attributes={"X": a}, **kw)
+            assert torch.equal(out.faces, ref.faces)
+            return out.vertices, out.attributes["X"]
+
+        assert torch.autograd.gradcheck(fn, (v.clone().requires_grad_(), X.clone().requires_grad_(),
+                                             centers.clone().requires_grad_()), fast_mode=True)
+
+
+class CountingField(torch.nn.Module):
+    """The ellipsoid with its own ``value_and_grad`` (as a flow-map field has), recording the rows of each call."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows = []
+
+    def forward(self, x, t):
+        return ellipsoid(x, t)
+
+    def value_and_grad(self, x, t):
+        self.rows.append(x.shape[0])
+        a = torch.tensor(AXES, dtype=x.dtype, device=x.device)
+        return ellipsoid(x, t), -2.0 * x / a ** 2
+
+
+class TestFieldEvaluations:
+    """The field is the cost on a flow-map field (each evaluation integrates backward): the passes evaluate it
+    where their result needs it, and the results are those of evaluating everywhere."""
+
+    def test_relax_poor_evaluates_the_movable_rows_only(self):
+        v, f = stretched_sphere(3)  # 642 vertices: the orientation sample (512) is not every vertex
+        field = CountingField()
+        out = remesh(v, f, field, 0.0, lo=1e-6, hi=1e6, flip=None, iterations=1, relax="poor")
+        moved = int((out.vertices != v).any(-1).sum())
+        assert 0 < moved < v.shape[0]
+        assert max(field.rows) < v.shape[0], field.rows
+
+    def test_split_without_grad_projects_each_midpoint_once(self):
+        v, f = stretched_sphere(2)
+        L = float(edge_lengths(v, f).mean())
+        kw = dict(target_length=0.7 * L, lo=1e-6, flip=None, relax_weight=0.0, iterations=1)
+        grad_field, plain_field = CountingField(), CountingField()
+        with_grad = remesh(v.clone().requires_grad_(), f, grad_field, 0.0, **kw)
+        with torch.no_grad():
+            plain = remesh(v, f, plain_field, 0.0, **kw)
+        assert plain.info["splits"] > 0
+        assert torch.equal(plain.faces, with_grad.faces)
+        assert torch.equal(plain.vertices, with_grad.vertices.detach())  # the guard's projection, same bits
+        assert sum(plain_field.rows) < sum(grad_field.rows)
+
 
 # -------------------------------------------------------------------------------- dtypes and errors
 @pytest.mark.parametrize("opts", [dict(), dict(collapse="half_edge_first", interpolation="gradient")])

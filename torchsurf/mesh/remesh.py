@@ -493,7 +493,8 @@ def _split3(x, faces, attrs, tgt, ctx):
         slot = torch.full_like(rank, -1)
         slot[se] = torch.arange(se.shape[0], device=x.device)
         with torch.no_grad():
-            g = ctx.outward(ctx.project(0.5 * (xd[a[se]] + xd[b[se]])))
+            xg = ctx.project(0.5 * (xd[a[se]] + xd[b[se]]))
+            g = ctx.outward(xg)
             hs = torch.nonzero(sel[he.eid]).squeeze(1)
             n = _tri_normal(xd[he.src[hs]], xd[he.dst[hs]], xd[he.opp[hs]])
             wrong = _dot3(n, g[slot[he.eid[hs]]]) <= 0
@@ -507,7 +508,10 @@ def _split3(x, faces, attrs, tgt, ctx):
     ea, eb = a[se], b[se]
     w = torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)
     idx = torch.stack([ea, eb], 1)
-    xm = ctx.project(0.5 * (x[ea] + x[eb]))
+    if ctx.field is not None and not ctx.needs_grad(x):
+        xm = xg[slot[se]]  # the guard's projected midpoints (the same bits), not a second projection
+    else:
+        xm = ctx.project(0.5 * (x[ea] + x[eb]))
     if ctx.split == "projected" and attrs and ctx.field is not None and ctx.project_iterations:
         # attributes at the projected point: barycentric in the old face on the edge (a, b, c) or (b, a, d)
         # that holds its orthogonal projection best (clamped), instead of the chord midpoint
@@ -757,7 +761,13 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         valid &= movable
     centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
     # the normal (field gradient, else area-weighted face normals) is part of the differentiable step
-    if ctx.field is not None:
+    subset = ctx.field is not None and movable is not None
+    if subset:
+        # only the movable rows step: with relax='poor' a few percent of the vertices, and the field's
+        # gradient at every vertex was 12 % of a whole Enright run (flow map, one thread)
+        vi = torch.nonzero(valid).squeeze(1)
+        g = torch.zeros_like(x).index_copy(0, vi, field_value_and_grad(ctx.field, x[vi], ctx.t)[1])
+    elif ctx.field is not None:
         g = field_value_and_grad(ctx.field, x, ctx.t)[1]
     else:
         g = torch.zeros_like(x).index_add(0, corner_v, fn[corner_f])
@@ -785,7 +795,7 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
     if attrs:  # interpolated at the weights of the tangential point, corrected (gradient) to the projected one
-        grads = _grads(x, faces, attrs, ctx, nrm)
+        grads = _grads(x, faces, attrs, ctx, None if subset else nrm)  # the one-ring fit needs every normal
         moved = _interp_at(attrs, grads, bidx, wb, y, x)
     # guard: a vertex does not move where that would invert a face or make it a sliver (two rounds, since
     # keeping one vertex in place changes its neighbours' faces)
