@@ -907,6 +907,31 @@ class TestFieldEvaluations:
         assert torch.equal(plain.vertices, with_grad.vertices.detach())  # the guard's projection, same bits
         assert sum(plain_field.rows) < sum(grad_field.rows)
 
+    def test_adaptive_targets_evaluate_the_curvature_of_moved_vertices_only(self, monkeypatch):
+        # the field's curvature is cached per vertex: after the first iteration only new, merged and relaxed
+        # vertices are evaluated again (a flow map's order-2 jet is the cost there)
+        import importlib
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")  # the module (the package exports the function)
+        calls = []
+        real = rm._field_kappa
+
+        def counting(field, x, t):
+            calls.append(x.shape[0])
+            return real(field, x, t)
+
+        monkeypatch.setattr(rm, "_field_kappa", counting)
+        v, f = stretched_sphere(2)
+        kw = dict(target_length=float(edge_lengths(v, f).mean()), adaptive=True, chord_error=0.01, iterations=3,
+                  relax="poor")
+        v, f = remesh(v, f, ellipsoid, 0.0, **kw)[:2]  # near its targets: the next call changes a part
+        calls.clear()
+        out = remesh(v, f, ellipsoid, 0.0, **kw)
+        assert out.info["splits"] + out.info["collapses"] > 0
+        assert_healthy(out.vertices, out.faces)
+        assert calls[0] == v.shape[0] and len(calls) == 3
+        assert 0 < max(calls[1:]) < v.shape[0] // 2, calls
+
 
 # -------------------------------------------------------------------------------- dtypes and errors
 @pytest.mark.parametrize("opts", [dict(), dict(collapse="half_edge_first", interpolation="gradient")])

@@ -232,8 +232,13 @@ class _HalfEdges:
 
 
 def _touched(rows: Tensor) -> Tensor:
-    """Internal state rows ``(N, 2)`` (target length, touched flag) of new or merged vertices: touched."""
-    return torch.stack([rows[:, 0], torch.ones_like(rows[:, 0])], 1)
+    """Internal state rows ``(N, 2)`` (target length, touched flag) or ``(N, 4)`` (also the cached curvature
+    and its fresh flag) of new or merged vertices: touched, and their cached curvature stale."""
+    out = rows.clone()
+    out[:, 1] = 1.0
+    if out.shape[1] > 3:
+        out[:, 3] = 0.0
+    return out
 
 
 def _interp(attrs: Dict[str, Tensor], idx: Tensor, w: Tensor) -> Dict[str, Tensor]:
@@ -1397,15 +1402,30 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
     # the vertex's star in this call; with relax='touched' only those vertices are relaxed)
     tgt = torch.stack([torch.full((V0,), L, dtype=x.dtype, device=x.device), torch.zeros(V0, dtype=x.dtype, device=x.device)], 1)
+    # with the field's curvature: columns 2 and 3 cache |κ| and flag it fresh while the vertex has not moved, so
+    # a later iteration evaluates the field (an order-2 jet; 41 % of an Enright run with chord targets) at the
+    # new, merged and relaxed vertices only
+    cache_kappa = adaptive and field is not None
+    if cache_kappa:
+        tgt = torch.cat([tgt, torch.zeros(V0, 2, dtype=x.dtype, device=x.device)], 1)
     for _ in range(iterations):
         if adaptive:
             with torch.no_grad():
-                kap = _field_kappa(field, x.detach(), tt) if field is not None else _mesh_kappa(x.detach(), faces)
+                if cache_kappa:
+                    kap = tgt[:, 2].clone()
+                    si = torch.nonzero(tgt[:, 3] == 0).squeeze(1)
+                    if si.numel():
+                        kap[si] = _field_kappa(field, x.detach()[si], tt)
+                else:
+                    kap = _mesh_kappa(x.detach(), faces)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
                 h = _adaptive_target(kap, L, curvature_factor, min_scale, chord_error)
                 if gradation is not None:
                     h = _grade(h, x.detach(), faces if D == 2 else _HalfEdges(faces, x.shape[0]).edges, gradation)
-                tgt = torch.stack([h, tgt[:, 1]], 1)
+                if cache_kappa:
+                    tgt = torch.stack([h, tgt[:, 1], kap, torch.ones_like(kap)], 1)
+                else:
+                    tgt = torch.stack([h, tgt[:, 1]], 1)
         ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
         if D == 3 and flip is not None:
             ops.append((lambda *args: _flip3(*args, flip), "flips"))
@@ -1431,7 +1451,12 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                     ring[e[:, 0][movable[e[:, 1]]]] = True
                     ring[e[:, 1][movable[e[:, 0]]]] = True
                     movable = movable | ring
+            x_before = x
             x, attrs = _relax3(x, faces, attrs, ctx, relax_weight, movable)
+            if cache_kappa:
+                with torch.no_grad():
+                    tgt = tgt.clone()
+                    tgt[(x.detach() != x_before.detach()).any(-1), 3] = 0.0  # moved: its cached |κ| is stale
     with torch.no_grad():
         vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
     info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
