@@ -192,6 +192,26 @@ def test_material_targets_preset_is_the_measured_command():
     assert preset.experiment.start_remesh_iterations == 2
 
 
+def test_isometric_time_preset_is_the_measured_command():
+    """``experiment=enright_isometric_time`` is the Enright config with the overrides of the run in which
+    ``isometric`` kept 15° at every step within El Topo's time (docs/deforming.md), key for key, and its
+    remesher gets the estimators' relaxation."""
+    from experiments.enright import make_remesher
+
+    preset = compose_cfg(["experiment=enright_isometric_time"])
+    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
+                       "experiment.steps=160", "integrator=euler", "integrator.projection_iterations=2",
+                       "experiment.max_step=0.04", "experiment.remesh.every=2",
+                       "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3}"])
+    assert preset.experiment.name == "enright_isometric_time"
+    preset.experiment.name = cmd.experiment.name
+    assert preset == cmd
+    opts = make_remesher(preset, 0.01, "isometric").options
+    assert opts["relax_weight"] == 1.0 and opts["relax"] == "poor" and opts["iterations"] == 3
+    assert make_remesher(preset, 0.01, "material").options["relax_weight"] == 0.0  # the config's, untouched
+    assert preset.experiment.remesh.every == 2 and preset.method.curvature_weight == 0
+
+
 def test_shapes_figure_from_saved_meshes(tmp_path):
     """``python -m experiments.enright RUN ... --shapes`` draws the shapes figure from a run's saved PLYs (for
     runs made with ``render=false``, e.g. one method per process): one column per saved frame, the faces in
