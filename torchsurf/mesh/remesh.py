@@ -232,12 +232,12 @@ class _HalfEdges:
 
 
 def _touched(rows: Tensor) -> Tensor:
-    """Internal state rows ``(N, 2)`` (target length, touched flag) or ``(N, 4)`` (also the cached curvature
-    and its fresh flag) of new or merged vertices: touched, and their cached curvature stale."""
+    """Internal state rows ``(N, 2)`` (target length, touched flag) or ``(N, 3)`` (also the cached curvature)
+    of new or merged vertices: touched, and their cached curvature stale (NaN)."""
     out = rows.clone()
     out[:, 1] = 1.0
-    if out.shape[1] > 3:
-        out[:, 3] = 0.0
+    if out.shape[1] > 2:
+        out[:, 2] = math.nan
     return out
 
 
@@ -767,10 +767,10 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     centroid = csum / torch.where(valid, wsum, torch.ones_like(wsum))[:, None]
     # the normal (field gradient, else area-weighted face normals) is part of the differentiable step
     subset = ctx.field is not None and movable is not None
+    vi = torch.nonzero(valid).squeeze(1)  # the rows that step (and are projected)
     if subset:
         # only the movable rows step: with relax='poor' a few percent of the vertices, and the field's
         # gradient at every vertex was 12 % of a whole Enright run (flow map, one thread)
-        vi = torch.nonzero(valid).squeeze(1)
         g = torch.zeros_like(x).index_copy(0, vi, field_value_and_grad(ctx.field, x[vi], ctx.t)[1])
     elif ctx.field is not None:
         g = field_value_and_grad(ctx.field, x, ctx.t)[1]
@@ -797,7 +797,6 @@ def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
         wb = wb / wb.sum(1, keepdim=True).clamp_min(ctx.tiny)
         bidx = f[best]
     if ctx.field is not None and ctx.project_iterations:
-        vi = torch.nonzero(valid).squeeze(1)
         y = y.index_copy(0, vi, ctx.project(y[vi]))
     if attrs:  # interpolated at the weights of the tangential point, corrected (gradient) to the projected one
         grads = _grads(x, faces, attrs, ctx, None if subset else nrm)  # the one-ring fit needs every normal
@@ -1402,18 +1401,18 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
     # the vertex's star in this call; with relax='touched' only those vertices are relaxed)
     tgt = torch.stack([torch.full((V0,), L, dtype=x.dtype, device=x.device), torch.zeros(V0, dtype=x.dtype, device=x.device)], 1)
-    # with the field's curvature: columns 2 and 3 cache |κ| and flag it fresh while the vertex has not moved, so
-    # a later iteration evaluates the field (an order-2 jet; 41 % of an Enright run with chord targets) at the
-    # new, merged and relaxed vertices only
+    # with the field's curvature: column 2 caches |κ| while the vertex has not moved (NaN: stale), so a later
+    # iteration evaluates the field (an order-2 jet; 41 % of an Enright run with chord targets) at the new,
+    # merged and relaxed vertices only
     cache_kappa = adaptive and field is not None
     if cache_kappa:
-        tgt = torch.cat([tgt, torch.zeros(V0, 2, dtype=x.dtype, device=x.device)], 1)
+        tgt = torch.cat([tgt, torch.full((V0, 1), math.nan, dtype=x.dtype, device=x.device)], 1)
     for _ in range(iterations):
         if adaptive:
             with torch.no_grad():
                 if cache_kappa:
                     kap = tgt[:, 2].clone()
-                    si = torch.nonzero(tgt[:, 3] == 0).squeeze(1)
+                    si = torch.nonzero(torch.isnan(kap)).squeeze(1)
                     if si.numel():
                         kap[si] = _field_kappa(field, x.detach()[si], tt)
                 else:
@@ -1423,7 +1422,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                 if gradation is not None:
                     h = _grade(h, x.detach(), faces if D == 2 else _HalfEdges(faces, x.shape[0]).edges, gradation)
                 if cache_kappa:
-                    tgt = torch.stack([h, tgt[:, 1], kap, torch.ones_like(kap)], 1)
+                    tgt = torch.stack([h, tgt[:, 1], kap], 1)  # kap is finite: cached
                 else:
                     tgt = torch.stack([h, tgt[:, 1]], 1)
         ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
@@ -1456,7 +1455,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             if cache_kappa:
                 with torch.no_grad():
                     tgt = tgt.clone()
-                    tgt[(x.detach() != x_before.detach()).any(-1), 3] = 0.0  # moved: its cached |κ| is stale
+                    tgt[(x.detach() != x_before.detach()).any(-1), 2] = math.nan  # moved: its cached |κ| is stale
     with torch.no_grad():
         vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
     info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
