@@ -2,7 +2,8 @@
 # cost per point of the "flow_map" backend vs the generic "autodiff" backend (2D and 3D), (c) one
 # SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend, (d)
 # "layout": the order-1 derivatives (value_and_grad: projection, remesh; the order-1 jet: eq 4, edge rows)
-# on the Enright field at T/2 with the channels-first RK4 against the batched (N, D, D) one, same process.
+# and the order-2 jet (the remesher's curvature targets) on the Enright field at T/2 with the channels-first
+# RK4 against the batched (N, D, ...) one, same process.
 # Prints one JSON object. Usage: python benchmarks/flow_map.py [--quick] [--threads N]
 from __future__ import annotations
 
@@ -128,7 +129,8 @@ def layout(n, t, repeat):
     fields = {"channels_first": ts.fields.enright(), "batched": without_channels_first(ts.fields.enright())}
     out = dict(points=n, t=t, steps=fields["batched"].steps(tt), repeat=repeat)
     calls = {"value_and_grad": lambda fl: fl.value_and_grad(x, tt),
-             "order1_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=1)}
+             "order1_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=1),
+             "order2_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=2)}
     # the two arms alternate, call by call, so that a change of the machine's speed hits both (timings on
     # the shared 2-core machine move by 20 % between runs)
     times = {(a, k): [] for a in fields for k in calls}
@@ -139,7 +141,8 @@ def layout(n, t, repeat):
                     t0 = time.perf_counter()
                     call(fl)
                     times[a, k].append(time.perf_counter() - t0)
-        vals = {a: flow_map_derivatives(fl, x, tt, order=1) for a, fl in fields.items()}
+        vals = {a: {f"order{o}_{k}": v for o in (1, 2) for k, v in flow_map_derivatives(fl, x, tt, order=o).items()}
+                for a, fl in fields.items()}
     for (a, k), ts_ in times.items():
         out[f"{a}_{k}_seconds"] = min(ts_[1:])  # the first call of each warms up
     for k in calls:
@@ -176,8 +179,9 @@ def main():
         }
     if "tracker" in parts:
         res["tracker_step"] = tracker_step(24, 120, 0.0, 0.05)  # 140 vertices on the initial disc
-    if "layout" in parts:  # 12,500 points: the size of the Enright mesh at T/2 with uniform targets
-        res["layout"] = [layout(m, 1.5, a.repeat) for m in ((141, 2000) if a.quick else (141, 2000, 12500))]
+    if "layout" in parts:  # the Enright mesh at T/2: 12,500 vertices with uniform targets, 24,000 with chord targets
+        sizes = (141, 2000) if a.quick else (141, 2000, 12500, 24000)
+        res["layout"] = [layout(m, 1.5, a.repeat) for m in sizes]
     print(json.dumps(res, indent=1))
 
 

@@ -317,25 +317,37 @@ def test_enright_field_and_its_jet_take_zero_points():
     assert [tuple(p.shape) for p in f.velocity.jet(x, 0.5, 3)] == [(0, 3), (0, 3, 3), (0, 3, 3, 3), (0, 3, 3, 3, 3)]
 
 
+@pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("dtype", [F64, torch.float32])
 @pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
-def test_channels_first_order1_path_equals_the_batched_one(make, dtype):
-    """The separable fields' order-1 variations run channels first (``jet.channels_first``, D multiply-adds
-    of contiguous rows); the result is that of the batched ``(N, D, D)`` RK4 to rounding (bit for bit on
-    the CPU here, ``benchmarks/flow_map.py --parts layout``), and so are ``value_and_grad`` and the jet."""
+def test_channels_first_path_equals_the_batched_one(make, dtype, order):
+    """The separable fields' order-1 and order-2 variations run channels first (``jet.channels_first``, D
+    multiply-adds of contiguous rows); the result is that of the batched ``(N, D, …)`` RK4 to rounding (bit
+    for bit on the CPU here, ``benchmarks/flow_map.py --parts layout``), and so are ``value_and_grad`` and
+    the jet."""
     from torchsurf.geometry.flow_map_jet import flow_map_variations
 
     field = make(substeps=5, dtype=dtype)
     x, t = _points(field.dim, n=40, dtype=dtype), torch.tensor(0.7, dtype=dtype)
     _, jet, s_t, s_0, steps = field.integration(t)
     assert callable(jet.channels_first)
-    cf = flow_map_variations(jet, x, s_t, s_0, steps, order=1)
-    batched = flow_map_variations(lambda y, s, order: jet(y, s, order), x, s_t, s_0, steps, order=1)
+    calls = []
+
+    def counted(y, s, order):
+        return jet(y, s, order)
+
+    counted.channels_first = lambda yc, s, o: (calls.append(o), jet.channels_first(yc, s, o))[1]
+    cf = flow_map_variations(counted, x, s_t, s_0, steps, order=order)
+    assert calls and set(calls) == {order}  # the channels-first right-hand side ran, at this order
+    batched = flow_map_variations(lambda y, s, order: jet(y, s, order), x, s_t, s_0, steps, order=order)
+    assert len(cf) == len(batched) == order + 1
     eps = torch.finfo(dtype).eps
     for a, b in zip(cf, batched):
         assert a.shape == b.shape and a.is_contiguous() and a.dtype == dtype
         torch.testing.assert_close(a, b, rtol=10 * eps, atol=10 * eps)
-    # order 1 through the fast path against the batched order-3 path's first derivatives
-    d1, d3 = flow_map_derivatives(field, x, t, order=1), flow_map_derivatives(field, x, t, order=3)
-    for k in ("f", "grad", "f_t"):
-        torch.testing.assert_close(d1[k], d3[k], rtol=1e3 * eps, atol=1e2 * eps)
+    # through the fast path against the batched order-3 path's derivatives of the same orders
+    dk, d3 = flow_map_derivatives(field, x, t, order=order), flow_map_derivatives(field, x, t, order=3)
+    keys = ("f", "grad", "f_t") if order == 1 else ("f", "grad", "f_t", "hess", "grad_t")
+    assert set(dk) == set(keys)
+    for k in keys:
+        torch.testing.assert_close(dk[k], d3[k], rtol=1e3 * eps, atol=1e2 * eps)

@@ -82,7 +82,7 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
     Args:
         vel_jet: ``(y (N, D), s (), order) -> (u, Du, D²u, D³u)[:order + 1]`` (see
             :class:`~torchsurf.fields.FlowMapField`). If it has a ``channels_first`` attribute,
-            ``(yc (D, N), s (), order) -> (u (D, N), Du (D, D, N), ...)``, order 1 runs channels first
+            ``(yc (D, N), s (), order) -> (u (D, N), Du (D, D, N), ...)``, orders 1 and 2 run channels first
             (the same values; the separable velocities of :mod:`torchsurf.fields.enright` provide it).
         x: ``(N, D)``. t_from, t_to: 0-dim tensors of ``x``'s dtype. steps: number of equal RK4 steps.
         order: 1, 2 or 3.
@@ -94,13 +94,18 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
     N, D = x.shape
     cf = getattr(vel_jet, "channels_first", None)
-    if order == 1 and cf is not None:
+    if order <= 2 and cf is not None:
         # channels first: the per-point 3×3 products become D multiply-adds of contiguous rows instead of a
         # bmm over N tiny blocks (one product at N = 12,500, one CPU thread: 0.2 ms against 1.4-1.6 ms; the
-        # whole order-1 derivatives: benchmarks/flow_map.py --parts layout)
+        # whole order-1 derivatives: benchmarks/flow_map.py --parts layout). Order 2 is the remesher's
+        # curvature (an order-2 jet at every vertex: 26 % of an Enright run with chord targets).
         state = [x.t().contiguous(), torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N)]
-        y, J = _rk4(lambda y, J, s: _rhs_cf1(cf, y, J, s), state, t_from, t_to, steps)
-        return y.t().contiguous(), J.permute(2, 0, 1).contiguous()  # the layout the callers' einsums expect
+        if order == 1:
+            y, J = _rk4(lambda y, J, s: _rhs_cf1(cf, y, J, s), state, t_from, t_to, steps)
+            return y.t().contiguous(), J.permute(2, 0, 1).contiguous()  # the layout the callers' einsums expect
+        state.append(x.new_zeros((D, D, D, N)))
+        y, J, H = _rk4(lambda y, J, H, s: _rhs_cf2(cf, y, J, H, s), state, t_from, t_to, steps)
+        return y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous()
     state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
     for m in range(2, order + 1):
         state.append(x.new_zeros((N,) + (D,) * (m + 1)))
@@ -130,6 +135,26 @@ def _rhs_cf1(cf, y: Tensor, J: Tensor, s: Tensor) -> Tuple[Tensor, Tensor]:
     for b in range(1, y.shape[0]):
         dJ = dJ + Du[:, b:b + 1] * J[b:b + 1]
     return u, dJ
+
+
+def _rhs_cf2(cf, y: Tensor, J: Tensor, H: Tensor, s: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+    """:func:`_rhs` at order 2 channels first: ``y (D, N)``, ``J (D, D, N)``, ``H (D, D, D, N)``. Every
+    contraction is a sum of contiguous-row products in the order of :func:`_rhs`'s matmuls (``Du H`` over b;
+    ``A_aic = Σ_b J_bi D²u_abc``, then ``Σ_c A_aic J_cj``), which gave its values bit for bit here."""
+    u, Du, D2u = cf(y, s, 2)
+    D, N = y.shape
+    dJ = Du[:, 0:1] * J[0:1]
+    Hf = H.reshape(D, D * D, N)
+    dH = Du[:, 0:1] * Hf[0:1]
+    A = J[0][None, :, None] * D2u[:, 0][:, None]  # (a, i, c, N)
+    for b in range(1, D):
+        dJ = dJ + Du[:, b:b + 1] * J[b:b + 1]
+        dH = dH + Du[:, b:b + 1] * Hf[b:b + 1]
+        A = A + J[b][None, :, None] * D2u[:, b][:, None]
+    AJ = A[:, :, 0, None] * J[0][None, None]  # (a, i, j, N)
+    for c in range(1, D):
+        AJ = AJ + A[:, :, c, None] * J[c][None, None]
+    return u, dJ, dH.reshape(D, D, D, N) + AJ
 
 
 def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
