@@ -932,6 +932,41 @@ class TestFieldEvaluations:
         assert calls[0] == v.shape[0] and len(calls) == 3
         assert 0 < max(calls[1:]) < v.shape[0] // 2, calls
 
+    @pytest.mark.parametrize("collapse", ["half_edge", "midpoint"])
+    def test_collapse_passes_skip_rejected_edges_whose_star_did_not_change(self, monkeypatch, collapse):
+        # the stretched sphere's short edges across x may not collapse (the new edges along x would be too
+        # long; ~10,000 rejections): a pass evaluates again only the rejected edges next to the previous
+        # pass's collapses (here ~200 a pass, near the poles), and
+        # the result is that of evaluating every candidate in every pass, rejection counts included
+        import importlib
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")
+        rows = []
+        real_expand, real_collapse = rm._expand, rm._collapse3
+        monkeypatch.setattr(rm, "_expand", lambda rowptr, order, r: (rows.append(r.shape[0]), real_expand(rowptr, order, r))[1])
+        v, f = stretched_sphere(4)
+        kw = dict(target_length=1.5 * float(edge_lengths(v, f).mean()), iterations=1, collapse=collapse, flip=None,
+                  attributes={"X": v, "c": torch.rand(v.shape[0], 3, generator=torch.Generator().manual_seed(0), dtype=F64)})
+        memo = remesh(v, f, ellipsoid, 0.0, **kw)
+        n_memo = sum(rows)
+        rows.clear()
+
+        def every_candidate(x, faces, attrs, tgt, ctx):
+            ctx.collapse_memo = None
+            return real_collapse(x, faces, attrs, tgt, ctx)
+
+        monkeypatch.setattr(rm, "_collapse3", every_candidate)
+        plain = remesh(v, f, ellipsoid, 0.0, **kw)
+        n_plain = sum(rows)
+        assert plain.info["collapses"] > 0 and plain.info["collapses_rejected"] > 1000
+        assert memo.info == plain.info
+        assert torch.equal(memo.faces, plain.faces) and torch.equal(memo.vertices, plain.vertices)
+        assert all(torch.equal(memo.attributes[k], plain.attributes[k]) for k in plain.attributes)
+        # the rows each pass's star expansion takes: measured 0.70 (half_edge) and 0.87 (midpoint) of evaluating
+        # every candidate (the previous code: 1, it evaluated them all)
+        assert n_memo < (0.8 if collapse == "half_edge" else 0.95) * n_plain, (n_memo, n_plain)
+        assert_healthy(memo.vertices, memo.faces)
+
 
 # -------------------------------------------------------------------------------- dtypes and errors
 @pytest.mark.parametrize("opts", [dict(), dict(collapse="half_edge_first", interpolation="gradient")])

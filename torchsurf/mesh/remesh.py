@@ -550,9 +550,24 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
     le = torch.minimum(tgt[a, 0], tgt[b, 0])
     cand = (length < ctx.lo * le) & he.interior & ~he.boundary_vertex[a] & ~he.boundary_vertex[b]
+    # the previous pass's rejections (ctx.collapse_memo: their edge keys, and the vertices whose star that pass
+    # changed): every input of an edge's guards lies in the faces around its endpoints, so an edge rejected
+    # then whose endpoints share no face with a changed vertex is rejected again without evaluating it (on the
+    # Enright sheet with chord targets ~17,000 edges a pass, nearly all too long after the collapse)
+    skipped = torch.zeros_like(cand)
+    memo = getattr(ctx, "collapse_memo", None)
+    if memo is not None:
+        keys_rej, dirty = memo
+        near = torch.zeros(V, dtype=torch.bool, device=x.device)
+        near[faces[dirty[faces].any(1)].reshape(-1)] = True
+        pos = torch.searchsorted(keys_rej, he.keys).clamp(max=max(keys_rej.shape[0] - 1, 0))
+        was = keys_rej[pos] == he.keys if keys_rej.numel() else torch.zeros_like(cand)
+        skipped = cand & was & ~near[a] & ~near[b]
+        cand = cand & ~skipped
+    n_skipped = int(skipped.sum())
     ci = torch.nonzero(cand).squeeze(1)
     if ci.numel() == 0:
-        return x, faces, attrs, tgt, 0, 0
+        return x, faces, attrs, tgt, 0, n_skipped
     a, b, le, ln = a[ci], b[ci], le[ci], length[ci]
     c, d = he.opp[he.h0[ci]], he.opp[he.h1[ci]]
     n_edges = ci.shape[0]
@@ -646,9 +661,10 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         if k_ops == 3:
             parts.append(ok[2 * n_edges:] & ~(o1 | o2))
         ok = torch.cat(parts)
-        rejected = int((~ok.reshape(k_ops, n_edges).any(0)).sum())
+        rej_edge = ~ok.reshape(k_ops, n_edges).any(0)
     else:
-        rejected = int((~ok).sum())
+        rej_edge = ~ok
+    rejected = int(rej_edge.sum()) + n_skipped
     oi = torch.nonzero(ok).squeeze(1)
     if oi.numel() == 0:
         return x, faces, attrs, tgt, 0, rejected
@@ -676,11 +692,22 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     faces = faces[(s[:, 1:] != s[:, :-1]).all(1)]
     merged = torch.zeros(V, dtype=torch.bool, device=x.device)
     merged[sa] = True
-    tgt[faces[merged[faces].any(1)].reshape(-1), 1] = 1.0  # the one-ring of a merged vertex: its star changed
+    ring = faces[merged[faces].any(1)].reshape(-1)
+    tgt[ring, 1] = 1.0  # the one-ring of a merged vertex: its star changed
     alive = torch.ones(V, dtype=torch.bool, device=x.device)
     alive[sb] = False
     x, faces, attrs = _compact(x, faces, attrs, alive)
     tgt = tgt[alive]
+    if memo is not None:
+        # this pass's rejections for the next one, renumbered like _compact (the merged vertices and their
+        # one-ring are the changed ones: positions, targets, faces and valences change nowhere else)
+        newid = torch.cumsum(alive, 0) - 1
+        rk = torch.cat([he.keys[ci][rej_edge], he.keys[skipped]])
+        ra, rb = rk // V, rk % V
+        keep = alive[ra] & alive[rb]
+        dirty = torch.zeros(V, dtype=torch.bool, device=x.device)
+        dirty[ring] = True
+        ctx.collapse_memo = (torch.sort(_edge_keys(newid[ra[keep]], newid[rb[keep]], x.shape[0])).values, dirty[alive])
     return x, faces, attrs, tgt, int(sel.shape[0]), rejected
 
 
@@ -1429,6 +1456,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         if D == 3 and flip is not None:
             ops.append((lambda *args: _flip3(*args, flip), "flips"))
         for op, key in ops:
+            # an empty memo: the collapse passes of this stage pass their rejections on (see _collapse3)
+            ctx.collapse_memo = (torch.zeros(0, dtype=torch.long, device=x.device), torch.zeros(x.shape[0], dtype=torch.bool, device=x.device))
             for _p in range(max_passes):  # passes of one operation until none applies
                 x, faces, attrs, tgt, n_ok, rej = op(x, faces, attrs, tgt, ctx)
                 info[key] += n_ok
