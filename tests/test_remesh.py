@@ -967,6 +967,36 @@ class TestFieldEvaluations:
         assert n_memo < (0.8 if collapse == "half_edge" else 0.95) * n_plain, (n_memo, n_plain)
         assert_healthy(memo.vertices, memo.faces)
 
+    def test_flip_passes_skip_edges_whose_corners_no_flip_touched(self, monkeypatch):
+        # flips move no vertex: a later pass evaluates only the edges with a corner in an earlier flip, and
+        # the result is that of evaluating every interior edge in every pass
+        import importlib
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")
+        rows = []
+        real_angle, real_flip = rm._tri_min_angle, rm._flip3
+        monkeypatch.setattr(rm, "_tri_min_angle", lambda p0, p1, p2: (rows.append(p0.shape[0]), real_angle(p0, p1, p2))[1])
+        v, f = stretched_sphere(3)
+        kw = dict(lo=1e-6, hi=1e6, iterations=1, relax_weight=0.0, attributes={"X": v})  # flips alone
+        memo = remesh(v, f, ellipsoid, 0.0, **kw)
+        n_memo = sum(rows)
+        rows.clear()
+
+        def every_edge(*args):
+            args[4].flip_memo = None  # ctx
+            return real_flip(*args)
+
+        monkeypatch.setattr(rm, "_flip3", every_edge)
+        plain = remesh(v, f, ellipsoid, 0.0, **kw)
+        n_plain = sum(rows)
+        assert plain.info["flips"] > 0
+        assert memo.info == plain.info
+        assert torch.equal(memo.faces, plain.faces) and torch.equal(memo.vertices, plain.vertices)
+        assert torch.equal(memo.attributes["X"], plain.attributes["X"])
+        # the angle rows of the flip passes: measured 0.45 of evaluating every edge (the previous code: 1)
+        assert n_memo < 0.6 * n_plain, (n_memo, n_plain)
+        assert_healthy(memo.vertices, memo.faces)
+
 
 # -------------------------------------------------------------------------------- dtypes and errors
 @pytest.mark.parametrize("opts", [dict(), dict(collapse="half_edge_first", interpolation="gradient")])

@@ -718,6 +718,21 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     ii = torch.nonzero(he.interior).squeeze(1)
     h0, h1 = he.h0[ii], he.h1[ii]
     a, b, c, d = he.src[h0], he.dst[h0], he.opp[h0], he.opp[h1]
+    # the previous pass's unflipped edges (ctx.flip_memo: their keys, whether the guards rejected them, and the
+    # corners of that pass's flips): a flip moves no vertex, so an edge whose four corners no flip touched has
+    # the inputs it had then (positions, valences, its two faces) and is left as it was without evaluating it
+    memo = getattr(ctx, "flip_memo", None)
+    n_skipped_rej = 0
+    skip_keys = skip_rej = None
+    if memo is not None and memo[0].numel():
+        keys_m, rej_m, dirty = memo
+        k_ii = he.keys[ii]
+        pos = torch.searchsorted(keys_m, k_ii).clamp(max=keys_m.shape[0] - 1)
+        skip = (keys_m[pos] == k_ii) & ~(dirty[a] | dirty[b] | dirty[c] | dirty[d])
+        skip_keys, skip_rej = k_ii[skip], rej_m[pos[skip]]
+        n_skipped_rej = int(skip_rej.sum())
+        live = ~skip
+        ii, h0, h1, a, b, c, d = ii[live], h0[live], h1[live], a[live], b[live], c[live], d[live]
     least = torch.where(he.boundary_vertex, 2, 3)  # valence after the flip: >= 3 inside, >= 2 on a boundary
     ok = (c != d) & (he.valence[a] > least[a]) & (he.valence[b] > least[b]) & ~he.has_edge(c, d)
     pa, pb, pc, pd = xd[a], xd[b], xd[c], xd[d]
@@ -736,7 +751,7 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
         want = before > after
     want &= ok
     if not bool(want.any()):
-        return x, faces, attrs, tgt, 0, 0
+        return x, faces, attrs, tgt, 0, n_skipped_rej
     n1, n2 = _tri_normal(pa, pb, pc), _tri_normal(pb, pa, pd)
     ref = n1 + n2
     ref = ref / torch.linalg.vector_norm(ref, dim=-1, keepdim=True).clamp_min(ctx.tiny)
@@ -757,7 +772,7 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
         guard &= ((m_cd <= ctx.material_stretch * ctx.hi * ctx.material_len(torch.minimum(tgt[c, 0], tgt[d, 0])))
                   | (m_cd <= m_ab)
                   | (old_min < ctx.material_exempt))
-    rejected = int((want & ~guard).sum())
+    rejected = int((want & ~guard).sum()) + n_skipped_rej
     go = want & guard
     gi = torch.nonzero(go).squeeze(1)
     if gi.numel() == 0:
@@ -770,6 +785,15 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     sel_ok = _claim(quad.reshape(-1), ops, rank, V)
     sel = torch.nonzero(go & sel_ok).squeeze(1)
     sa, sb, sc, sd = a[sel], b[sel], c[sel], d[sel]
+    if memo is not None:
+        # for the next pass: the edges not wanted or rejected here (not those that lost a claim to a neighbour)
+        keys_n, rej_n = he.keys[ii][~go], (want & ~guard)[~go]
+        if skip_keys is not None:
+            keys_n, rej_n = torch.cat([keys_n, skip_keys]), torch.cat([rej_n, skip_rej])
+        keys_n, order = torch.sort(keys_n)
+        dirty = torch.zeros(V, dtype=torch.bool, device=x.device)
+        dirty[torch.cat([sa, sb, sc, sd])] = True
+        ctx.flip_memo = (keys_n, rej_n[order], dirty)
     faces = faces.index_copy(0, he.face[h0[sel]], torch.stack([sa, sd, sc], 1))
     faces = faces.index_copy(0, he.face[h1[sel]], torch.stack([sb, sc, sd], 1))
     tgt = tgt.clone()
@@ -1456,8 +1480,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         if D == 3 and flip is not None:
             ops.append((lambda *args: _flip3(*args, flip), "flips"))
         for op, key in ops:
-            # an empty memo: the collapse passes of this stage pass their rejections on (see _collapse3)
-            ctx.collapse_memo = (torch.zeros(0, dtype=torch.long, device=x.device), torch.zeros(x.shape[0], dtype=torch.bool, device=x.device))
+            # empty memos: the collapse and flip passes of this stage pass on what they left (see _collapse3, _flip3)
+            empty = torch.zeros(0, dtype=torch.long, device=x.device)
+            unchanged = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+            ctx.collapse_memo = (empty, unchanged)
+            ctx.flip_memo = (empty, torch.zeros(0, dtype=torch.bool, device=x.device), unchanged)
             for _p in range(max_passes):  # passes of one operation until none applies
                 x, faces, attrs, tgt, n_ok, rej = op(x, faces, attrs, tgt, ctx)
                 info[key] += n_ok
