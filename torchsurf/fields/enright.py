@@ -171,7 +171,7 @@ class SeparableVelocity(nn.Module):
 
     def autonomous_jet_cf(self, xc: Tensor, order: int = 1) -> Tuple[Tensor, ...]:
         """:meth:`autonomous_jet` channels first: ``xc (D, N)`` ->
-        ``(U (D, N), DU (D, D, N), ...)[:order + 1]`` (the flow map's order-1 fast path,
+        ``(U (D, N), DU (D, D, N), ...)[:order + 1]`` (the flow map's order-1 and order-2 fast path,
         :func:`~torchsurf.geometry.flow_map_jet.flow_map_variations`)."""
         if not 0 <= order <= 3:
             raise ValueError(f"order must be 0..3, got {order!r}")

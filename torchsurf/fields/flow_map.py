@@ -234,7 +234,7 @@ class FlowMapField(ImplicitField):
                 return v.autonomous_jet(y, order)
 
             if callable(getattr(v, "autonomous_jet_cf", None)):
-                # channels-first (D, N) jet: the order-1 variational RK4 runs on contiguous per-component rows
+                # channels-first (D, N) jet: the order-1 and order-2 variational RK4 run on contiguous per-component rows
                 jet.channels_first = lambda yc, s, order: v.autonomous_jet_cf(yc, order)
             return (lambda y, s: v.autonomous(y)), jet, s_t, s_0, rk4_steps(s_t, s_0, self.substeps, self.max_step)
         return self.velocity, self.velocity_jet, t, t0, rk4_steps(t, t0, self.substeps, self.max_step)
