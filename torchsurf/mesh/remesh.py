@@ -226,9 +226,15 @@ class _HalfEdges:
         self.V = V
 
     def has_edge(self, a: Tensor, b: Tensor) -> Tensor:
-        k = _edge_keys(a, b, self.V)
-        pos = torch.searchsorted(self.keys, k).clamp(max=self.keys.shape[0] - 1)
-        return self.keys[pos] == k
+        return _lookup(self.keys, _edge_keys(a, b, self.V))[0]
+
+
+def _lookup(sorted_keys: Tensor, k: Tensor) -> Tuple[Tensor, Tensor]:
+    """``(found, pos)``: whether each of ``k`` is in ``sorted_keys`` (ascending, possibly empty), and where."""
+    if sorted_keys.numel() == 0:
+        return torch.zeros_like(k, dtype=torch.bool), torch.zeros_like(k)
+    pos = torch.searchsorted(sorted_keys, k).clamp(max=sorted_keys.shape[0] - 1)
+    return sorted_keys[pos] == k, pos
 
 
 def _touched(rows: Tensor) -> Tensor:
@@ -560,9 +566,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         keys_rej, dirty = memo
         near = torch.zeros(V, dtype=torch.bool, device=x.device)
         near[faces[dirty[faces].any(1)].reshape(-1)] = True
-        pos = torch.searchsorted(keys_rej, he.keys).clamp(max=max(keys_rej.shape[0] - 1, 0))
-        was = keys_rej[pos] == he.keys if keys_rej.numel() else torch.zeros_like(cand)
-        skipped = cand & was & ~near[a] & ~near[b]
+        skipped = cand & _lookup(keys_rej, he.keys)[0] & ~near[a] & ~near[b]
         cand = cand & ~skipped
     n_skipped = int(skipped.sum())
     ci = torch.nonzero(cand).squeeze(1)
@@ -724,11 +728,11 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
     memo = getattr(ctx, "flip_memo", None)
     n_skipped_rej = 0
     skip_keys = skip_rej = None
-    if memo is not None and memo[0].numel():
+    if memo is not None:
         keys_m, rej_m, dirty = memo
         k_ii = he.keys[ii]
-        pos = torch.searchsorted(keys_m, k_ii).clamp(max=keys_m.shape[0] - 1)
-        skip = (keys_m[pos] == k_ii) & ~(dirty[a] | dirty[b] | dirty[c] | dirty[d])
+        found, pos = _lookup(keys_m, k_ii)
+        skip = found & ~(dirty[a] | dirty[b] | dirty[c] | dirty[d])
         skip_keys, skip_rej = k_ii[skip], rej_m[pos[skip]]
         n_skipped_rej = int(skip_rej.sum())
         live = ~skip
