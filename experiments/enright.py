@@ -122,7 +122,7 @@ def make_remesher(cfg: DictConfig, target_length: float, method: str = "material
     return ts.mesh.Remesher(target_length=target_length, lo=float(r.lo), hi=float(r.hi), iterations=int(r.iterations),
                             adaptive=bool(r.adaptive), curvature_factor=float(r.curvature_factor),
                             min_scale=float(r.get("min_scale", 0.2)), chord_error=r.get("chord_error", None),
-                            gradation=r.get("gradation", None),
+                            gradation=r.get("gradation", None), curvature=r.get("curvature", None),
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
                             max_volume_change=r.get("max_volume_change"),
                             max_normal_change=float(r.get("max_normal_change", 60.0)),

@@ -1237,6 +1237,133 @@ class TestChordError:
         assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()
 
 
+# ------------------------------------------------------------------------------ where |κ| comes from
+class TestCurvatureSource:
+    """``curvature=``: the adaptive target's ``|κ|`` from the field's order-2 jet (``"field"``), a fit to the
+    field's unit normals along the edges (``"normals"``, order 1) or the mesh alone (``"mesh"``)."""
+
+    T0 = torch.zeros((), dtype=F64)
+
+    @staticmethod
+    def rm():
+        import importlib
+        return importlib.import_module("torchsurf.mesh.remesh")
+
+    def test_registry(self):
+        assert set(ts.mesh.CURVATURES) == {"field", "normals", "mesh"}
+
+    def test_normals_fit_is_exact_on_a_sphere_and_a_circle(self):
+        # the unit normal of a sphere of radius r is x / r: Δn = d / r along every chord, so the fit is exact
+        rm = self.rm()
+        v, f = ts.icosphere(3, dtype=F64)
+        sph = lambda x, t: 0.25 - (x * x).sum(-1)
+        v = 0.5 * v / v.norm(dim=-1, keepdim=True)
+        k = rm._normals_kappa(v, f, rm._field_normals(sph, v, self.T0))
+        assert torch.allclose(k, torch.full_like(k, 2.0), rtol=1e-12, atol=0)
+        ang = torch.linspace(0, 2 * math.pi, 41, dtype=F64)[:-1]
+        c = torch.stack([0.5 * ang.cos(), 0.5 * ang.sin()], 1)
+        s = torch.stack([torch.arange(40), torch.arange(40).roll(-1)], 1)
+        k2 = rm._normals_kappa(c, s, rm._field_normals(lambda x, t: 0.25 - (x * x).sum(-1), c, self.T0))
+        assert torch.allclose(k2, torch.full_like(k2, 2.0), rtol=1e-12, atol=0)
+
+    def test_normals_fit_converges_to_the_fields_curvature(self):
+        # the (3, 1, 1) ellipsoid: |κ| from 1 to 3; halving the edges cuts the largest error ~3.4x (measured
+        # 0.075, 0.022, 0.0062 at 642, 2562, 10242 vertices)
+        rm = self.rm()
+        err = []
+        for sub in (3, 4):
+            v, f = stretched_sphere(sub)
+            exact = rm._field_kappa(ellipsoid, v, self.T0)
+            fit = rm._normals_kappa(v, f, rm._field_normals(ellipsoid, v, self.T0))
+            err.append(float(((fit - exact) / exact).abs().max()))
+        assert err[1] < 0.03 and err[0] / err[1] > 2.5, err
+
+    @pytest.mark.parametrize("curvature", [None, "normals"])
+    def test_targets_shrink_as_the_root_of_the_curvature(self, curvature):
+        v, f = stretched_sphere(3)
+        L = float(edge_lengths(v, f).mean())
+        out = remesh(v, f, ellipsoid, target_length=L, adaptive=True, chord_error=0.01, min_scale=0.05,
+                     curvature=curvature, **TestChordError.OPTS)
+        assert_healthy(out.vertices, out.faces)
+        e = edges_of(out.faces)
+        mid = out.vertices[e].mean(1)
+        le = edge_lengths(out.vertices, out.faces)
+        tips, waist = le[mid[:, 0].abs() > 2.85].mean(), le[mid[:, 0].abs() < 0.5].mean()
+        assert 1.4 < float(waist / tips) < 2.1, float(waist / tips)  # √3 = 1.73 (TestChordError)
+
+    def test_normals_on_an_ellipse_polyline(self):
+        ang = torch.linspace(0, 2 * math.pi, 201, dtype=F64)[:-1]
+        v = torch.stack([3 * ang.cos(), ang.sin()], 1)
+        f = torch.stack([torch.arange(200), torch.arange(200).roll(-1)], 1)
+        field = lambda x, t: 1.0 - (x[..., 0] / 3) ** 2 - x[..., 1] ** 2
+        out = remesh(v, f, field, target_length=0.3, adaptive=True, chord_error=0.002, min_scale=0.05,
+                     curvature="normals")
+        assert_healthy(out.vertices, out.faces)
+        mid = out.vertices[out.faces].mean(1)[:, 0].abs()
+        le = edge_lengths(out.vertices, out.faces)
+        assert 4.2 < float(le[mid < 0.5].mean() / le[mid > 2.9].mean()) < 6.2  # √27 = 5.2 (TestChordError)
+
+    def test_defaults(self):
+        # None: "field" with a field, "mesh" without one (the behaviour before the option)
+        v, f = stretched_sphere(2)
+        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01)
+        for field, name in ((ellipsoid, "field"), (None, "mesh")):
+            a = remesh(v, f, field, 0.0, **opts)
+            b = remesh(v, f, field, 0.0, curvature=name, **opts)
+            assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
+
+    def test_normals_evaluate_the_gradient_of_moved_vertices_only(self, monkeypatch):
+        # an order-1 evaluation per new, merged or relaxed vertex, cached like "field"'s |κ|; no order-2 jet
+        rm = self.rm()
+        calls = []
+        real = rm._field_normals
+        monkeypatch.setattr(rm, "_field_normals", lambda field, x, t: (calls.append(x.shape[0]), real(field, x, t))[1])
+        monkeypatch.setattr(rm, "_field_kappa", lambda *a: pytest.fail("an order-2 jet with curvature='normals'"))
+        v, f = stretched_sphere(2)
+        kw = dict(target_length=float(edge_lengths(v, f).mean()), adaptive=True, chord_error=0.01, iterations=3,
+                  relax="poor", curvature="normals")
+        v, f = remesh(v, f, ellipsoid, 0.0, **kw)[:2]
+        calls.clear()
+        out = remesh(v, f, ellipsoid, 0.0, **kw)
+        assert out.info["splits"] + out.info["collapses"] > 0
+        assert_healthy(out.vertices, out.faces)
+        assert calls[0] == v.shape[0] and len(calls) == 3
+        assert 0 < max(calls[1:]) < v.shape[0] // 2, calls
+
+    @pytest.mark.parametrize("curvature", ["normals", "mesh"])
+    def test_module_equals_function(self, curvature):
+        v, f = stretched_sphere(2)
+        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01, curvature=curvature)
+        a = remesh(v, f, ellipsoid, 0.0, {"X": v}, **opts)
+        b = Remesher(**opts)(v, f, ellipsoid, 0.0, {"X": v})
+        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
+
+    @pytest.mark.parametrize("dtype", [torch.float32, F64])
+    def test_dtypes(self, dtype):
+        v, f = stretched_sphere(2, dtype)
+        out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, curvature="normals")
+        assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()
+        assert out.info["splits"] > 0
+
+    @pytest.mark.parametrize("kw, match", [(dict(curvature="hessian", adaptive=True), "curvature must be one of"),
+                                           (dict(curvature=1, adaptive=True), "curvature must be one of"),
+                                           (dict(curvature="normals"), "needs adaptive=True")])
+    def test_bad_input(self, kw, match):
+        v, f = stretched_sphere(1)
+        with pytest.raises(ValueError, match=match):
+            remesh(v, f, ellipsoid, **kw)
+        with pytest.raises(ValueError, match=match):
+            Remesher(**kw)
+
+    @pytest.mark.parametrize("curvature", ["field", "normals"])
+    def test_a_fields_curvature_without_a_field_raises(self, curvature):
+        v, f = stretched_sphere(1)
+        with pytest.raises(ValueError, match="evaluates the field"):
+            remesh(v, f, adaptive=True, curvature=curvature)
+        with pytest.raises(ValueError, match="evaluates the field"):
+            Remesher(adaptive=True, curvature=curvature)(v, f)
+
+
 def test_material_guard_scales_with_the_calls_target_not_the_adaptive_one():
     """With adaptive targets the material guard's bound stays ``material_stretch · hi · L`` with the call's
     ``L``: ``X`` lies on the start surface, meshed at about ``L``, whatever the targets are now. Targets all

@@ -46,6 +46,8 @@ experiment:
     chord_error: null       # adaptive: instead the chord of sagitta chord_error·L, sqrt(8·chord_error·L/|κ|) (the
                             # start sphere's own sagitta at resolution 28: L/(8r) = 0.0091; docs/deforming.md)
     gradation: null         # adaptive: targets grow by at most gradation × distance along the mesh
+    curvature: null         # adaptive: |κ| from "field" (order-2 jet; the default), "normals" (a fit to the field's
+                            # unit normals, order 1) or "mesh" (cotangent Laplacian): ts.mesh.CURVATURES
     relax: touched      # which vertices relaxation moves (with relax_weight > 0)
     relax_weight: 0.0   # no relaxation: on the thin sheet it lost volume and re-interpolated X every step
                         # (benchmarks/remesh_attributes.py --steps 40 --t1 1.5, docs/deforming.md); 0.5 before

@@ -5,8 +5,8 @@ A mesh is ``vertices`` ``(V, D)`` with ``faces`` ``(F, 3)`` (3D triangles) or ``
 from .extraction import field_bounds, from_field, icosphere
 from .io import load_mesh, save_mesh, to_trimesh
 from .projection import field_value_and_grad, project
-from .remesh import (COLLAPSE_MODES, FLIP_CRITERIA, INTERPOLATIONS, RELAX_MODES, SPLIT_ATTRIBUTES, RemeshResult,
-                     Remesher, remesh)
+from .remesh import (COLLAPSE_MODES, CURVATURES, FLIP_CRITERIA, INTERPOLATIONS, RELAX_MODES, SPLIT_ATTRIBUTES,
+                     RemeshResult, Remesher, remesh)
 from .quality import min_triangle_angle, triangle_angles
 from .topology import MeshTopology, edge_lengths, validate_faces, validate_vertices
 from .topology_change import (AttributeTransfer, TopologyEventDetector, TopologyRepair, TopologyReport,
@@ -20,4 +20,4 @@ __all__ = ["field_bounds", "from_field", "icosphere", "load_mesh", "save_mesh", 
            "detect_topology_events", "euler_characteristic", "repair_topology", "transfer_attributes",
            "triangle_distance", "triangles_intersect",
            "remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES",
-           "COLLAPSE_MODES", "SPLIT_ATTRIBUTES", "INTERPOLATIONS"]
+           "COLLAPSE_MODES", "SPLIT_ATTRIBUTES", "INTERPOLATIONS", "CURVATURES"]

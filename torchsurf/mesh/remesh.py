@@ -72,7 +72,7 @@ from .projection import field_value_and_grad, project
 from .topology import validate_faces, validate_vertices
 
 __all__ = ["remesh", "Remesher", "RemeshResult", "FLIP_CRITERIA", "RELAX_MODES", "COLLAPSE_MODES", "SPLIT_ATTRIBUTES",
-           "INTERPOLATIONS"]
+           "INTERPOLATIONS", "CURVATURES"]
 
 #: Flip criteria accepted by ``flip=`` (``None`` disables flips).
 FLIP_CRITERIA = ("delaunay", "valence")
@@ -238,12 +238,11 @@ def _lookup(sorted_keys: Tensor, k: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def _touched(rows: Tensor) -> Tensor:
-    """Internal state rows ``(N, 2)`` (target length, touched flag) or ``(N, 3)`` (also the cached curvature)
-    of new or merged vertices: touched, and their cached curvature stale (NaN)."""
+    """Internal state rows ``(N, 2)`` (target length, touched flag) or ``(N, 2 + C)`` (also the cached
+    curvature input, :data:`CURVATURES`) of new or merged vertices: touched, and their cache stale (NaN)."""
     out = rows.clone()
     out[:, 1] = 1.0
-    if out.shape[1] > 2:
-        out[:, 2] = math.nan
+    out[:, 2:] = math.nan
     return out
 
 
@@ -1039,6 +1038,74 @@ def _mesh_kappa(x: Tensor, faces: Tensor) -> Tensor:
     return torch.where(he.boundary_vertex, torch.zeros_like(kap), kap)
 
 
+def _field_normals(field, x: Tensor, t: Tensor) -> Tensor:
+    """Unit normals ``∇f / |∇f|`` ``(V, D)`` of the level sets through the points (an order-1 evaluation)."""
+    _, g = field_value_and_grad(field, x, t)
+    return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+
+
+def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor) -> Tensor:
+    """Largest principal curvature magnitude ``(V,)`` fitted to the change of the unit normals ``n`` ``(V, D)``
+    along the mesh's edges: the shape operator ``S`` (``dn = S dx``, symmetric in the tangent plane) of each
+    vertex is the least-squares solution of ``S d_t = Δn_t`` over its edges, each row weighted by ``1 / |d|``
+    (``d`` the edge, ``Δn`` the normals' difference, ``_t`` their components in the vertex's tangent plane;
+    the per-vertex form of Rusinkiewicz's 2004 per-face fit). In 2D the curve's ``|κ| = |Δn · d| / |d|²`` per
+    segment, averaged at each vertex. Vertices without a fit (a singular system, an isolated vertex) get 0."""
+    V, D = x.shape
+    zero = torch.zeros(V, dtype=x.dtype, device=x.device)
+    if D == 2:
+        d, dn = x[faces[:, 1]] - x[faces[:, 0]], n[faces[:, 1]] - n[faces[:, 0]]
+        k = (dn * d).sum(-1).abs() / (d * d).sum(-1).clamp_min(torch.finfo(x.dtype).tiny)
+        idx = faces.reshape(-1)
+        cnt = zero.index_add(0, idx, torch.ones_like(idx, dtype=x.dtype))
+        return zero.index_add(0, idx, k.repeat_interleave(2)) / cnt.clamp_min(1.0)
+    # a tangent frame (u, v) per vertex: u ⟂ n from the axis n has least of
+    axis = torch.zeros_like(n).scatter_(1, n.abs().argmin(-1, keepdim=True), 1.0)
+    u = torch.linalg.cross(n, axis, dim=-1)
+    u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True)
+    v = torch.linalg.cross(n, u, dim=-1)
+    e = _HalfEdges(faces, V).edges
+    i, j = torch.cat([e[:, 0], e[:, 1]]), torch.cat([e[:, 1], e[:, 0]])  # both directions: each vertex's edges
+    d, dn = x[j] - x[i], n[j] - n[i]
+    w = 1.0 / (d * d).sum(-1).clamp_min(torch.finfo(x.dtype).tiny)
+    a, b = (d * u[i]).sum(-1), (d * v[i]).sum(-1)
+    p, q = (dn * u[i]).sum(-1), (dn * v[i]).sum(-1)
+    # S = [[s0, s1], [s1, s2]]: rows [a, b, 0]·s = p and [0, a, b]·s = q; the normal equations' sums per vertex
+    sums = torch.zeros(V, 7, dtype=x.dtype, device=x.device).index_add(
+        0, i, torch.stack([a * a, a * b, a * a + b * b, b * b, a * p, b * p + a * q, b * q], 1) * w.unsqueeze(1))
+    M = torch.stack([sums[:, 0], sums[:, 1], zero, sums[:, 1], sums[:, 2], sums[:, 1], zero, sums[:, 1], sums[:, 3]],
+                    1).reshape(V, 3, 3)
+    s, bad = torch.linalg.solve_ex(M, sums[:, 4:].unsqueeze(-1))
+    s = s.squeeze(-1)
+    # M is positive semidefinite: near-singular when the edges span one direction only
+    ok = (bad == 0) & (torch.linalg.det(M) > 1e-12 * (2.0 * sums[:, 2]) ** 3)
+    s0, s1, s2 = s.unbind(-1)
+    kap = (0.5 * (s0 + s2)).abs() + (0.25 * (s0 - s2) ** 2 + s1 * s1).sqrt()
+    return torch.where(ok & torch.isfinite(kap), kap, zero)
+
+
+class _Curvature(NamedTuple):
+    """How ``adaptive`` gets ``|κ|``: ``columns`` per-vertex values cached while a vertex does not move,
+    ``point(field, x, t) -> (N, columns)`` evaluates them, ``combine(x, faces, cached) -> (V,)`` gives ``|κ|``."""
+    columns: int
+    point: object
+    combine: object
+
+
+#: Where ``adaptive`` takes the curvature from (``curvature=``): ``"field"`` the level set's own principal
+#: curvatures (an order-2 jet at every new or moved vertex); ``"normals"`` a per-vertex fit to the field's
+#: unit normals along the edges (an order-1 evaluation; on an Enright T/2 mesh of 23,961 vertices 4.3x
+#: cheaper, the chord target within 0.86x-1.04x of "field"'s at 98 % of the vertices, docs/deforming.md);
+#: ``"mesh"`` the mesh's own cotangent Laplacian and angle defect (no field evaluation; the only one without
+#: a field; its error does not shrink with the edges at irregular vertices).
+CURVATURES = {
+    "field": lambda D: _Curvature(1, lambda field, x, t: _field_kappa(field, x, t).unsqueeze(1),
+                                  lambda x, faces, c: c[:, 0]),
+    "normals": lambda D: _Curvature(D, _field_normals, _normals_kappa),
+    "mesh": lambda D: _Curvature(0, None, lambda x, faces, c: _mesh_kappa(x, faces)),
+}
+
+
 # ------------------------------------------------------------------------------------------ public API
 def _check_unit(value, name, lo=None, hi=None, allow_none=False):
     if value is None and allow_none:
@@ -1150,6 +1217,23 @@ def _check_sizing(chord_error, gradation, adaptive) -> Tuple[Optional[float], Op
     return out[0], out[1]
 
 
+def _check_curvature(curvature, adaptive, has_field: Optional[bool] = None) -> Optional[str]:
+    """Validate ``curvature`` (:data:`CURVATURES` or None, only with ``adaptive``); with ``has_field`` known,
+    resolve None (``"field"`` with a field, else ``"mesh"``) and reject a field's choice without one."""
+    if curvature is not None:
+        if not isinstance(curvature, str) or curvature not in CURVATURES:
+            raise ValueError(f"curvature must be one of {sorted(CURVATURES)}, got {curvature!r}")
+        if not adaptive:
+            raise ValueError("curvature sets where the curvature-adaptive target comes from and needs adaptive=True")
+    if has_field is None:
+        return curvature
+    if curvature is None:
+        return "field" if has_field else "mesh"
+    if curvature != "mesh" and not has_field:
+        raise ValueError(f"curvature={curvature!r} evaluates the field: pass a field, or curvature='mesh'")
+    return curvature
+
+
 def _adaptive_target(kap: Tensor, L: float, curvature_factor: float, min_scale: float,
                      chord_error: Optional[float]) -> Tensor:
     """Per-vertex target length ``(V,)`` from the largest principal curvature magnitude ``kap`` ``(V,)``.
@@ -1259,7 +1343,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            material: Optional[str] = None, material_stretch: float = 2.0,
            material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None,
            poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
-           gradation: Optional[float] = None) -> RemeshResult:
+           gradation: Optional[float] = None, curvature: Optional[str] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1292,6 +1376,12 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             integral) is then about the same wherever the surface is curved, at fewer vertices: the target
             shrinks as ``|κ|^(-1/2)`` instead of ``|κ|^(-1)``. A sphere of radius ``r`` meshed at ``L`` has
             a sagitta of about ``L / (8r)`` in units of ``L``.
+        curvature: with ``adaptive``, where ``|κ|`` comes from (:data:`CURVATURES`): ``"field"`` (the
+            default with a field) the level set's principal curvatures from an order-2 jet; ``"normals"`` a
+            per-vertex least-squares fit of the shape operator to the field's unit normals along the edges
+            (an order-1 evaluation, a few times cheaper, first-order accurate in the edge length); ``"mesh"``
+            (the default and only choice without a field) the mesh's cotangent Laplacian and angle defect.
+            The field's values are cached per vertex while it does not move.
         gradation: with ``adaptive``, limit how fast the target grows along the mesh,
             ``L_v ≤ L_u + gradation · |x_v − x_u|`` on every edge, so that a finely meshed rim next to a coarse
             sheet is joined by a graded band rather than by slivers. ``None``: no limit.
@@ -1394,7 +1484,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``interpolation="jacobian"`` without ``jacobians``, ``jacobians`` with another interpolation,
             or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``;
             ``poor_collapse_angle`` outside ``[0, 60)``, ``poor_collapse_hi`` not a finite number ``> 1``;
-            ``chord_error`` or ``gradation`` not a finite number ``> 0``, or given without ``adaptive``.
+            ``chord_error`` or ``gradation`` not a finite number ``> 0``, or given without ``adaptive``;
+            ``curvature`` not in :data:`CURVATURES`, given without ``adaptive``, or needing a field without one.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1410,6 +1501,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                                            max_normal_change, max_volume_change, max_passes, collapse, split_attributes,
                                            interpolation)
     chord_error, gradation = _check_sizing(chord_error, gradation, adaptive)
+    curvature = _check_curvature(curvature, adaptive, field is not None)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
     surface = _check_surface_attributes(surface_attributes)
@@ -1456,30 +1548,28 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
     # the vertex's star in this call; with relax='touched' only those vertices are relaxed)
     tgt = torch.stack([torch.full((V0,), L, dtype=x.dtype, device=x.device), torch.zeros(V0, dtype=x.dtype, device=x.device)], 1)
-    # with the field's curvature: column 2 caches |κ| while the vertex has not moved (NaN: stale), so a later
-    # iteration evaluates the field (an order-2 jet; 41 % of an Enright run with chord targets) at the new,
-    # merged and relaxed vertices only
-    cache_kappa = adaptive and field is not None
-    if cache_kappa:
-        tgt = torch.cat([tgt, torch.full((V0, 1), math.nan, dtype=x.dtype, device=x.device)], 1)
+    # columns 2: cache the curvature's per-vertex input (the field's |κ| or unit normal, CURVATURES) while the
+    # vertex has not moved (NaN: stale), so a later iteration evaluates the field (an order-2 jet: 41 % of an
+    # Enright run with chord targets) at the new, merged and relaxed vertices only
+    curv = CURVATURES[curvature](D) if adaptive else None
+    if curv is not None and curv.columns:
+        tgt = torch.cat([tgt, torch.full((V0, curv.columns), math.nan, dtype=x.dtype, device=x.device)], 1)
     for _ in range(iterations):
         if adaptive:
             with torch.no_grad():
-                if cache_kappa:
-                    kap = tgt[:, 2].clone()
-                    si = torch.nonzero(torch.isnan(kap)).squeeze(1)
+                cache = tgt[:, 2:].clone()
+                if curv.columns:
+                    si = torch.nonzero(torch.isnan(cache[:, 0])).squeeze(1)
                     if si.numel():
-                        kap[si] = _field_kappa(field, x.detach()[si], tt)
-                else:
-                    kap = _mesh_kappa(x.detach(), faces)
+                        cache[si] = curv.point(field, x.detach()[si], tt)
+                kap = curv.combine(x.detach(), faces, cache)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
+                if curv.columns:
+                    cache = torch.where(torch.isnan(cache), torch.zeros_like(cache), cache)  # cached: never stale
                 h = _adaptive_target(kap, L, curvature_factor, min_scale, chord_error)
                 if gradation is not None:
                     h = _grade(h, x.detach(), faces if D == 2 else _HalfEdges(faces, x.shape[0]).edges, gradation)
-                if cache_kappa:
-                    tgt = torch.stack([h, tgt[:, 1], kap], 1)  # kap is finite: cached
-                else:
-                    tgt = torch.stack([h, tgt[:, 1]], 1)
+                tgt = torch.cat([h.unsqueeze(1), tgt[:, 1:2], cache], 1)
         ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
         if D == 3 and flip is not None:
             ops.append((lambda *args: _flip3(*args, flip), "flips"))
@@ -1512,10 +1602,10 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                     movable = movable | ring
             x_before = x
             x, attrs = _relax3(x, faces, attrs, ctx, relax_weight, movable)
-            if cache_kappa:
+            if tgt.shape[1] > 2:
                 with torch.no_grad():
                     tgt = tgt.clone()
-                    tgt[(x.detach() != x_before.detach()).any(-1), 2] = math.nan  # moved: its cached |κ| is stale
+                    tgt[(x.detach() != x_before.detach()).any(-1), 2:] = math.nan  # moved: its cache is stale
     with torch.no_grad():
         vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
     info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
@@ -1533,7 +1623,7 @@ class Remesher(nn.Module):
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
         split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle,
-        jacobians, poor_collapse_angle, poor_collapse_hi, chord_error, gradation: as :func:`remesh`.
+        jacobians, poor_collapse_angle, poor_collapse_hi, chord_error, gradation, curvature: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1553,7 +1643,8 @@ class Remesher(nn.Module):
                  material_stretch: float = 2.0, material_exempt_angle: float = 0.0,
                  jacobians: Optional[Dict[str, str]] = None, poor_collapse_angle: float = 0.0,
                  poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
-                 gradation: Optional[float] = None, field: Optional[Field] = None) -> None:
+                 gradation: Optional[float] = None, curvature: Optional[str] = None,
+                 field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
                                                min_scale, flip, relax_weight, relax, project_iterations, sliver_angle,
@@ -1572,6 +1663,7 @@ class Remesher(nn.Module):
                             poor_collapse_angle=_check_poor(poor_collapse_angle, poor_collapse_hi, hi)[0],
                             poor_collapse_hi=poor_collapse_hi)
         self.options["chord_error"], self.options["gradation"] = _check_sizing(chord_error, gradation, adaptive)
+        self.options["curvature"] = _check_curvature(curvature, adaptive)
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
