@@ -941,28 +941,37 @@ class TestFieldEvaluations:
         import importlib
 
         rm = importlib.import_module("torchsurf.mesh.remesh")
-        rows = []
+        first = []  # per collapse pass, the rows of its first CSR expansion: the candidate edges it evaluates
         real_expand, real_collapse = rm._expand, rm._collapse3
-        monkeypatch.setattr(rm, "_expand", lambda rowptr, order, r: (rows.append(r.shape[0]), real_expand(rowptr, order, r))[1])
+
+        def expand(rowptr, order, r):
+            if first and first[-1] is None:
+                first[-1] = r.shape[0]
+            return real_expand(rowptr, order, r)
+
+        def collapse_pass(memory):
+            def run(x, faces, attrs, tgt, ctx):
+                if not memory:
+                    ctx.collapse_memo = None
+                first.append(None)
+                return real_collapse(x, faces, attrs, tgt, ctx)
+            return run
+
+        monkeypatch.setattr(rm, "_expand", expand)
         v, f = stretched_sphere(4)
         kw = dict(target_length=1.5 * float(edge_lengths(v, f).mean()), iterations=1, collapse=collapse, flip=None,
                   attributes={"X": v, "c": torch.rand(v.shape[0], 3, generator=torch.Generator().manual_seed(0), dtype=F64)})
-        memo = remesh(v, f, ellipsoid, 0.0, **kw)
-        n_memo = sum(rows)
-        rows.clear()
-
-        def every_candidate(x, faces, attrs, tgt, ctx):
-            ctx.collapse_memo = None
-            return real_collapse(x, faces, attrs, tgt, ctx)
-
-        monkeypatch.setattr(rm, "_collapse3", every_candidate)
-        plain = remesh(v, f, ellipsoid, 0.0, **kw)
-        n_plain = sum(rows)
+        counted = {}
+        for memory in (True, False):
+            first.clear()
+            monkeypatch.setattr(rm, "_collapse3", collapse_pass(memory))
+            counted[memory] = (remesh(v, f, ellipsoid, 0.0, **kw), sum(r or 0 for r in first), len(first))
+        (memo, n_memo, p_memo), (plain, n_plain, p_plain) = counted[True], counted[False]
         assert plain.info["collapses"] > 0 and plain.info["collapses_rejected"] > 1000
-        assert memo.info == plain.info
+        assert memo.info == plain.info and p_memo == p_plain > 1
         assert torch.equal(memo.faces, plain.faces) and torch.equal(memo.vertices, plain.vertices)
         assert all(torch.equal(memo.attributes[k], plain.attributes[k]) for k in plain.attributes)
-        # the rows each pass's star expansion takes: measured 0.70 (half_edge) and 0.87 (midpoint) of evaluating
+        # the candidate edges the passes evaluate: measured 0.70 (half_edge) and 0.87 (midpoint) of evaluating
         # every candidate (the previous code: 1, it evaluated them all)
         assert n_memo < (0.8 if collapse == "half_edge" else 0.95) * n_plain, (n_memo, n_plain)
         assert_healthy(memo.vertices, memo.faces)

@@ -273,7 +273,7 @@ def _attr_gradients(x: Tensor, faces: Tensor, attrs: Dict[str, Tensor], ctx, nrm
     V = x.shape[0]
     if nrm is None:
         nrm = _vertex_normals(x, faces, ctx)
-    e = _HalfEdges(faces, V).edges
+    e = ctx.half_edges(faces, V).edges
     i, j = torch.cat([e[:, 0], e[:, 1]]), torch.cat([e[:, 1], e[:, 0]])
     d = x[j] - x[i]
     # a tangent frame (t1, t2) at every vertex: coordinates (u, v) of the neighbours in the tangent plane
@@ -425,6 +425,15 @@ class _Ctx:
         self.tiny = torch.finfo(dtype).tiny ** 0.5
         self.material, self.material_stretch, self.material_exempt = None, 2.0, 0.0  # remesh() sets them
         self.material_L: Optional[float] = None  # remesh() sets it: the material guard's length
+        self._he = None
+
+    def half_edges(self, faces: Tensor, V: int) -> "_HalfEdges":
+        """:class:`_HalfEdges` of ``faces``, built once per faces tensor: a pass that changes nothing returns
+        its input tensor, and the next pass, the curvature and the gradation take the same connectivity
+        (the passes never write into ``faces``)."""
+        if self._he is None or self._he[0] is not faces or self._he[1] != V:
+            self._he = (faces, V, _HalfEdges(faces, V))
+        return self._he[2]
 
     def material_len(self, le: Tensor) -> Tensor:
         """The length the material guard scales: the call's target ``L``, not an edge's adaptive target
@@ -481,7 +490,7 @@ class _Ctx:
 # --------------------------------------------------------------------------------------------- 3D passes
 def _split3(x, faces, attrs, tgt, ctx):
     V = x.shape[0]
-    he = _HalfEdges(faces, V)
+    he = ctx.half_edges(faces, V)
     xd = x.detach()
     a, b = he.edges[:, 0], he.edges[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
@@ -549,7 +558,7 @@ def _split3(x, faces, attrs, tgt, ctx):
 
 def _collapse3(x, faces, attrs, tgt, ctx):
     V, F = x.shape[0], faces.shape[0]
-    he = _HalfEdges(faces, V)
+    he = ctx.half_edges(faces, V)
     xd = x.detach()
     a, b = he.edges[:, 0], he.edges[:, 1]
     length = torch.linalg.vector_norm(xd[b] - xd[a], dim=-1)
@@ -584,22 +593,42 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         k_ops = 3 if ctx.collapse == "half_edge_first" else 2
         a, b = torch.cat([a, b, a][:k_ops]), torch.cat([b, a, b][:k_ops])
         c, d, le, ln = (torch.cat([z] * k_ops) for z in (c, d, le, ln))
-    n = a.shape[0]
-    ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
-    # link condition: the endpoints' one-rings share exactly the two opposite vertices
+    n_all = a.shape[0]
     und = he.edges
     rowptr, order = _csr(torch.cat([und[:, 0], und[:, 1]]), V)
     nbr = torch.cat([und[:, 1], und[:, 0]])
+    rows = None  # the orientations the guards evaluate (None: all n_all)
+    if half:
+        # a half-edge collapse b → a joins a to every neighbour of b: when one of those edges is longer than
+        # the largest bound, the length guard rejects it (or, failing the link condition, that guard does), so
+        # it is rejected here without the star's faces (on the Enright sheet with chord targets most of the
+        # ~17,000 candidates a pass); the bound has a relative slack, so a tie is left to the full guard
+        nh = 2 * n_edges
+        bmax = ctx.poor_hi if ctx.poor_angle > 0 else ctx.hi
+        i, item = _expand(rowptr, order, b[:nh])
+        nb = nbr[item]
+        far = (nb != a[i]) & (_sq(xd[nb] - xd[a[i]]) > (1.0 + 1e-9) * (bmax * le[i]) ** 2)
+        live = torch.ones(n_all, dtype=torch.bool, device=x.device)
+        live[:nh] = ~torch.zeros(nh, dtype=torch.bool, device=x.device).index_put((i,), far, accumulate=True)
+        if not bool(live.all()):
+            rows = torch.nonzero(live).squeeze(1)
+            a_all, b_all, le_all = a, b, le
+            a, b, c, d, le = a[rows], b[rows], c[rows], d[rows], le[rows]
+    n = a.shape[0]
+    ok = (he.valence[c] > 3) & (he.valence[d] > 3) & (c != d)
+    # link condition: the endpoints' one-rings share exactly the two opposite vertices
     i, item = _expand(rowptr, order, a)
     common = torch.zeros(n, dtype=torch.long, device=x.device).index_add(0, i, he.has_edge(nbr[item], b[i]).long())
     ok &= common == 2
+    row_id = torch.arange(n, device=x.device) if rows is None else rows  # each evaluated row's orientation
     with torch.no_grad():
         if not half:
             m = ctx.project(0.5 * (xd[a] + xd[b]))
         elif k_ops == 2:
             m = xd[a]
-        else:
-            m = torch.cat([xd[a[:2 * n_edges]], ctx.project(0.5 * (xd[a[2 * n_edges:]] + xd[b[2 * n_edges:]]))])
+        else:  # the midpoint rows (never rejected above) in their order: the same projection batch
+            mr = row_id >= 2 * n_edges
+            m = xd[a].index_put((mr,), ctx.project(0.5 * (xd[a[mr]] + xd[b[mr]])))
     # the star of the edge: faces around a and around b (the two faces on the edge appear twice)
     frow, forder = _csr(faces.reshape(-1), V)
     ia, ca = _expand(frow, forder, a)
@@ -641,7 +670,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
         # material guard: the new edges, measured between the endpoints' material positions (the merged
         # vertex: the kept endpoint's, or the endpoints' average for a midpoint collapse)
         XA = attrs[ctx.material].detach().flatten(1)
-        mid_op = (torch.arange(n, device=x.device) >= 2 * n_edges) if k_ops == 3 else torch.full((n,), not half, device=x.device)
+        mid_op = (row_id >= 2 * n_edges) if k_ops == 3 else torch.full((n,), not half, device=x.device)
         Xm = torch.where(mid_op[:, None], 0.5 * (XA[a] + XA[b]), XA[a])
         Xn = torch.where((on_a | on_b)[keep][..., None], Xm[kop][:, None, :], XA[faces[kfc]])
         m_new = torch.linalg.vector_norm(Xn - Xn.roll(1, dims=1), dim=-1).max(-1).values
@@ -655,6 +684,13 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     badn = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((kop,), bad_face, accumulate=True)
     ok &= ~badn & ~long_new & (new_min >= torch.minimum(old_min, torch.full_like(old_min, ctx.sliver)))
     ok &= dvol.abs() <= ctx.max_dvol
+    if rows is not None:  # back to every orientation: the ones rejected before the star are not ok
+        n = n_all
+        ok = torch.zeros(n, dtype=torch.bool, device=x.device).index_put((rows,), ok)
+        dvol = torch.zeros(n, dtype=x.dtype, device=x.device).index_put((rows,), dvol)
+        m = torch.zeros(n, 3, dtype=x.dtype, device=x.device).index_put((rows,), m)
+        op = rows[op]
+        a, b, le = a_all, b_all, le_all
     if half:
         # keep the endpoint whose removal changes the enclosed volume least (ties: the smaller index a of
         # the edge is kept); an edge is rejected only when neither orientation passes the guards
@@ -716,7 +752,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
 
 def _flip3(x, faces, attrs, tgt, ctx, criterion):
     V = x.shape[0]
-    he = _HalfEdges(faces, V)
+    he = ctx.half_edges(faces, V)
     xd = x.detach()
     ii = torch.nonzero(he.interior).squeeze(1)
     h0, h1 = he.h0[ii], he.h1[ii]
@@ -806,7 +842,7 @@ def _flip3(x, faces, attrs, tgt, ctx, criterion):
 
 def _relax3(x, faces, attrs, ctx, weight, movable: Optional[Tensor] = None):
     V = x.shape[0]
-    he = _HalfEdges(faces, V)
+    he = ctx.half_edges(faces, V)
     p = x[faces]
     fn = _tri_normal(p[:, 0], p[:, 1], p[:, 2])
     area = 0.5 * torch.linalg.vector_norm(fn, dim=-1)
@@ -1044,13 +1080,14 @@ def _field_normals(field, x: Tensor, t: Tensor) -> Tensor:
     return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
 
 
-def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor) -> Tensor:
+def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor, edges: Optional[Tensor] = None) -> Tensor:
     """Largest principal curvature magnitude ``(V,)`` fitted to the change of the unit normals ``n`` ``(V, D)``
     along the mesh's edges: the shape operator ``S`` (``dn = S dx``, symmetric in the tangent plane) of each
     vertex is the least-squares solution of ``S d_t = Δn_t`` over its edges, each row weighted by ``1 / |d|``
     (``d`` the edge, ``Δn`` the normals' difference, ``_t`` their components in the vertex's tangent plane;
     the per-vertex form of Rusinkiewicz's 2004 per-face fit). In 2D the curve's ``|κ| = |Δn · d| / |d|²`` per
-    segment, averaged at each vertex. Vertices without a fit (a singular system, an isolated vertex) get 0."""
+    segment, averaged at each vertex. Vertices without a fit (a singular system, an isolated vertex) get 0.
+    ``edges`` ``(E, 2)``: the triangle mesh's unique edges, if already at hand."""
     V, D = x.shape
     zero = torch.zeros(V, dtype=x.dtype, device=x.device)
     if D == 2:
@@ -1064,7 +1101,7 @@ def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor) -> Tensor:
     u = torch.linalg.cross(n, axis, dim=-1)
     u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True)
     v = torch.linalg.cross(n, u, dim=-1)
-    e = _HalfEdges(faces, V).edges
+    e = _HalfEdges(faces, V).edges if edges is None else edges
     i, j = torch.cat([e[:, 0], e[:, 1]]), torch.cat([e[:, 1], e[:, 0]])  # both directions: each vertex's edges
     d, dn = x[j] - x[i], n[j] - n[i]
     w = 1.0 / (d * d).sum(-1).clamp_min(torch.finfo(x.dtype).tiny)
@@ -1086,7 +1123,8 @@ def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor) -> Tensor:
 
 class _Curvature(NamedTuple):
     """How ``adaptive`` gets ``|κ|``: ``columns`` per-vertex values cached while a vertex does not move,
-    ``point(field, x, t) -> (N, columns)`` evaluates them, ``combine(x, faces, cached) -> (V,)`` gives ``|κ|``."""
+    ``point(field, x, t) -> (N, columns)`` evaluates them, ``combine(x, faces, cached, edges) -> (V,)`` gives
+    ``|κ|`` (``edges``: the triangle mesh's unique edges, or None)."""
     columns: int
     point: object
     combine: object
@@ -1100,9 +1138,9 @@ class _Curvature(NamedTuple):
 #: a field; its error does not shrink with the edges at irregular vertices).
 CURVATURES = {
     "field": lambda D: _Curvature(1, lambda field, x, t: _field_kappa(field, x, t).unsqueeze(1),
-                                  lambda x, faces, c: c[:, 0]),
+                                  lambda x, faces, c, edges: c[:, 0]),
     "normals": lambda D: _Curvature(D, _field_normals, _normals_kappa),
-    "mesh": lambda D: _Curvature(0, None, lambda x, faces, c: _mesh_kappa(x, faces)),
+    "mesh": lambda D: _Curvature(0, None, lambda x, faces, c, edges: _mesh_kappa(x, faces)),
 }
 
 
@@ -1562,13 +1600,14 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                     si = torch.nonzero(torch.isnan(cache[:, 0])).squeeze(1)
                     if si.numel():
                         cache[si] = curv.point(field, x.detach()[si], tt)
-                kap = curv.combine(x.detach(), faces, cache)
+                edges = None if D == 2 else ctx.half_edges(faces, x.shape[0]).edges
+                kap = curv.combine(x.detach(), faces, cache, edges)
                 kap = torch.where(torch.isfinite(kap), kap, torch.zeros_like(kap))
                 if curv.columns:
                     cache = torch.where(torch.isnan(cache), torch.zeros_like(cache), cache)  # cached: never stale
                 h = _adaptive_target(kap, L, curvature_factor, min_scale, chord_error)
                 if gradation is not None:
-                    h = _grade(h, x.detach(), faces if D == 2 else _HalfEdges(faces, x.shape[0]).edges, gradation)
+                    h = _grade(h, x.detach(), faces if D == 2 else edges, gradation)
                 tgt = torch.cat([h.unsqueeze(1), tgt[:, 1:2], cache], 1)
         ops = [((_split3 if D == 3 else _split2), "splits"), ((_collapse3 if D == 3 else _collapse2), "collapses")]
         if D == 3 and flip is not None:
@@ -1595,7 +1634,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                     poor = _tri_min_angle(pf[:, 0], pf[:, 1], pf[:, 2]) < _RELAX_ANGLE
                 movable = movable.index_put((faces[poor].reshape(-1),), torch.ones((), dtype=torch.bool, device=x.device))
                 if relax == "touched_ring":
-                    e = _HalfEdges(faces, x.shape[0]).edges
+                    e = ctx.half_edges(faces, x.shape[0]).edges
                     ring = torch.zeros_like(movable)
                     ring[e[:, 0][movable[e[:, 1]]]] = True
                     ring[e[:, 1][movable[e[:, 0]]]] = True
