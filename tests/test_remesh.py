@@ -976,6 +976,49 @@ class TestFieldEvaluations:
         assert n_memo < (0.8 if collapse == "half_edge" else 0.95) * n_plain, (n_memo, n_plain)
         assert_healthy(memo.vertices, memo.faces)
 
+    @pytest.mark.parametrize("collapse", ["half_edge", "half_edge_first"])
+    def test_half_edge_collapses_too_long_for_any_bound_are_rejected_before_their_star(self, monkeypatch, collapse):
+        # the stretched sphere's short edges across x: a half-edge collapse would join the kept endpoint to
+        # neighbours of the removed one far along x. Those are rejected from the one-ring alone; the result,
+        # info included, is that of building every candidate's star, with fewer face rows
+        import importlib
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")
+        real_expand, real_collapse = rm._expand, rm._collapse3
+        passes = []  # per collapse pass, the rows of each CSR expansion; the last two: the faces around a, b
+
+        def expand(rowptr, order, r):
+            out = real_expand(rowptr, order, r)
+            passes[-1].append(out[0].shape[0])
+            return out
+
+        def collapse_pass(prefilter):
+            def run(x, faces, attrs, tgt, ctx):
+                ctx.collapse_prefilter = prefilter
+                passes.append([])
+                return real_collapse(x, faces, attrs, tgt, ctx)
+            return run
+
+        monkeypatch.setattr(rm, "_expand", expand)
+        v, f = stretched_sphere(4)
+        kw = dict(target_length=float(edge_lengths(v, f).mean()), iterations=2, collapse=collapse,
+                  poor_collapse_angle=20.0, attributes={"X": v}, material="X")
+        out = {}
+        for prefilter in (True, False):
+            passes.clear()
+            monkeypatch.setattr(rm, "_collapse3", collapse_pass(prefilter))
+            out[prefilter] = (remesh(v, f, ellipsoid, 0.0, **kw), sum(sum(p[-2:]) for p in passes if len(p) >= 3))
+        (fast, n_fast), (full, n_full) = out[True], out[False]
+        assert full.info["collapses"] > 0 and full.info["collapses_rejected"] > 1000
+        assert fast.info == full.info
+        assert torch.equal(fast.faces, full.faces) and torch.equal(fast.vertices, full.vertices)
+        assert torch.equal(fast.attributes["X"], full.attributes["X"])
+        # the face rows of the stars: measured 0.69 (half_edge) and 0.79 (half_edge_first, whose midpoint
+        # rows are never rejected early) of building every candidate's star; on the Enright sheet with chord
+        # targets, where nearly every rejection is the length bound, the T/2 remesh call is 1.2x faster
+        assert n_fast < (0.8 if collapse == "half_edge" else 0.9) * n_full, (n_fast, n_full)
+        assert_healthy(fast.vertices, fast.faces)
+
     def test_flip_passes_skip_edges_whose_corners_no_flip_touched(self, monkeypatch):
         # flips move no vertex: a later pass evaluates only the edges with a corner in an earlier flip, and
         # the result is that of evaluating every interior edge in every pass

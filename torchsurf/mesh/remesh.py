@@ -426,6 +426,7 @@ class _Ctx:
         self.material, self.material_stretch, self.material_exempt = None, 2.0, 0.0  # remesh() sets them
         self.material_L: Optional[float] = None  # remesh() sets it: the material guard's length
         self._he = None
+        self.collapse_prefilter = True  # _collapse3's length pre-check (tests switch it off to compare)
 
     def half_edges(self, faces: Tensor, V: int) -> "_HalfEdges":
         """:class:`_HalfEdges` of ``faces``, built once per faces tensor: a pass that changes nothing returns
@@ -598,7 +599,7 @@ def _collapse3(x, faces, attrs, tgt, ctx):
     rowptr, order = _csr(torch.cat([und[:, 0], und[:, 1]]), V)
     nbr = torch.cat([und[:, 1], und[:, 0]])
     rows = None  # the orientations the guards evaluate (None: all n_all)
-    if half:
+    if half and ctx.collapse_prefilter:
         # a half-edge collapse b → a joins a to every neighbour of b: when one of those edges is longer than
         # the largest bound, the length guard rejects it (or, failing the link condition, that guard does), so
         # it is rejected here without the star's faces (on the Enright sheet with chord targets most of the
