@@ -278,6 +278,40 @@ class TestTopology:
         MeshTopology(torch.as_tensor(np.asarray(ring.faces)), num_vertices=len(ring.vertices))
         MeshTopology(torch.tensor([[0, 1, 2]]), num_vertices=3)
 
+    @settings(max_examples=25, deadline=None)
+    @given(st.integers(0, 2 ** 31 - 1), st.floats(0.0, 0.6), st.booleans())
+    def test_fans_per_vertex_match_a_per_vertex_search(self, seed, drop, glue):
+        # random face subsets of a sphere (holes, strips, isolated triangles), optionally glued to a copy at
+        # one vertex: the fan count of every vertex against a plain search over the faces around it
+        from torchsurf.mesh.topology import _fans_per_vertex
+        v, f = icosphere(1, dtype=F64)
+        a = f.numpy().astype(np.int64)
+        rng = np.random.default_rng(seed)
+        V = v.shape[0]
+        if glue:
+            b = a + V
+            b[b == V] = 0
+            a, V = np.concatenate([a, b]), 2 * V
+        a = a[rng.random(a.shape[0]) >= drop]
+        expected = np.zeros(V, dtype=np.int64)
+        for vert in range(V):
+            around = [i for i in range(a.shape[0]) if vert in a[i]]
+            seen = set()
+            for start in around:
+                if start in seen:
+                    continue
+                expected[vert] += 1
+                stack = [start]
+                while stack:
+                    i = stack.pop()
+                    if i in seen:
+                        continue
+                    seen.add(i)
+                    # faces around vert sharing an edge (vert, w) with face i
+                    others = set(a[i]) - {vert}
+                    stack += [j for j in around if j not in seen and len(set(a[j]) & others) > 0]
+        assert np.array_equal(_fans_per_vertex(a, V), expected)
+
     def test_two_column_faces_on_3d_mesh(self):
         v, f = icosphere(1, dtype=F64)
         with pytest.raises(ValueError, match=r"2 columns .*3D mesh needs triangles \(F, 3\)"):
