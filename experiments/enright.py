@@ -126,6 +126,7 @@ def make_remesher(cfg: DictConfig, target_length: float, method: str = "material
                             relax=str(r.relax), relax_weight=float(r.get("relax_weight", 0.5)),
                             max_volume_change=r.get("max_volume_change"),
                             max_normal_change=float(r.get("max_normal_change", 60.0)),
+                            project_iterations=int(r.get("project_iterations", 3)),
                             collapse=str(r.get("collapse", "midpoint")),
                             interpolation=interpolation,
                             jacobians={"X": "J"} if interpolation == "jacobian" else None,

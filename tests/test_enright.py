@@ -87,6 +87,14 @@ def test_remesher_attribute_options_from_the_config():
     assert opts["adaptive"] and opts["chord_error"] == 0.015 and opts["gradation"] == 0.5 and opts["min_scale"] == 0.1
     with pytest.raises(ValueError, match="adaptive=True"):
         make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.chord_error=0.015"]), 0.01)
+    assert opts["curvature"] is None and opts["project_iterations"] == 3
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.adaptive=true", "experiment.remesh.curvature=normals",
+                       "experiment.remesh.project_iterations=2"])
+    opts = make_remesher(cfg, 0.01).options
+    assert opts["curvature"] == "normals" and opts["project_iterations"] == 2
+    with pytest.raises(ValueError, match="curvature must be one of"):
+        make_remesher(compose_cfg(["experiment=enright", "experiment.remesh.adaptive=true",
+                                   "experiment.remesh.curvature=hessian"]), 0.01)
 
 
 def test_estimator_remesh_keys_are_set_apart():

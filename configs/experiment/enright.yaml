@@ -53,6 +53,7 @@ experiment:
                         # (benchmarks/remesh_attributes.py --steps 40 --t1 1.5, docs/deforming.md); 0.5 before
     max_volume_change: 0.001
     max_normal_change: 60.0 # degrees a collapse or flip may turn a face normal (the remesher's default)
+    project_iterations: 3   # eq-11 steps that put each new or moved vertex back on the zero set (the default)
     collapse: half_edge     # the kept endpoint keeps x and X exactly; "midpoint" before
     interpolation: jacobian # material: X from the J = dX/dx the tracker advances (25x less error at T/2 at resolution
                             # 28; the estimators, with no known velocity, interpolate linearly); "linear" until
