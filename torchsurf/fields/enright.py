@@ -151,9 +151,12 @@ class SeparableVelocity(nn.Module):
         w = (2.0 * math.pi) * xc  # (C, N)
         S, C = torch.sin(w), torch.cos(w)
         pi = math.pi
-        sq = [(1.0 - C) * 0.5, pi * S, (2 * pi ** 2) * C, (-4 * pi ** 3) * S][: order + 1]  # d^k sin²(πs)
-        s = [S, (2 * pi) * C, (-4 * pi ** 2) * S, (-8 * pi ** 3) * C][: order + 1]  # d^k sin(2πs)
-        return torch.stack(sq + s).reshape(2 * (order + 1) * S.shape[0], S.shape[-1])  # explicit: N may be 0
+        # only the derivatives asked for (the flow map's RK4 stages take order 1: 4 products fewer per stage)
+        K = order + 1
+        sq = (lambda: (1.0 - C) * 0.5, lambda: pi * S, lambda: (2 * pi ** 2) * C, lambda: (-4 * pi ** 3) * S)  # d^k sin²(πs)
+        s = (lambda: S, lambda: (2 * pi) * C, lambda: (-4 * pi ** 2) * S, lambda: (-8 * pi ** 3) * C)  # d^k sin(2πs)
+        rows = [d() for d in sq[:K]] + [d() for d in s[:K]]
+        return torch.stack(rows).reshape(2 * K * S.shape[0], S.shape[-1])  # explicit: N may be 0
 
     def time_integral(self, t: Tensor) -> Tensor:
         """``G(t) = ∫₀ᵗ g``: ``(T/π) sin(πt/T)`` (``"cos"``) or ``(T/2π)(1 − cos(2πt/T))`` (``"sin"``)."""

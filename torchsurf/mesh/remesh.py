@@ -207,8 +207,8 @@ class _HalfEdges:
     def __init__(self, faces: Tensor, V: int) -> None:
         F = faces.shape[0]
         self.src = faces.reshape(-1)
-        self.dst = faces[:, [1, 2, 0]].reshape(-1)
-        self.opp = faces[:, [2, 0, 1]].reshape(-1)
+        self.dst = faces.roll(-1, dims=1).reshape(-1)
+        self.opp = faces.roll(1, dims=1).reshape(-1)
         self.face = torch.arange(F, device=faces.device).repeat_interleave(3)
         keys = _edge_keys(self.src, self.dst, V)
         self.keys, self.eid = torch.unique(keys, sorted=True, return_inverse=True)
@@ -216,8 +216,12 @@ class _HalfEdges:
         self.edges = torch.stack([self.keys // V, self.keys % V], dim=1)
         h = torch.arange(3 * F, device=faces.device)
         fwd = self.src < self.dst
-        self.h0 = torch.full((E,), -1, dtype=torch.long, device=faces.device).index_put((self.eid[fwd],), h[fwd])
-        self.h1 = torch.full((E,), -1, dtype=torch.long, device=faces.device).index_put((self.eid[~fwd],), h[~fwd])
+        # an edge of a manifold, consistently oriented mesh has at most one half-edge each way: the largest of
+        # its half-edges' ids, -1 for the other direction, is that half-edge (a scatter instead of two
+        # boolean selections and index_puts; built many times a remesh call)
+        none = torch.full((E,), -1, dtype=torch.long, device=faces.device)
+        self.h0 = none.scatter_reduce(0, self.eid, torch.where(fwd, h, -1), "amax")
+        self.h1 = none.scatter_reduce(0, self.eid, torch.where(fwd, -1, h), "amax")
         self.interior = (self.h0 >= 0) & (self.h1 >= 0)
         self.boundary_vertex = torch.zeros(V, dtype=torch.bool, device=faces.device)
         be = self.edges[~self.interior]
