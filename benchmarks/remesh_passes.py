@@ -12,12 +12,17 @@ the settings of the ``isometric`` chord-target runs in docs/deforming.md (``iter
 - ``memo``: the library as it is (a collapse pass skips the edges the previous pass rejected whose
   endpoints share no face with a vertex that pass changed; a flip pass skips the edges the previous pass
   left whose four corners no flip touched);
-- ``every_candidate``: every pass evaluates every candidate again (the code before 2026-12-24).
+- ``every_candidate``: every pass evaluates every candidate again (the code before 2026-12-24);
+- ``no_prefilter``: the library without the half-edge collapses' length pre-check (a collapse that would
+  join the kept endpoint to a neighbour of the removed one beyond the largest bound is rejected before its
+  star is built; session 33), i.e. session 32's code.
+
+``--curvature`` sets the adaptive target's source (``remesh(curvature=...)``; default the field's own).
 
 For each arm: the best wall time of the call and of each pass (split, collapse, flip, relax, the field's
-curvature); ``bitwise_equal`` says whether the two arms gave the same mesh, attributes and info.
+curvature); ``bitwise_equal`` says whether the arms gave the same mesh, attributes and info.
 
-    python benchmarks/remesh_passes.py RUN_DIR/meshes/isometric_step0040.ply --t 1.5 [--dt 0.0375] [--repeat 3]
+    python benchmarks/remesh_passes.py RUN_DIR/meshes/isometric_step0040.ply --t 1.5 [--dt 0.0375] [--repeat 3] [--curvature normals]
 """
 from __future__ import annotations
 
@@ -36,7 +41,7 @@ import torchsurf as ts  # noqa: E402
 from _machine import machine  # noqa: E402
 
 RM = importlib.import_module("torchsurf.mesh.remesh")  # the module (the package exports the function)
-PASSES = ("_split3", "_collapse3", "_flip3", "_relax3", "_field_kappa")
+PASSES = ("_split3", "_collapse3", "_flip3", "_relax3", "_field_kappa", "_field_normals")
 
 
 def main():
@@ -48,6 +53,7 @@ def main():
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--uniform", action="store_true", help="uniform targets instead of chord-error ones")
+    p.add_argument("--curvature", default=None, help="the adaptive target's |κ| source (default: the field's)")
     p.add_argument("--target-length", type=float, default=None,
                    help="the run's target length L (default: target_length of the run's metrics.json)")
     a = p.parse_args()
@@ -66,7 +72,7 @@ def main():
     opts = dict(target_length=L, lo=0.8, hi=4.0 / 3.0, iterations=3, relax="poor", relax_weight=1.0,
                 max_volume_change=1e-3, collapse="half_edge")
     if not a.uniform:
-        opts.update(adaptive=True, chord_error=0.015, gradation=0.5)
+        opts.update(adaptive=True, chord_error=0.015, gradation=0.5, curvature=a.curvature)
     real = {n: getattr(RM, n) for n in PASSES}
     clock = {}
 
@@ -85,9 +91,16 @@ def main():
             return timed(name)(*args, **kw)
         return run
 
+    def no_prefilter(name):
+        def run(*args, **kw):
+            args[4].collapse_prefilter = False
+            return timed(name)(*args, **kw)
+        return run
+
     arms = {"memo": {n: timed(n) for n in PASSES},
             "every_candidate": {**{n: timed(n) for n in PASSES}, "_collapse3": every_candidate("_collapse3"),
-                                "_flip3": every_candidate("_flip3")}}
+                                "_flip3": every_candidate("_flip3")},
+            "no_prefilter": {**{n: timed(n) for n in PASSES}, "_collapse3": no_prefilter("_collapse3")}}
     best = {k: {"call": float("inf")} for k in arms}
     results = {}
     with torch.no_grad():
@@ -103,15 +116,17 @@ def main():
                     best[arm] = {"call": wall, **{n.strip("_"): s for n, s in clock.items()}}
     for n, fn in real.items():
         setattr(RM, n, fn)
-    r0, r1 = results["memo"], results["every_candidate"]
-    equal = (torch.equal(r0.vertices, r1.vertices) and torch.equal(r0.faces, r1.faces) and r0.info == r1.info
-             and torch.equal(r0.attributes["X"], r1.attributes["X"]))
+    r0 = results["memo"]
+    equal = all(torch.equal(r0.vertices, r1.vertices) and torch.equal(r0.faces, r1.faces) and r0.info == r1.info
+                and torch.equal(r0.attributes["X"], r1.attributes["X"]) for r1 in results.values())
     out = dict(machine=machine(), mesh=a.mesh, t=a.t + a.dt, target_length=L, vertices_in=int(x.shape[0]),
-               vertices_out=int(r0.vertices.shape[0]), targets="uniform" if a.uniform else "chord 0.015, gradation 0.5",
+               vertices_out=int(r0.vertices.shape[0]), targets="uniform" if a.uniform else f"chord 0.015, gradation 0.5, curvature {a.curvature or 'field'}",
                info={k: r0.info[k] for k in ("splits", "collapses", "flips", "collapses_rejected")},
                seconds=best, call_speedup=best["every_candidate"]["call"] / best["memo"]["call"],
                collapse_speedup=best["every_candidate"]["collapse3"] / best["memo"]["collapse3"],
                flip_speedup=best["every_candidate"]["flip3"] / best["memo"]["flip3"],
+               prefilter_call_speedup=best["no_prefilter"]["call"] / best["memo"]["call"],
+               prefilter_collapse_speedup=best["no_prefilter"]["collapse3"] / best["memo"]["collapse3"],
                bitwise_equal=bool(equal))
     print(json.dumps(out, indent=1))
 
