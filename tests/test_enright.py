@@ -220,6 +220,28 @@ def test_isometric_time_preset_is_the_measured_command():
     assert preset.experiment.remesh.every == 2 and preset.method.curvature_weight == 0
 
 
+def test_isometric_chord_preset_is_the_measured_command():
+    """``experiment=enright_isometric_chord`` is the Enright config with the overrides of the run in which
+    ``isometric`` met the volume and angle targets with curvature from the field's normals (docs/deforming.md,
+    session 33), key for key; its estimators' remesher gets them, ``material``'s keeps the config's."""
+    from experiments.enright import make_remesher
+
+    preset = compose_cfg(["experiment=enright_isometric_chord"])
+    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
+                       "experiment.steps=80", "integrator=euler", "integrator.projection_iterations=2",
+                       "experiment.max_step=0.04",
+                       "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3, project_iterations: 2}",
+                       "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
+                       "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals"])
+    assert preset.experiment.name == "enright_isometric_chord"
+    preset.experiment.name = cmd.experiment.name
+    assert preset == cmd
+    opts = make_remesher(preset, 0.01, "isometric").options
+    assert opts["curvature"] == "normals" and opts["project_iterations"] == 2 and opts["chord_error"] == 0.015
+    assert opts["relax"] == "poor" and opts["iterations"] == 3
+    assert make_remesher(preset, 0.01, "material").options["project_iterations"] == 3
+
+
 def test_shapes_figure_from_saved_meshes(tmp_path):
     """``python -m experiments.enright RUN ... --shapes`` draws the shapes figure from a run's saved PLYs (for
     runs made with ``render=false``, e.g. one method per process): one column per saved frame, the faces in

@@ -1137,7 +1137,7 @@ class _Curvature(NamedTuple):
 
 #: Where ``adaptive`` takes the curvature from (``curvature=``): ``"field"`` the level set's own principal
 #: curvatures (an order-2 jet at every new or moved vertex); ``"normals"`` a per-vertex fit to the field's
-#: unit normals along the edges (an order-1 evaluation; on an Enright T/2 mesh of 23,961 vertices 4.3x
+#: unit normals along the edges (an order-1 evaluation; on an Enright T/2 mesh of 23,961 vertices ~4x
 #: cheaper, the chord target within 0.86x-1.04x of "field"'s at 98 % of the vertices, docs/deforming.md);
 #: ``"mesh"`` the mesh's own cotangent Laplacian and angle defect (no field evaluation; the only one without
 #: a field; its error does not shrink with the edges at irregular vertices).
