@@ -200,20 +200,28 @@ def test_material_targets_preset_is_the_measured_command():
     assert preset.experiment.start_remesh_iterations == 2
 
 
+def preset_equals_command(name, overrides):
+    """Compose ``experiment=name`` and the cheap edge-row ``isometric`` command with ``overrides``; assert that
+    they are the same config key for key (but the name) and return the preset."""
+    preset = compose_cfg([f"experiment={name}"])
+    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
+                       "integrator=euler", "integrator.projection_iterations=2", "experiment.max_step=0.04"]
+                      + list(overrides))
+    assert preset.experiment.name == name
+    preset.experiment.name = cmd.experiment.name
+    assert preset == cmd
+    return preset
+
+
 def test_isometric_time_preset_is_the_measured_command():
     """``experiment=enright_isometric_time`` is the Enright config with the overrides of the run in which
     ``isometric`` kept 15° at every step within El Topo's time (docs/deforming.md), key for key, and its
     remesher gets the estimators' relaxation."""
     from experiments.enright import make_remesher
 
-    preset = compose_cfg(["experiment=enright_isometric_time"])
-    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
-                       "experiment.steps=160", "integrator=euler", "integrator.projection_iterations=2",
-                       "experiment.max_step=0.04", "experiment.remesh.every=2",
-                       "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3}"])
-    assert preset.experiment.name == "enright_isometric_time"
-    preset.experiment.name = cmd.experiment.name
-    assert preset == cmd
+    preset = preset_equals_command("enright_isometric_time", [
+        "experiment.steps=160", "experiment.remesh.every=2",
+        "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3}"])
     opts = make_remesher(preset, 0.01, "isometric").options
     assert opts["relax_weight"] == 1.0 and opts["relax"] == "poor" and opts["iterations"] == 3
     assert make_remesher(preset, 0.01, "material").options["relax_weight"] == 0.0  # the config's, untouched
@@ -226,16 +234,10 @@ def test_isometric_chord_preset_is_the_measured_command():
     session 33), key for key; its estimators' remesher gets them, ``material``'s keeps the config's."""
     from experiments.enright import make_remesher
 
-    preset = compose_cfg(["experiment=enright_isometric_chord"])
-    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
-                       "experiment.steps=80", "integrator=euler", "integrator.projection_iterations=2",
-                       "experiment.max_step=0.04",
-                       "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3, project_iterations: 2}",
-                       "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
-                       "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals"])
-    assert preset.experiment.name == "enright_isometric_chord"
-    preset.experiment.name = cmd.experiment.name
-    assert preset == cmd
+    preset = preset_equals_command("enright_isometric_chord", [
+        "experiment.steps=80", "experiment.remesh.estimators={relax_weight: 1.0, relax: poor, iterations: 3, "
+        "project_iterations: 2}", "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
+        "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals"])
     opts = make_remesher(preset, 0.01, "isometric").options
     assert opts["curvature"] == "normals" and opts["project_iterations"] == 2 and opts["chord_error"] == 0.015
     assert opts["relax"] == "poor" and opts["iterations"] == 3

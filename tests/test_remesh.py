@@ -907,23 +907,28 @@ class TestFieldEvaluations:
         assert torch.equal(plain.vertices, with_grad.vertices.detach())  # the guard's projection, same bits
         assert sum(plain_field.rows) < sum(grad_field.rows)
 
-    def test_adaptive_targets_evaluate_the_curvature_of_moved_vertices_only(self, monkeypatch):
-        # the field's curvature is cached per vertex: after the first iteration only new, merged and relaxed
-        # vertices are evaluated again (a flow map's order-2 jet is the cost there)
+    @pytest.mark.parametrize("curvature, counted, never", [(None, "_field_kappa", "_field_normals"),
+                                                           ("normals", "_field_normals", "_field_kappa")])
+    def test_adaptive_targets_evaluate_the_curvature_of_moved_vertices_only(self, monkeypatch, curvature, counted,
+                                                                           never):
+        # the field's curvature (or, with "normals", its unit normal) is cached per vertex: after the first
+        # iteration only new, merged and relaxed vertices are evaluated again (a flow map's jet is the cost
+        # there), and "normals" never takes an order-2 jet
         import importlib
 
         rm = importlib.import_module("torchsurf.mesh.remesh")  # the module (the package exports the function)
         calls = []
-        real = rm._field_kappa
+        real = getattr(rm, counted)
 
         def counting(field, x, t):
             calls.append(x.shape[0])
             return real(field, x, t)
 
-        monkeypatch.setattr(rm, "_field_kappa", counting)
+        monkeypatch.setattr(rm, counted, counting)
+        monkeypatch.setattr(rm, never, lambda *a: pytest.fail(f"{never} with curvature={curvature!r}"))
         v, f = stretched_sphere(2)
         kw = dict(target_length=float(edge_lengths(v, f).mean()), adaptive=True, chord_error=0.01, iterations=3,
-                  relax="poor")
+                  relax="poor", curvature=curvature)
         v, f = remesh(v, f, ellipsoid, 0.0, **kw)[:2]  # near its targets: the next call changes a part
         calls.clear()
         out = remesh(v, f, ellipsoid, 0.0, **kw)
@@ -1275,18 +1280,21 @@ class TestChordError:
         assert graded.vertices.shape[0] > free.vertices.shape[0]  # the limit only ever shortens targets
         assert min_angle_deg(graded.vertices, graded.faces) >= min_angle_deg(free.vertices, free.faces) - 1.0
 
-    def test_module_equals_function(self):
+    @pytest.mark.parametrize("curvature", [None, "normals", "mesh"])
+    def test_module_equals_function(self, curvature):
         v, f = stretched_sphere(2)
-        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01, gradation=0.3)
+        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01, gradation=0.3, curvature=curvature)
         a = remesh(v, f, ellipsoid, 0.0, {"X": v}, **opts)
         b = Remesher(**opts)(v, f, ellipsoid, 0.0, {"X": v})
         assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
 
+    @pytest.mark.parametrize("curvature", [None, "normals"])
     @pytest.mark.parametrize("dtype", [torch.float32, F64])
-    def test_dtypes(self, dtype):
+    def test_dtypes(self, dtype, curvature):
         v, f = stretched_sphere(2, dtype)
-        out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, gradation=0.3)
-        assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()
+        out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, gradation=0.3,
+                     curvature=curvature)
+        assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all() and out.info["splits"] > 0
 
 
 # ------------------------------------------------------------------------------ where |κ| comes from
@@ -1363,39 +1371,6 @@ class TestCurvatureSource:
             a = remesh(v, f, field, 0.0, **opts)
             b = remesh(v, f, field, 0.0, curvature=name, **opts)
             assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
-
-    def test_normals_evaluate_the_gradient_of_moved_vertices_only(self, monkeypatch):
-        # an order-1 evaluation per new, merged or relaxed vertex, cached like "field"'s |κ|; no order-2 jet
-        rm = self.rm()
-        calls = []
-        real = rm._field_normals
-        monkeypatch.setattr(rm, "_field_normals", lambda field, x, t: (calls.append(x.shape[0]), real(field, x, t))[1])
-        monkeypatch.setattr(rm, "_field_kappa", lambda *a: pytest.fail("an order-2 jet with curvature='normals'"))
-        v, f = stretched_sphere(2)
-        kw = dict(target_length=float(edge_lengths(v, f).mean()), adaptive=True, chord_error=0.01, iterations=3,
-                  relax="poor", curvature="normals")
-        v, f = remesh(v, f, ellipsoid, 0.0, **kw)[:2]
-        calls.clear()
-        out = remesh(v, f, ellipsoid, 0.0, **kw)
-        assert out.info["splits"] + out.info["collapses"] > 0
-        assert_healthy(out.vertices, out.faces)
-        assert calls[0] == v.shape[0] and len(calls) == 3
-        assert 0 < max(calls[1:]) < v.shape[0] // 2, calls
-
-    @pytest.mark.parametrize("curvature", ["normals", "mesh"])
-    def test_module_equals_function(self, curvature):
-        v, f = stretched_sphere(2)
-        opts = dict(target_length=0.3, iterations=2, adaptive=True, chord_error=0.01, curvature=curvature)
-        a = remesh(v, f, ellipsoid, 0.0, {"X": v}, **opts)
-        b = Remesher(**opts)(v, f, ellipsoid, 0.0, {"X": v})
-        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.faces, b.faces) and a.info == b.info
-
-    @pytest.mark.parametrize("dtype", [torch.float32, F64])
-    def test_dtypes(self, dtype):
-        v, f = stretched_sphere(2, dtype)
-        out = remesh(v, f, ellipsoid, target_length=0.3, adaptive=True, chord_error=0.01, curvature="normals")
-        assert out.vertices.dtype == dtype and torch.isfinite(out.vertices).all()
-        assert out.info["splits"] > 0
 
     @pytest.mark.parametrize("kw, match", [(dict(curvature="hessian", adaptive=True), "curvature must be one of"),
                                            (dict(curvature=1, adaptive=True), "curvature must be one of"),
