@@ -1566,12 +1566,13 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     V0, F0 = x.shape[0], faces.shape[0]
     with torch.no_grad():
         xd = x.detach()
-        e = faces if D == 2 else _HalfEdges(faces, V0).edges
+        he0 = None if D == 2 else _HalfEdges(faces, V0)  # the input's: also the first pass's (ctx.half_edges)
+        e = faces if D == 2 else he0.edges
         L = float(torch.linalg.vector_norm(xd[e[:, 1]] - xd[e[:, 0]], dim=-1).mean()) if target_length is None else target_length
         if not L > 0:
             raise ValueError("the input mesh has zero mean edge length: pass target_length")
         origin = xd[faces.reshape(-1)].mean(0)
-        closed = _is_closed(faces, V0)
+        closed = _is_closed(faces, V0) if D == 2 else bool(he0.interior.all())
         vol0 = float(_signed_volume(xd, faces, origin)) if closed else math.nan
     ctx = _Ctx(field, tt, lo, hi, project_iterations, sliver_angle, max_normal_change, max_volume_change,
                vol0 if closed else 0.0, closed, origin, x.dtype)
@@ -1586,6 +1587,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     for ta in ctx.surface.values():
         check_field_time(field, ta)
     ctx.orient(x, faces)
+    if he0 is not None:
+        ctx._he = (faces, V0, he0)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
             "iterations": iterations, "vertices_before": V0, "faces_before": F0, "target_length": L}
     # internal per-vertex state: column 0 the target length, column 1 'touched' (1 once an operation changed
