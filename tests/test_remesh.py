@@ -1391,6 +1391,77 @@ class TestCurvatureSource:
             Remesher(adaptive=True, curvature=curvature)(v, f)
 
 
+class TestGivenGradients:
+    """``gradients=``: the caller's ``∇f`` at the input vertices stands in for the field's evaluation there
+    (the orientation sample and the first iteration's unit normals of ``curvature="normals"``)."""
+
+    KW = dict(adaptive=True, chord_error=0.01, iterations=2, relax="poor")
+    T0 = torch.zeros((), dtype=F64)
+
+    @pytest.mark.parametrize("curvature", ["normals", "field"])
+    def test_the_same_result_bit_for_bit_with_fewer_evaluations_at_the_input(self, curvature):
+        v, f = stretched_sphere(3)  # 642 vertices: more than the orientation sample (512)
+        X = v.clone()
+        kw = dict(self.KW, target_length=float(edge_lengths(v, f).mean()), curvature=curvature)
+        plain_field, given_field = CountingField(), CountingField()
+        plain = remesh(v, f, plain_field, 0.0, {"X": X}, **kw)
+        g = CountingField().value_and_grad(v, self.T0)[1]
+        given = Remesher(**kw)(v, f, given_field, 0.0, {"X": X}, gradients=g)
+        assert plain.info["splits"] + plain.info["collapses"] > 0
+        assert torch.equal(plain.vertices, given.vertices) and torch.equal(plain.faces, given.faces)
+        assert torch.equal(plain.attributes["X"], given.attributes["X"])
+        assert plain.info == given.info
+        # the orientation sample is skipped either way; "normals" also skips the first iteration's V rows
+        assert 512 in plain_field.rows and 512 not in given_field.rows
+        saved = sum(plain_field.rows) - sum(given_field.rows)
+        assert saved == 512 + (v.shape[0] if curvature == "normals" else 0), (plain_field.rows, given_field.rows)
+
+    def test_split_vertices_take_the_split_guards_gradient(self, monkeypatch):
+        # with "normals", a split's new vertex keeps the unit normal of the guard's ∇f at its projected
+        # position; with the input's gradients given and nothing else moving, the field's normals are never
+        # evaluated, and the result is the one that evaluates them (the seeding switched off)
+        import importlib
+
+        from torchsurf.mesh.projection import field_value_and_grad
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")
+        calls, real = [], rm._field_normals
+        monkeypatch.setattr(rm, "_field_normals", lambda *a: calls.append(a[1].shape[0]) or real(*a))
+        v, f = stretched_sphere(3)
+        kw = dict(self.KW, target_length=float(edge_lengths(v, f).mean()), curvature="normals", lo=1e-6,
+                  flip=None, relax_weight=0.0)
+        field = CountingField()  # a module without parameters: no gradient can flow, the guard's bits are reused
+        seeded = remesh(v, f, field, 0.0, gradients=field_value_and_grad(field, v, self.T0)[1], **kw)
+        assert seeded.info["splits"] > 0 and calls == []
+        monkeypatch.setitem(rm.CURVATURES, "normals", lambda D: rm._Curvature(D, rm._field_normals, rm._normals_kappa))
+        ref = remesh(v, f, field, 0.0, **kw)
+        assert calls[0] == v.shape[0] and len(calls) == 2 and 0 < calls[1] <= seeded.info["splits"], calls
+        assert torch.equal(ref.vertices, seeded.vertices) and torch.equal(ref.faces, seeded.faces)
+
+    def test_wrong_gradients_change_the_targets(self):
+        # nothing checks them against the field: the normals of a sphere give that sphere's curvature
+        v, f = stretched_sphere(2)
+        kw = dict(self.KW, target_length=float(edge_lengths(v, f).mean()), curvature="normals", iterations=1)
+        plain = remesh(v, f, ellipsoid, 0.0, **kw)
+        other = remesh(v, f, ellipsoid, 0.0, gradients=-v * 100.0, **kw)
+        assert plain.vertices.shape != other.vertices.shape or not torch.equal(plain.vertices, other.vertices)
+
+    @pytest.mark.parametrize("bad, err, match", [
+        ("g", TypeError, "gradients must be a torch.Tensor"),
+        (torch.zeros(3, 3, dtype=F64), ValueError, "the vertices' shape"),
+        (torch.zeros(162, 3, dtype=torch.long), ValueError, "floating"),
+    ])
+    def test_bad_input(self, bad, err, match):
+        v, f = stretched_sphere(2)
+        with pytest.raises(err, match=match):
+            remesh(v, f, ellipsoid, 0.0, gradients=bad)
+
+    def test_needs_a_field(self):
+        v, f = stretched_sphere(1)
+        with pytest.raises(ValueError, match="gradients needs a field"):
+            remesh(v, f, gradients=torch.zeros_like(v))
+
+
 def test_material_guard_scales_with_the_calls_target_not_the_adaptive_one():
     """With adaptive targets the material guard's bound stays ``material_stretch · hi · L`` with the call's
     ``L``: ``X`` lies on the start surface, meshed at about ``L``, whatever the targets are now. Targets all

@@ -528,6 +528,57 @@ def test_isometric_gets_new_edges_and_carried_history_after_remesh(rotating_smal
     assert forgetful == [0, 0]  # the vertex set changed and nothing carried the history: reset
 
 
+class _CountingGradients(torch.nn.Module):
+    """``field`` with a ``value_and_grad`` that records how many points each call evaluates."""
+
+    def __init__(self, field):
+        super().__init__()
+        self.field, self.rows = field, []
+
+    def forward(self, x, t):
+        return self.field(x, t)
+
+    def value_and_grad(self, x, t):
+        self.rows.append(x.shape[0])
+        return field_value_and_grad(self.field, x, t)
+
+
+def test_remesh_hook_that_takes_gradients_gets_the_steps_own(rotating_small):
+    """A remesh hook with a ``gradients`` parameter (``Remesher``) gets ``∇f`` at its input vertices from the
+    step's own zero-gradient check, bit for bit the field's value there, so the remesher need not evaluate
+    it again; a tracked run is then the same as with a hook that does not take it."""
+    from torchsurf.mesh import Remesher
+
+    field, v, f = rotating_small
+    got = []
+
+    def hook(x, faces, field_, t, attrs, gradients=None):
+        got.append(gradients is not None and torch.equal(
+            gradients, field_value_and_grad(field_, x, torch.as_tensor(t, dtype=x.dtype))[1]))
+        return permute(x, faces, field_, t, attrs)
+
+    SurfaceTracker(field, method="isometric", fairing_iterations=2, progress=False, remesh=hook).track(
+        v, f, 0.0, 0.3, 3)
+    assert got == [True, True, True]
+    # a topology hook that returns new vertices before the remesh: the gradient is not theirs, so none
+    got.clear()
+    moved = lambda x, faces, field_, t, attrs: (x.clone(), faces, attrs, 0)
+    SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, remesh=hook,
+                   topology=moved).track(v, f, 0.0, 0.2, 2)
+    assert got == [False, False]
+    rem = Remesher(adaptive=True, chord_error=0.01, curvature="normals", relax="poor", iterations=2)
+    runs, rows = [], []
+    for r in (rem, lambda *a: rem(*a)):
+        counting = _CountingGradients(field)
+        runs.append(SurfaceTracker(counting, method="isometric", fairing_iterations=0, progress=False,
+                                   remesh=r).track(v, f, 0.0, 0.2, 2, attributes={"X": v.clone()}))
+        rows.append(sum(counting.rows))
+    assert runs[0].info["remesh"][0]["splits"] + runs[0].info["remesh"][0]["collapses"] > 0
+    assert rows[0] < rows[1]  # the Remesher took the step's gradients: fewer rows evaluated
+    assert torch.equal(runs[0].vertices, runs[1].vertices) and torch.equal(runs[0].faces, runs[1].faces)
+    assert torch.equal(runs[0].attributes["X"], runs[1].attributes["X"])
+
+
 def test_isometric_subdivided_mid_run_stays_material(rotating_small):
     field, v, f = rotating_small
     tr = SurfaceTracker(field, method="isometric", fairing_iterations=0, progress=False, remesh=subdivide,

@@ -430,6 +430,7 @@ class _Ctx:
         self.material, self.material_stretch, self.material_exempt = None, 2.0, 0.0  # remesh() sets them
         self.material_L: Optional[float] = None  # remesh() sets it: the material guard's length
         self._he = None
+        self.seed = None  # remesh() sets it: the curvature cache's values from ∇f (_Curvature.from_gradient)
         self.collapse_prefilter = True  # _collapse3's length pre-check (tests switch it off to compare)
 
     def half_edges(self, faces: Tensor, V: int) -> "_HalfEdges":
@@ -452,9 +453,10 @@ class _Ctx:
             g = field_value_and_grad(self.field, x.detach(), self.t)[1]  # a field's own value_and_grad if it has one
         return -self.sign * g
 
-    def orient(self, x: Tensor, faces: Tensor) -> None:
+    def orient(self, x: Tensor, faces: Tensor, gradients: Optional[Tensor] = None) -> None:
         """Set :attr:`sign`: +1 if the face normals mostly point where ``f`` decreases (out of the positive
-        inside), −1 if the mesh is oriented the other way."""
+        inside), −1 if the mesh is oriented the other way. ``gradients`` ``(V, D)``: ``∇f`` at ``x``, if
+        known (then the field is not evaluated)."""
         self.sign = 1.0
         if self.field is None:
             return
@@ -471,7 +473,8 @@ class _Ctx:
             used = torch.unique(faces)
             if used.shape[0] > _ORIENT_SAMPLE:
                 used = used[torch.linspace(0, used.shape[0] - 1, _ORIENT_SAMPLE, device=used.device).long()]
-            s = float((nv[used] * self.outward(xd[used])).sum())
+            out = self.outward(xd[used]) if gradients is None else -gradients[used]  # sign is +1 here
+            s = float((nv[used] * out).sum())
         self.sign = -1.0 if s < 0 else 1.0
 
     def needs_grad(self, x: Tensor) -> bool:
@@ -550,7 +553,11 @@ def _split3(x, faces, attrs, tgt, ctx):
         idx = torch.where(use1, torch.stack([eb, ea, d], 1), torch.stack([ea, eb, c], 1))
     grads = _grads(x, faces, attrs, ctx)
     am = _to_surface(_interp_at(attrs, grads, idx, w, xm, x), ctx)
-    tgt = torch.cat([tgt, _touched(0.5 * (tgt[ea] + tgt[eb]))])
+    new = _touched(0.5 * (tgt[ea] + tgt[eb]))
+    if ctx.seed is not None and new.shape[1] > 2 and ctx.field is not None and not ctx.needs_grad(x):
+        # the guard's ∇f at the new vertices (−sign · outward, the same bits): their curvature input is known
+        new[:, 2:] = ctx.seed(-ctx.sign * g[slot[se]])
+    tgt = torch.cat([tgt, new])
     x, attrs = _append(x, attrs, xm, am)
     # every face holds at most one selected edge: (p, q, r) with edge p→q becomes (p, m, r) and (m, q, r)
     hs = torch.nonzero(sel[he.eid]).squeeze(1)
@@ -1079,10 +1086,13 @@ def _mesh_kappa(x: Tensor, faces: Tensor) -> Tensor:
     return torch.where(he.boundary_vertex, torch.zeros_like(kap), kap)
 
 
+def _unit(g: Tensor) -> Tensor:
+    return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+
+
 def _field_normals(field, x: Tensor, t: Tensor) -> Tensor:
     """Unit normals ``∇f / |∇f|`` ``(V, D)`` of the level sets through the points (an order-1 evaluation)."""
-    _, g = field_value_and_grad(field, x, t)
-    return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+    return _unit(field_value_and_grad(field, x, t)[1])
 
 
 def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor, edges: Optional[Tensor] = None) -> Tensor:
@@ -1129,10 +1139,12 @@ def _normals_kappa(x: Tensor, faces: Tensor, n: Tensor, edges: Optional[Tensor] 
 class _Curvature(NamedTuple):
     """How ``adaptive`` gets ``|κ|``: ``columns`` per-vertex values cached while a vertex does not move,
     ``point(field, x, t) -> (N, columns)`` evaluates them, ``combine(x, faces, cached, edges) -> (V,)`` gives
-    ``|κ|`` (``edges``: the triangle mesh's unique edges, or None)."""
+    ``|κ|`` (``edges``: the triangle mesh's unique edges, or None); ``from_gradient(g) -> (N, columns)`` the
+    same values from ``∇f`` at the points, or None where ``∇f`` does not determine them."""
     columns: int
     point: object
     combine: object
+    from_gradient: object = None
 
 
 #: Where ``adaptive`` takes the curvature from (``curvature=``): ``"field"`` the level set's own principal
@@ -1144,7 +1156,7 @@ class _Curvature(NamedTuple):
 CURVATURES = {
     "field": lambda D: _Curvature(1, lambda field, x, t: _field_kappa(field, x, t).unsqueeze(1),
                                   lambda x, faces, c, edges: c[:, 0]),
-    "normals": lambda D: _Curvature(D, _field_normals, _normals_kappa),
+    "normals": lambda D: _Curvature(D, _field_normals, _normals_kappa, _unit),
     "mesh": lambda D: _Curvature(0, None, lambda x, faces, c, edges: _mesh_kappa(x, faces)),
 }
 
@@ -1326,6 +1338,19 @@ def _check_surface_attributes(surface_attributes) -> Dict[str, float]:
     return out
 
 
+def _check_gradients(gradients, x: Tensor, field) -> Optional[Tensor]:
+    if gradients is None:
+        return None
+    if not isinstance(gradients, Tensor):
+        raise TypeError(f"gradients must be a torch.Tensor of shape {tuple(x.shape)} or None, got {type(gradients).__name__}")
+    if field is None:
+        raise ValueError("gradients needs a field: it stands for the field's ∇f at the vertices")
+    if tuple(gradients.shape) != tuple(x.shape) or not gradients.is_floating_point():
+        raise ValueError(f"gradients must be a floating tensor of the vertices' shape {tuple(x.shape)}, "
+                         f"got {tuple(gradients.shape)} {gradients.dtype}")
+    return gradients.detach().to(device=x.device)
+
+
 def _check_mesh(vertices, faces, attributes):
     x = validate_vertices(vertices)
     f = check_tensor(faces, "faces")
@@ -1386,7 +1411,8 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            material: Optional[str] = None, material_stretch: float = 2.0,
            material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None,
            poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
-           gradation: Optional[float] = None, curvature: Optional[str] = None) -> RemeshResult:
+           gradation: Optional[float] = None, curvature: Optional[str] = None,
+           gradients: Optional[Tensor] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
     See the module docstring (:mod:`torchsurf.mesh.remesh`) for the operations, the conflict-free batched
@@ -1425,6 +1451,13 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             (an order-1 evaluation, a few times cheaper, first-order accurate in the edge length); ``"mesh"``
             (the default and only choice without a field) the mesh's cotangent Laplacian and angle defect.
             The field's values are cached per vertex while it does not move.
+        gradients: optional ``(V, D)``: ``∇f(·, t)`` at the input vertices, when the caller has already
+            evaluated it (:class:`~torchsurf.tracking.SurfaceTracker` passes the gradient it takes after
+            each step). It replaces the field's evaluation at the input vertices where that is all a value
+            needs: the orientation sample, and ``curvature="normals"``'s unit normals in the first iteration
+            (an order-1 evaluation at every vertex: 7 % of an Enright run). It is not checked against the
+            field; with it the result is bit for bit the one without, when it is the field's own output at
+            the same points and time. Needs a field.
         gradation: with ``adaptive``, limit how fast the target grows along the mesh,
             ``L_v ≤ L_u + gradation · |x_v − x_u|`` on every edge, so that a finely meshed rim next to a coarse
             sheet is joined by a graded band rather than by slivers. ``None``: no limit.
@@ -1547,6 +1580,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     curvature = _check_curvature(curvature, adaptive, field is not None)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
+    gradients = _check_gradients(gradients, x, field)
     surface = _check_surface_attributes(surface_attributes)
     if surface and field is None:
         raise ValueError("surface_attributes needs a field: its attributes are projected onto f(·, t_a) = 0")
@@ -1586,7 +1620,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     ctx.surface = {k: as_time(v, x) for k, v in surface.items() if k in attrs}
     for ta in ctx.surface.values():
         check_field_time(field, ta)
-    ctx.orient(x, faces)
+    ctx.orient(x, faces, gradients)
     if he0 is not None:
         ctx._he = (faces, V0, he0)
     info = {"splits": 0, "collapses": 0, "flips": 0, "splits_rejected": 0, "collapses_rejected": 0, "flips_rejected": 0,
@@ -1599,7 +1633,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     # Enright run with chord targets) at the new, merged and relaxed vertices only
     curv = CURVATURES[curvature](D) if adaptive else None
     if curv is not None and curv.columns:
-        tgt = torch.cat([tgt, torch.full((V0, curv.columns), math.nan, dtype=x.dtype, device=x.device)], 1)
+        ctx.seed = curv.from_gradient
+        seed = torch.full((V0, curv.columns), math.nan, dtype=x.dtype, device=x.device)
+        if gradients is not None and curv.from_gradient is not None:
+            seed[:] = curv.from_gradient(gradients)  # the caller's ∇f: no evaluation at the input vertices
+        tgt = torch.cat([tgt, seed], 1)
     for _ in range(iterations):
         if adaptive:
             with torch.no_grad():
@@ -1714,8 +1752,9 @@ class Remesher(nn.Module):
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
-                attributes: Optional[Dict[str, Tensor]] = None) -> RemeshResult:
-        return remesh(vertices, faces, field if field is not None else self._field[0], t, attributes, **self.options)
+                attributes: Optional[Dict[str, Tensor]] = None, gradients: Optional[Tensor] = None) -> RemeshResult:
+        return remesh(vertices, faces, field if field is not None else self._field[0], t, attributes,
+                      gradients=gradients, **self.options)
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.options.items())

@@ -50,6 +50,15 @@ def _takes_info(callback) -> bool:
         return False
 
 
+def _takes_gradients(hook) -> bool:
+    """Whether the remesh hook accepts ``gradients=`` (``∇f`` at its input vertices, as
+    :class:`~torchsurf.mesh.Remesher` does)."""
+    try:  # a module's own call signature is (*args, **kwargs): its forward's tells
+        return "gradients" in inspect.signature(hook.forward if isinstance(hook, nn.Module) else hook).parameters
+    except (TypeError, ValueError):
+        return False
+
+
 def _check_time(t: object, name: str) -> float:
     if isinstance(t, bool) or not isinstance(t, (int, float, Tensor)):
         raise TypeError(f"{name} must be a float or a 0-dim tensor, got {type(t).__name__}")
@@ -392,6 +401,9 @@ class SurfaceTracker(nn.Module):
         self._edges: Optional[Tensor] = None  # set per call, for methods that solve over the whole mesh
         self._corners: Optional[Tensor] = None  # each vertex's frame corners (warm_start.vertex_corners)
         self._history: List[Tuple[Tensor, Tensor]] = []  # the last velocity results and where, newest first
+        # the last step's vertices and ∇f there (its zero-gradient check), handed to a remesh hook that takes
+        # them, so the remesher does not evaluate the field at the same points again
+        self._gradient: Optional[Tuple[Tensor, Tensor]] = None
 
     @staticmethod
     def _capabilities(method: str, options: Mapping[str, Any]) -> Tuple[bool, bool]:
@@ -593,6 +605,8 @@ class SurfaceTracker(nn.Module):
             _, g = field_value_and_grad(self.field, x.detach(), torch.as_tensor(tn, dtype=dtype, device=device))
             g2 = (g * g).sum(-1)
             zero = ~(g2 > torch.finfo(g.dtype).tiny ** 0.5) | ~torch.isfinite(g2)
+        if self.remesh is not None:
+            self._gradient = (x, g)
         ms = record.get("max_speed")
         d = {"fallback_mask": fallback, "suspect_mask": suspect, "zero_gradient_mask": zero}
         if sync_free:
@@ -702,7 +716,11 @@ class SurfaceTracker(nn.Module):
             if v.shape == x.shape:
                 carried[_WARM_KEY.format("v", i)], carried[_WARM_KEY.format("x", i)] = v, xa
         if hook == "remesh":
-            res = self.remesh(x, topo.faces, self.field, tn, carried)
+            last, self._gradient = self._gradient, None
+            if last is not None and last[0] is x and _takes_gradients(self.remesh):
+                res = self.remesh(x, topo.faces, self.field, tn, carried, gradients=last[1])
+            else:
+                res = self.remesh(x, topo.faces, self.field, tn, carried)
             if len(res) != 4:
                 raise ValueError(f"remesh must return (vertices, faces, attributes, info), got {len(res)} items")
             nx, nf, nattrs, extra = res
