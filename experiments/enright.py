@@ -51,7 +51,7 @@ def make_field(cfg: DictConfig) -> ts.FlowMapField:
     e = cfg.experiment
     return ts.fields.enright(radius=float(e.radius), center=tuple(float(c) for c in e.center),
                              period=float(e.period), profile=str(e.profile), max_step=float(e.max_step),
-                             dtype=dtype_of(cfg), device=device_of(cfg))
+                             dtype=dtype_of(cfg), device=device_of(cfg), memo=bool(e.get("memo", False)))
 
 
 def start_mesh(cfg: DictConfig, field):

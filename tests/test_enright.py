@@ -46,6 +46,13 @@ def test_config_defaults_match_the_anchor():
     assert cfg.experiment.remesh.enabled and cfg.fairing.iterations == 0
 
 
+def test_field_memo_from_the_config():
+    from experiments.enright import make_field
+
+    assert make_field(compose_cfg(["experiment=enright"])).memo is not None  # exact: on by default
+    assert make_field(compose_cfg(["experiment=enright", "experiment.memo=false"])).memo is None
+
+
 def test_remesher_attribute_options_from_the_config():
     from experiments.enright import make_remesher
 

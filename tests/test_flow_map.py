@@ -351,3 +351,101 @@ def test_channels_first_path_equals_the_batched_one(make, dtype, order):
     assert set(dk) == set(keys)
     for k in keys:
         torch.testing.assert_close(dk[k], d3[k], rtol=1e3 * eps, atol=1e2 * eps)
+
+
+# ----------------------------------------------------------------------------------------------------- memo
+class TestMemo:
+    """``FlowMapField(memo=True)``: ``f`` and ``∇f`` of the latest time's order-1 evaluations, given again to
+    an order-1 jet at bit for bit the same points, with the values an integration gives."""
+
+    @staticmethod
+    def counting(monkeypatch):
+        import importlib
+
+        fmj = importlib.import_module("torchsurf.geometry.flow_map_jet")
+        rows, real = [], fmj._integrated_value_and_grad
+        monkeypatch.setattr(fmj, "_integrated_value_and_grad", lambda f, x, t: rows.append(x.shape[0]) or real(f, x, t))
+        return rows
+
+    @pytest.mark.parametrize("dtype", [torch.float32, F64])
+    @pytest.mark.parametrize("make", [ts.fields.enright, lambda **kw: ts.fields.single_vortex(period=2.0, **kw)])
+    def test_the_same_values_without_integrating_the_stored_points(self, monkeypatch, make, dtype):
+        plain, memo = make(), make(memo=True)
+        x = _points(plain.dim, n=40, dtype=dtype)
+        t = torch.tensor(0.7, dtype=dtype)
+        rows = self.counting(monkeypatch)
+        f, g = memo.value_and_grad(x[:25], t)  # stored
+        y = torch.cat([x[30:], x[5:20]])  # 10 new points, 15 stored ones
+        j, ref = ts.jet(memo, y, t, order=1), ts.jet(plain, y, t, order=1)
+        assert rows == [25, 10, 25]  # the memo's jet integrates the new points only; the plain field all
+        for k in ("f", "grad", "f_t"):
+            assert getattr(j, k).dtype == dtype and torch.equal(getattr(j, k), getattr(ref, k)), k
+        assert torch.equal(f, plain.value_and_grad(x[:25], t)[0]) and torch.equal(g, plain.value_and_grad(x[:25], t)[1])
+
+    def test_a_new_time_or_one_ulp_off_is_integrated(self, monkeypatch):
+        field = ts.fields.enright(memo=True)
+        x = _points(3, n=8)
+        rows = self.counting(monkeypatch)
+        field.value_and_grad(x, 0.5)
+        ts.jet(field, x, 0.5000001, order=1)  # another time: the memo starts again
+        ts.jet(field, torch.nextafter(x, torch.full_like(x, 2.0)), 0.5000001, order=1)
+        ts.jet(field, x, 0.5000001, order=1)
+        assert rows == [8, 8, 8]
+        field.clear_memo()
+        ts.jet(field, x, 0.5000001, order=1)
+        assert rows == [8, 8, 8, 8]
+
+    def test_interleaved_times_keep_their_points(self, monkeypatch):
+        # the remesher projects carried start positions at t0 between the step's evaluations at t_n
+        field = ts.fields.enright(memo=True)
+        x, y = _points(3, n=8), _points(3, n=5, seed=1)
+        rows = self.counting(monkeypatch)
+        field.value_and_grad(x, 0.5)
+        field.value_and_grad(y, 0.0)
+        ts.jet(field, x, 0.5, order=1)
+        ts.jet(field, y, 0.0, order=1)
+        assert rows == [8, 5]
+        for t in (0.1, 0.2, 0.3, 0.4):  # past max_times (4) the least recently stored time goes
+            field.value_and_grad(y, t)
+        ts.jet(field, x, 0.5, order=1)
+        assert rows == [8, 5, 5, 5, 5, 5, 8] and len(field.memo._times) == 4
+
+    def test_hash_collisions_are_misses(self, monkeypatch):
+        memo = ts.fields.GradientMemo()
+        monkeypatch.setattr(memo, "_hash", lambda x: torch.zeros(x.shape[0], dtype=torch.int64))
+        x = _points(3, n=6)
+        memo.store("k", x, x[:, 0], 2 * x)
+        hit, f, g = memo.lookup("k", torch.cat([x[3:], x[:3]]))
+        # every row has the same hash: each query finds one candidate, and only an equal row is a hit
+        assert int(hit.sum()) <= 1 and torch.equal(g[hit], 2 * torch.cat([x[3:], x[:3]])[hit])
+        assert memo.lookup("other", x) is None
+
+    def test_oldest_batches_dropped_past_max_rows(self):
+        memo = ts.fields.GradientMemo(max_rows=10)
+        x = _points(2, n=12)
+        for i in range(3):
+            memo.store("k", x[4 * i:4 * i + 4], x[4 * i:4 * i + 4, 0], x[4 * i:4 * i + 4])
+        hit = memo.lookup("k", x)[0]
+        assert memo.rows == 8 and hit.tolist() == [False] * 4 + [True] * 8
+
+    def test_nothing_is_stored_where_a_gradient_could_be_lost(self):
+        field = ts.fields.enright(memo=True)
+        x = _points(3, n=5).requires_grad_(True)
+        ts.jet(field, x, 0.4, order=1).f.sum().backward()
+        assert field.memo.rows == 0 and x.grad is not None
+        # a velocity that closes over a tensor requiring grad: the first evaluation turns the memo off
+        c = torch.tensor([0.2, -0.1], dtype=F64, requires_grad=True)
+        disc = ts.fields.SphereField(torch.tensor([0.5, 0.5], dtype=F64), 0.2)
+        closed = ts.FlowMapField(disc, lambda y, t: c * torch.ones_like(y), substeps=2, memo=True)
+        y = _points(2, n=3)
+        closed.value_and_grad(y, 0.5)
+        assert closed.memo is None
+        ts.jet(closed, y, 0.5, order=1).f_t.sum().backward()
+        assert c.grad is not None and c.grad.abs().max() > 0
+
+    def test_bad_input(self):
+        disc = ts.fields.SphereField(torch.tensor([0.5, 0.5], dtype=F64), 0.2)
+        with pytest.raises(TypeError, match="memo must be a bool"):
+            ts.FlowMapField(disc, lambda y, t: torch.ones_like(y), memo=1)
+        with pytest.raises(ValueError, match="max_rows"):
+            ts.fields.GradientMemo(max_rows=0)

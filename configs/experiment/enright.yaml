@@ -24,6 +24,8 @@ experiment:
   period: 3.0
   profile: cos          # g(t) = cos(πt/T) (LeVeque, Enright et al.); "sin": El Topo's sin(2πt/T)
   max_step: 0.02        # RK4 step of the field's flow map (in G); 1.1e-5 of the diameter at T/2
+  memo: true            # the field keeps f, ∇f of its latest evaluations and gives them again at the same
+                        # points and time (the estimators' jet at the remesher's vertices): the same values
   end_fraction: 1.0     # track to end_fraction * T
   steps: 300            # dt = 0.01, El Topo's; a multiple of 4 (frames at T/4, T/2, 3T/4)
   save_every: null      # saved frames (material error, figures): default steps/4; must divide steps/4

@@ -223,7 +223,7 @@ def _unit_box(dim: int, dtype, device):
 
 def enright(radius: float = 0.15, center: Sequence[float] = (0.35, 0.35, 0.35), period: float = 3.0,
             profile: str = "cos", max_step: Optional[float] = 0.02, substeps: Optional[int] = None,
-            dtype: torch.dtype = torch.float64, device=None) -> FlowMapField:
+            dtype: torch.dtype = torch.float64, device=None, memo: bool = False) -> FlowMapField:
     r"""LeVeque's 3D deformation test on the unit cube, as used by Enright et al. 2002.
 
     A sphere of radius 0.15 at (0.35, 0.35, 0.35) advected by ``u = 2 sin²(πx) sin(2πy) sin(2πz) g(t)``,
@@ -236,6 +236,8 @@ def enright(radius: float = 0.15, center: Sequence[float] = (0.35, 0.35, 0.35), 
         period: T.
         profile: ``"cos"`` or ``"sin"``.
         max_step, substeps: RK4 step rule of :class:`~torchsurf.fields.FlowMapField`.
+        memo: keep the latest evaluations' ``f`` and ``∇f`` (:class:`~torchsurf.fields.FlowMapField`'s
+            ``memo``).
         dtype, device: of the sphere centre (the field computes in the dtype of its inputs).
 
     Returns:
@@ -253,13 +255,13 @@ def enright(radius: float = 0.15, center: Sequence[float] = (0.35, 0.35, 0.35), 
     vel = SeparableVelocity([["sq", "s", "s"], ["s", "sq", "s"], ["s", "s", "sq"]], [2.0, -1.0, -1.0],
                             period=period, profile=profile)
     ball = SphereField(torch.tensor(list(center), dtype=dtype, device=device), radius)
-    return FlowMapField(ball, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet,
+    return FlowMapField(ball, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet, memo=memo,
                         bounds=_unit_box(3, dtype, device))
 
 
 def single_vortex(radius: float = 0.15, center: Sequence[float] = (0.5, 0.75), period: float = 8.0,
                   profile: str = "cos", max_step: Optional[float] = 0.02, substeps: Optional[int] = None,
-                  dtype: torch.dtype = torch.float64, device=None) -> FlowMapField:
+                  dtype: torch.dtype = torch.float64, device=None, memo: bool = False) -> FlowMapField:
     r"""The 2D single-vortex deformation on the unit square (LeVeque 1996; Rider & Kothe 1998).
 
     A disc of radius 0.15 at (0.5, 0.75) advected by ``u = −sin²(πx) sin(2πy) g(t)``,
@@ -278,5 +280,5 @@ def single_vortex(radius: float = 0.15, center: Sequence[float] = (0.5, 0.75), p
     """
     vel = SeparableVelocity([["sq", "s"], ["s", "sq"]], [-1.0, 1.0], period=period, profile=profile)
     disc = SphereField(torch.tensor(list(center), dtype=dtype, device=device), radius)
-    return FlowMapField(disc, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet,
+    return FlowMapField(disc, vel, t0=0.0, max_step=max_step, substeps=substeps, velocity_jet=vel.jet, memo=memo,
                         bounds=_unit_box(2, dtype, device))

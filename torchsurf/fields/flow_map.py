@@ -21,7 +21,7 @@ from torch.func import jacfwd
 from .._checks import as_time, check_tensor, strict_options, vmap_points
 from .base import Field, ImplicitField, field_dim
 
-__all__ = ["FlowMapField", "flow_map", "velocity_jet_autodiff", "rk4_steps"]
+__all__ = ["FlowMapField", "GradientMemo", "flow_map", "velocity_jet_autodiff", "rk4_steps"]
 
 Velocity = Callable[[Tensor, Tensor], Tensor]
 #: ``velocity_jet(x (N, D), t (), order) -> (u (N, D), Du (N, D, D), D²u (N, D, D, D), D³u (N, D, D, D, D))``
@@ -106,6 +106,93 @@ def velocity_jet_autodiff(velocity: Velocity) -> VelocityJet:
     return jet
 
 
+class GradientMemo:
+    r"""``f`` and ``∇f`` of a field's recent evaluations at a few times, found again by the points' exact bits.
+
+    A flow-map field integrates back to ``t₀`` at every evaluation, and a tracker evaluates the same points
+    more than once at one time: the step's zero-gradient check and the remesher's guards and normals at
+    ``t_n`` are where the next step's velocity estimate takes its jet at ``t_n`` (in between, the remesher
+    projects carried start positions at ``t₀``: hence more than one time). :meth:`store` keeps copies;
+    :meth:`lookup` finds rows whose coordinates are bit for bit a stored row's (a 64-bit hash of the
+    coordinates' bits, sorted, then an exact comparison: a collision is a miss, never a wrong value).
+    Past ``max_times`` times the least recently stored one is dropped, past ``max_rows`` the oldest batches.
+
+    Args:
+        max_rows: most rows kept (default ``2**20``: about 60 MB in float64, 3D).
+        max_times: most times kept (default 4). A time is a key: ``(float(t), dtype, device)`` for a field.
+
+    Example:
+        >>> import torch, torchsurf as ts
+        >>> memo = ts.fields.GradientMemo()
+        >>> x = torch.tensor([[0.1, 0.2], [0.3, 0.4]], dtype=torch.float64)
+        >>> memo.store("t=0", x, x.sum(-1), 2 * x)
+        >>> hit, f, g = memo.lookup("t=0", torch.tensor([[0.3, 0.4], [0.5, 0.6]], dtype=torch.float64))
+        >>> hit.tolist(), f[hit].tolist()
+        ([True, False], [0.7])
+    """
+
+    def __init__(self, max_rows: int = 1 << 20, max_times: int = 4) -> None:
+        for name, v in (("max_rows", max_rows), ("max_times", max_times)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        self.max_rows, self.max_times = max_rows, max_times
+        self.no_graph = False  # set once an evaluation in grad mode gave a result without a graph
+        self.clear()
+
+    def clear(self) -> None:
+        # key -> [batches [(x (N, D), f (N,), g (N, D))] oldest first, index or None]; least recently stored first
+        self._times: dict = {}
+        self.rows = 0
+
+    @staticmethod
+    def time_key(x: Tensor, t: Tensor):
+        return float(t), x.dtype, x.device
+
+    @staticmethod
+    def _hash(x: Tensor) -> Tensor:
+        bits = x.contiguous().view(torch.int64 if x.element_size() == 8 else torch.int32).to(torch.int64)
+        h = bits[:, 0]
+        for c in range(1, x.shape[1]):
+            h = h * 0x100000001B3 + bits[:, c]  # wraps in int64: FNV's multiplier, only to spread the bits
+        return h
+
+    def store(self, key, x: Tensor, f: Tensor, g: Tensor) -> None:
+        """Keep copies of ``x (N, D)``, ``f (N,)``, ``g (N, D)`` evaluated at the time ``key``."""
+        if x.shape[0] == 0:
+            return
+        entry = self._times.pop(key, None) or [[], None]
+        entry[0].append((x.detach().clone(), f.detach().clone(), g.detach().clone()))
+        entry[1] = None  # the index is rebuilt at the next lookup
+        self._times[key] = entry
+        self.rows += x.shape[0]
+        while len(self._times) > self.max_times:
+            self.rows -= sum(b[0].shape[0] for b in self._times.pop(next(iter(self._times)))[0])
+        while self.rows > self.max_rows and sum(len(e[0]) for e in self._times.values()) > 1:
+            k = next(iter(self._times))
+            old = self._times[k]
+            self.rows -= old[0].pop(0)[0].shape[0]
+            old[1] = None
+            if not old[0]:
+                del self._times[k]
+
+    def lookup(self, key, x: Tensor):
+        """``(hit (N,) bool, f (N,), g (N, D))`` for ``x (N, D)`` at the time ``key``: ``f``, ``g`` hold the
+        stored values where ``hit`` (elsewhere any row), or ``None`` when nothing is stored for ``key``."""
+        entry = self._times.get(key)
+        if entry is None or x.shape[0] == 0:
+            return None
+        if entry[1] is None:
+            X, F, G = (torch.cat(parts) for parts in zip(*entry[0]))
+            h, order = torch.sort(self._hash(X))
+            entry[1] = (h, order, X, F, G)
+        h, order, X, F, G = entry[1]
+        q = self._hash(x)
+        pos = torch.searchsorted(h, q).clamp(max=h.shape[0] - 1)
+        row = order[pos]
+        hit = (h[pos] == q) & (X[row] == x).all(-1)
+        return hit, F[row], G[row]
+
+
 def _as_box(value, dim: int, name: str) -> Tensor:
     v = torch.as_tensor(value, dtype=torch.get_default_dtype()) if not isinstance(value, Tensor) else value
     if v.shape != (dim,):
@@ -144,6 +231,14 @@ class FlowMapField(ImplicitField):
             True): the same flow map, with steps counted in ``|G(t) − G(t₀)|``, so a reversing flow needs
             fewer of them (on :func:`~torchsurf.fields.enright`, ``G(T) = 0``: the flow map at ``T`` is the
             identity, to rounding). Ignored for other velocities.
+        memo: keep ``f`` and ``∇f`` of every order-1 evaluation at the latest few times (:meth:`value_and_grad`,
+            behind projection and the remesher, and order-1 jets; a :class:`GradientMemo`) and take them
+            again where an order-1 jet with time derivatives (eq 4 of the velocity estimators) is asked for
+            at bit for bit the same points: the same values, without integrating again. Default False.
+            Only where no gradient can be lost: nothing is stored or looked up when an input or parameter
+            requires grad in grad mode, and an evaluation whose result carries a graph (a tensor the
+            velocity closes over) turns the memo off. It cannot see an in-place change of the initial
+            field or the velocity: use it for a field that stays fixed, or call :meth:`clear_memo`.
 
     Shape:
         - x: ``(..., D)``; output ``(...)``.
@@ -180,6 +275,7 @@ class FlowMapField(ImplicitField):
         velocity_jet: Optional[VelocityJet] = None,
         bounds: Union[None, Tuple[Sequence[float], Sequence[float]], Callable[[Tensor], Tuple[Tensor, Tensor]]] = None,
         reparametrize: bool = True,
+        memo: bool = False,
     ) -> None:
         super().__init__()
         if not callable(initial):
@@ -221,6 +317,24 @@ class FlowMapField(ImplicitField):
             raise TypeError(f"reparametrize must be a bool, got {type(reparametrize).__name__}")
         self._separable = reparametrize and all(callable(getattr(velocity, n, None))
                                                 for n in ("time_integral", "autonomous", "autonomous_jet"))
+        if not isinstance(memo, bool):
+            raise TypeError(f"memo must be a bool, got {type(memo).__name__}")
+        self.memo: Optional[GradientMemo] = GradientMemo() if memo else None
+
+    def clear_memo(self) -> None:
+        """Forget the memo's values (after changing the field in place)."""
+        if self.memo is not None:
+            self.memo.clear()
+
+    def memo_key(self, x: Tensor, t: Tensor):
+        """The memo's time key for an evaluation at ``x``, ``t``, or ``None`` when the memo is off or the
+        result may need a gradient (then nothing is stored or looked up)."""
+        if self.memo is None:
+            return None
+        if torch.is_grad_enabled() and (x.requires_grad or t.requires_grad
+                                        or any(p.requires_grad for p in self.parameters())):
+            return None
+        return GradientMemo.time_key(x, t)
 
     def integration(self, t: Tensor):
         """How ``Φ(·; t → t₀)`` is integrated: ``(u(y, s), u_jet(y, s, order), s_t, s_0, steps)``, RK4 from

@@ -205,19 +205,21 @@ def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3, time_deriv
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order!r}")
+    if order == 1:
+        F0, grad = _value_and_grad(field, x, t, lookup=time_derivatives)
+        if not time_derivatives:
+            return dict(f=F0, grad=grad)
+        u = field.velocity_jet(x, t, 0)[0]
+        return dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
     _, flow_jet, s_t, s_0, steps = field.integration(t)
     X, J, *higher = flow_map_variations(flow_jet, x, s_t, s_0, steps, order)
     t0 = torch.as_tensor(field.t0, dtype=x.dtype, device=x.device)
     vel_jet = field.velocity_jet
     F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0, order)
     grad = torch.einsum("na,nai->ni", F1, J)
-    if order == 1 and not time_derivatives:
-        return dict(f=F0, grad=grad)
     du = vel_jet(x, t, order - 1)
     u = du[0]
     out = dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
-    if order == 1:
-        return out if time_derivatives else _spatial(out)
     H = higher[0]
     F2J = torch.einsum("nab,nbj->naj", F2, J)  # F_ab J_bj
     hess = torch.einsum("nai,naj->nij", J, F2J) + torch.einsum("na,naij->nij", F1, H)
@@ -237,6 +239,44 @@ def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3, time_deriv
                + torch.einsum("nl,nlij->nij", u, third))
     out.update(third=third, hess_t=hess_t)
     return out if time_derivatives else _spatial(out)
+
+
+def _value_and_grad(field, x: Tensor, t: Tensor, lookup: bool) -> Tuple[Tensor, Tensor]:
+    """``f (N,)``, ``∇f (N, D)`` by RK4 on ``Φ`` and ``J`` only. With the field's memo
+    (:class:`~torchsurf.fields.flow_map.GradientMemo`) every evaluation is stored, and with ``lookup`` the
+    rows stored at bit for bit the same points and time are taken from it instead of integrated again."""
+    memo = getattr(field, "memo", None)
+    key = field.memo_key(x, t) if memo is not None else None
+    if key is None:
+        return _integrated_value_and_grad(field, x, t)
+    # in grad mode a stored value is only given back once an evaluation there showed that the result carries
+    # no graph (a velocity or initial field may close over tensors that require grad, which memo_key cannot see)
+    trusted = not torch.is_grad_enabled() or memo.no_graph
+    found = memo.lookup(key, x) if trusted and lookup else None
+    if found is None or not bool(found[0].any()):
+        return _integrate_and_store(field, memo, key, x, t)
+    hit, F0, grad = found  # fresh tensors (gathered): written in place below
+    miss = torch.nonzero(~hit).squeeze(1)
+    if miss.numel():
+        F0[miss], grad[miss] = _integrate_and_store(field, memo, key, x[miss], t)
+    return F0, grad
+
+
+def _integrate_and_store(field, memo, key, x: Tensor, t: Tensor) -> Tuple[Tensor, Tensor]:
+    F0, grad = _integrated_value_and_grad(field, x, t)
+    if F0.requires_grad or grad.requires_grad:
+        field.memo = None  # a closed-over tensor requires grad: the memo is off for good
+    else:
+        memo.no_graph = memo.no_graph or torch.is_grad_enabled()
+        memo.store(key, x, F0, grad)
+    return F0, grad
+
+
+def _integrated_value_and_grad(field, x: Tensor, t: Tensor) -> Tuple[Tensor, Tensor]:
+    _, flow_jet, s_t, s_0, steps = field.integration(t)
+    X, J = flow_map_variations(flow_jet, x, s_t, s_0, steps, 1)
+    F0, F1 = initial_spatial_jet(field.initial, X, torch.as_tensor(field.t0, dtype=x.dtype, device=x.device), 1)[:2]
+    return F0, torch.einsum("na,nai->ni", F1, J)
 
 
 def _spatial(d: Dict[str, Tensor]) -> Dict[str, Tensor]:
