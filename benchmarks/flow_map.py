@@ -3,7 +3,8 @@
 # SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend, (d)
 # "layout": the order-1 derivatives (value_and_grad: projection, remesh; the order-1 jet: eq 4, edge rows)
 # and the order-2 jet (the remesher's curvature targets) on the Enright field at T/2 with the channels-first
-# RK4 against the batched (N, D, ...) one, same process.
+# RK4 against the batched (N, D, ...) one, same process, (e) "memo": the order-1 jet with FlowMapField(memo=True)
+# holding every point asked for, none of them, and without a memo.
 # Prints one JSON object. Usage: python benchmarks/flow_map.py [--quick] [--threads N]
 from __future__ import annotations
 
@@ -153,13 +154,44 @@ def layout(n, t, repeat):
     return out
 
 
+def memo(n, t, repeat):
+    """The order-1 jet with time derivatives (eq 4, the estimators) at ``n`` Enright points at ``t``: no memo,
+    a memo that holds every point (stored by ``value_and_grad``, as the tracker's zero-gradient check does),
+    and a memo that holds none of them (its cost on a miss: the lookup and the stored copies)."""
+    tt = torch.tensor(t, dtype=F64)
+    gen = torch.Generator().manual_seed(3)
+    x = 0.2 + 0.4 * torch.rand(n, 3, generator=gen, dtype=F64)
+    plain, stored, missing = ts.fields.enright(), ts.fields.enright(memo=True), ts.fields.enright(memo=True)
+    out = dict(points=n, t=t, steps=plain.steps(tt), repeat=repeat)
+    times = {k: [] for k in ("plain", "hit", "miss")}
+    with torch.no_grad():
+        stored.value_and_grad(x, tt)
+        for _ in range(repeat + 1):  # the arms alternate, call by call
+            fresh = 0.2 + 0.4 * torch.rand(n, 3, generator=gen, dtype=F64)
+            missing.value_and_grad(fresh, tt)  # the memo holds points, none of them the ones asked for
+            y = x + 0.0 * fresh  # the same bits, a new tensor
+            for k, call in (("plain", lambda: flow_map_derivatives(plain, x, tt, order=1)),
+                            ("hit", lambda: flow_map_derivatives(stored, y, tt, order=1)),
+                            ("miss", lambda: flow_map_derivatives(missing, x + 1e-9, tt, order=1))):
+                t0 = time.perf_counter()
+                call()
+                times[k].append(time.perf_counter() - t0)
+        ref, got = flow_map_derivatives(plain, x, tt, order=1), flow_map_derivatives(stored, x, tt, order=1)
+    for k, v in times.items():
+        out[f"{k}_seconds"] = min(v[1:])  # the first call of each warms up
+    out["hit_speedup"] = out["plain_seconds"] / out["hit_seconds"]
+    out["miss_overhead"] = out["miss_seconds"] / out["plain_seconds"]
+    out["bitwise_equal"] = all(torch.equal(ref[k], got[k]) for k in ref)
+    return out
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--quick", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--parts", default="error,jet,tracker,layout",
-                   help="comma-separated subset of error,jet,tracker,layout")
+    p.add_argument("--parts", default="error,jet,tracker,layout,memo",
+                   help="comma-separated subset of error,jet,tracker,layout,memo")
     a = p.parse_args()
     parts = set(a.parts.split(","))
     torch.set_num_threads(a.threads)
@@ -182,6 +214,8 @@ def main():
     if "layout" in parts:  # the Enright mesh at T/2: 12,500 vertices with uniform targets, 24,000 with chord targets
         sizes = (141, 2000) if a.quick else (141, 2000, 12500, 24000)
         res["layout"] = [layout(m, 1.5, a.repeat) for m in sizes]
+    if "memo" in parts:  # FlowMapField(memo=True) at the Enright mesh's sizes
+        res["memo"] = [memo(m, 1.5, a.repeat) for m in ((2000,) if a.quick else (2000, 24000))]
     print(json.dumps(res, indent=1))
 
 

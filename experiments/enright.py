@@ -235,6 +235,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         m: Dict = {"complete": False, "steps": curve,  # the interpolation this method's remesher uses
                    "interpolation": tracker.remesh.options["interpolation"] if tracker.remesh is not None else None}
         metrics["methods"][name] = m
+        memo0 = dict(field.memo.stats) if field.memo is not None else None
         t_run = time.perf_counter()
         with torch.no_grad():
             attrs0 = {"X": v0.clone()}
@@ -243,6 +244,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             res = tracker.track(v0, f0, 0.0, t1, steps, attributes=attrs0, save_every=save_every,
                                 callback=callback)
         wall = time.perf_counter() - t_run
+        # the field memo's rows over this method's tracking (experiment.memo): asked for, found, stored
+        memo_rows = None if memo0 is None or field.memo is None else {k: field.memo.stats[k] - memo0[k] for k in memo0}
         out.at(f"{label}: frame metrics")
         per = []
         for fr in res.frames:
@@ -282,7 +285,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
             "checker_mismatch_half": half["checker_mismatch"], "checker_mismatch_end": end["checker_mismatch"],
             "checker_mismatch_per_frame": [p["checker_mismatch"] for p in per],
             "half_time": half["t"], "end_time": end["t"],
-            "wall_seconds": wall,
+            "wall_seconds": wall, "field_memo_rows": memo_rows,
             "nan_vertices": max(max(curve["nan_vertices"]), max(p["nan_vertices"] for p in per)),
             # A lost vertex: one that left the zero set (more than 1 % of the target edge) or is not finite.
             "lost_vertices": lost_vertices(field, res.vertices, t1, L),

@@ -305,6 +305,10 @@ def test_fast_variant(tmp_path):
         assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg"])
         assert all(np.isfinite(m[k]) for k in ("volume_change_half", "volume_change_end", "material_error_rms_half"))
         assert m["material_error_rms_half"] == pytest.approx(m["material_error_rms_half_abs"] / metrics["diameter"])
+        # the estimators' jet at each step's start is where the last step's remesh left the vertices (no
+        # relaxation here): the field memo holds every one of them, the first of rk4's four stages
+        memo = m["field_memo_rows"]
+        assert memo["lookup_rows"] > 0 and 4 * memo["hit_rows"] == memo["lookup_rows"], (name, memo)
     mat, nor = metrics["methods"]["material"], metrics["methods"]["normal"]
     # the oracle follows the material; normal only moves along the normal
     assert mat["material_error_rms_half"] < 0.5 * nor["material_error_rms_half"]

@@ -378,6 +378,7 @@ class TestMemo:
         y = torch.cat([x[30:], x[5:20]])  # 10 new points, 15 stored ones
         j, ref = ts.jet(memo, y, t, order=1), ts.jet(plain, y, t, order=1)
         assert rows == [25, 10, 25]  # the memo's jet integrates the new points only; the plain field all
+        assert memo.memo.stats == {"lookup_rows": 25, "hit_rows": 15, "stored_rows": 35}
         for k in ("f", "grad", "f_t"):
             assert getattr(j, k).dtype == dtype and torch.equal(getattr(j, k), getattr(ref, k)), k
         assert torch.equal(f, plain.value_and_grad(x[:25], t)[0]) and torch.equal(g, plain.value_and_grad(x[:25], t)[1])

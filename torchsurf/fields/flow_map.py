@@ -137,6 +137,8 @@ class GradientMemo:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
         self.max_rows, self.max_times = max_rows, max_times
         self.no_graph = False  # set once an evaluation in grad mode gave a result without a graph
+        #: rows asked for by :meth:`lookup`, found there, and stored (since construction; :meth:`clear` keeps them)
+        self.stats = {"lookup_rows": 0, "hit_rows": 0, "stored_rows": 0}
         self.clear()
 
     def clear(self) -> None:
@@ -165,6 +167,7 @@ class GradientMemo:
         entry[1] = None  # the index is rebuilt at the next lookup
         self._times[key] = entry
         self.rows += x.shape[0]
+        self.stats["stored_rows"] += x.shape[0]
         while len(self._times) > self.max_times:
             self.rows -= sum(b[0].shape[0] for b in self._times.pop(next(iter(self._times)))[0])
         while self.rows > self.max_rows and sum(len(e[0]) for e in self._times.values()) > 1:
@@ -178,6 +181,7 @@ class GradientMemo:
     def lookup(self, key, x: Tensor):
         """``(hit (N,) bool, f (N,), g (N, D))`` for ``x (N, D)`` at the time ``key``: ``f``, ``g`` hold the
         stored values where ``hit`` (elsewhere any row), or ``None`` when nothing is stored for ``key``."""
+        self.stats["lookup_rows"] += x.shape[0]
         entry = self._times.get(key)
         if entry is None or x.shape[0] == 0:
             return None
@@ -190,6 +194,7 @@ class GradientMemo:
         pos = torch.searchsorted(h, q).clamp(max=h.shape[0] - 1)
         row = order[pos]
         hit = (h[pos] == q) & (X[row] == x).all(-1)
+        self.stats["hit_rows"] += int(hit.sum())
         return hit, F[row], G[row]
 
 
