@@ -907,6 +907,26 @@ class TestFieldEvaluations:
         assert torch.equal(plain.vertices, with_grad.vertices.detach())  # the guard's projection, same bits
         assert sum(plain_field.rows) < sum(grad_field.rows)
 
+    def test_split_passes_project_the_stages_next_candidates_ahead(self, monkeypatch):
+        # a split pass with few selected edges projects the highest-ranked other candidates too (one eq-11
+        # call for many points costs about what it costs for few on a flow-map field), and the stage's later
+        # passes take them from its memo: fewer field calls, the same result as projecting each pass's own
+        import importlib
+
+        rm = importlib.import_module("torchsurf.mesh.remesh")
+        v, f = stretched_sphere(3)
+        kw = dict(target_length=0.5 * float(edge_lengths(v, f).mean()), lo=1e-6, flip=None, relax_weight=0.0,
+                  iterations=2)
+        runs = {}
+        for rows in (1024, 0):  # 0: each pass projects its selected edges only
+            monkeypatch.setattr(rm, "_SPLIT_PROJECT_ROWS", rows)
+            field = CountingField()
+            runs[rows] = (remesh(v, f, field, 0.0, **kw), len(field.rows))
+        (ahead, calls_ahead), (own, calls_own) = runs[1024], runs[0]
+        assert ahead.info["splits"] > v.shape[0]
+        assert torch.equal(ahead.vertices, own.vertices) and torch.equal(ahead.faces, own.faces) and ahead.info == own.info
+        assert calls_ahead < calls_own, (calls_ahead, calls_own)
+
     @pytest.mark.parametrize("curvature, counted, never", [(None, "_field_kappa", "_field_normals"),
                                                            ("normals", "_field_normals", "_field_kappa")])
     def test_adaptive_targets_evaluate_the_curvature_of_moved_vertices_only(self, monkeypatch, curvature, counted,

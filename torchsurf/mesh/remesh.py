@@ -431,6 +431,7 @@ class _Ctx:
         self.material_L: Optional[float] = None  # remesh() sets it: the material guard's length
         self._he = None
         self.seed = None  # remesh() sets it: the curvature cache's values from ∇f (_Curvature.from_gradient)
+        self.split_memo = None  # the split stage's projected midpoints (_split_midpoints); remesh() resets it
         self.collapse_prefilter = True  # _collapse3's length pre-check (tests switch it off to compare)
 
     def half_edges(self, faces: Tensor, V: int) -> "_HalfEdges":
@@ -496,6 +497,43 @@ class _Ctx:
 
 
 # --------------------------------------------------------------------------------------------- 3D passes
+_SPLIT_BASE = 1 << 32  # edge keys of the split stage's memo: vertex ids only grow within the stage
+# rows a split pass projects at least (its selected edges, then the highest-ranked other candidates): on a
+# flow-map field an eq-11 step costs about as much for 20 points as for 1,000 (the RK4 steps' per-call
+# overhead; docs/deforming.md, session 34), and conflicts leave candidates to the stage's next passes
+_SPLIT_PROJECT_ROWS = 1024
+
+
+def _split_midpoints(xd: Tensor, a: Tensor, b: Tensor, se: Tensor, cand: Tensor, rank: Tensor, ctx) -> Tuple[Tensor, Tensor]:
+    """The guard's projected midpoints ``(n, 3)`` and outward normals of the edges ``se`` (``a``, ``b`` the
+    edges' endpoints, ``cand`` every candidate of this pass, ``rank`` their claim ranks). A split stage's
+    passes keep their vertices and ids (a split only appends), so a midpoint projected in one pass serves the
+    stage's later passes (``ctx.split_memo``: sorted keys, midpoints, normals); a pass with fewer than
+    ``_SPLIT_PROJECT_ROWS`` selected edges not yet projected also projects the highest-ranked other
+    candidates up to that many rows. Each row is the value of its own projection, so the results are those
+    of projecting the selected edges in each pass."""
+    if ctx.split_memo is None:
+        ctx.split_memo = (a.new_zeros(0), xd.new_zeros((0, xd.shape[1])), xd.new_zeros((0, xd.shape[1])))
+    keys, xs, gs = ctx.split_memo
+    ks = _edge_keys(a[se], b[se], _SPLIT_BASE)
+    need = se[~_lookup(keys, ks)[0]]
+    if need.numel():
+        spare = _SPLIT_PROJECT_ROWS - need.numel()
+        if spare > 0:
+            ci = torch.nonzero(cand).squeeze(1)
+            other = ci[~_lookup(keys, _edge_keys(a[ci], b[ci], _SPLIT_BASE))[0]]
+            other = other[~torch.isin(other, need)]
+            if other.numel():
+                top = torch.argsort(rank[other], descending=True)[:spare]
+                need = torch.cat([need, other[top]])
+        xn = ctx.project(0.5 * (xd[a[need]] + xd[b[need]]))
+        keys, order = torch.sort(torch.cat([keys, _edge_keys(a[need], b[need], _SPLIT_BASE)]))
+        xs, gs = torch.cat([xs, xn])[order], torch.cat([gs, ctx.outward(xn)])[order]
+        ctx.split_memo = (keys, xs, gs)
+    pos = _lookup(keys, ks)[1]
+    return xs[pos], gs[pos]
+
+
 def _split3(x, faces, attrs, tgt, ctx):
     V = x.shape[0]
     he = ctx.half_edges(faces, V)
@@ -520,8 +558,7 @@ def _split3(x, faces, attrs, tgt, ctx):
         slot = torch.full_like(rank, -1)
         slot[se] = torch.arange(se.shape[0], device=x.device)
         with torch.no_grad():
-            xg = ctx.project(0.5 * (xd[a[se]] + xd[b[se]]))
-            g = ctx.outward(xg)
+            xg, g = _split_midpoints(xd, a, b, se, cand, rank, ctx)
             hs = torch.nonzero(sel[he.eid]).squeeze(1)
             n = _tri_normal(xd[he.src[hs]], xd[he.dst[hs]], xd[he.opp[hs]])
             wrong = _dot3(n, g[slot[he.eid[hs]]]) <= 0
@@ -1664,6 +1701,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             unchanged = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
             ctx.collapse_memo = (empty, unchanged)
             ctx.flip_memo = (empty, torch.zeros(0, dtype=torch.bool, device=x.device), unchanged)
+            ctx.split_memo = None
             for _p in range(max_passes):  # passes of one operation until none applies
                 x, faces, attrs, tgt, n_ok, rej = op(x, faces, attrs, tgt, ctx)
                 info[key] += n_ok
