@@ -169,10 +169,11 @@ def memo(n, t, repeat):
         for _ in range(repeat + 1):  # the arms alternate, call by call
             fresh = 0.2 + 0.4 * torch.rand(n, 3, generator=gen, dtype=F64)
             missing.value_and_grad(fresh, tt)  # the memo holds points, none of them the ones asked for
+            other = 0.2 + 0.4 * torch.rand(n, 3, generator=gen, dtype=F64)  # new points every time
             y = x + 0.0 * fresh  # the same bits, a new tensor
             for k, call in (("plain", lambda: flow_map_derivatives(plain, x, tt, order=1)),
                             ("hit", lambda: flow_map_derivatives(stored, y, tt, order=1)),
-                            ("miss", lambda: flow_map_derivatives(missing, x + 1e-9, tt, order=1))):
+                            ("miss", lambda: flow_map_derivatives(missing, other, tt, order=1))):
                 t0 = time.perf_counter()
                 call()
                 times[k].append(time.perf_counter() - t0)

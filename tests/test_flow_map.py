@@ -421,6 +421,15 @@ class TestMemo:
         assert int(hit.sum()) <= 1 and torch.equal(g[hit], 2 * torch.cat([x[3:], x[:3]])[hit])
         assert memo.lookup("other", x) is None
 
+    @pytest.mark.parametrize("dtype", [torch.float16, torch.float32, F64])
+    def test_lookup_by_the_bits_in_every_float_width(self, dtype):
+        memo = ts.fields.GradientMemo()
+        x = _points(3, n=6).to(dtype)
+        memo.store("k", x[:4], x[:4, 0], x[:4])
+        hit, f, g = memo.lookup("k", x.flip(0))
+        assert hit.tolist() == [False, False, True, True, True, True] and torch.equal(g[hit], x.flip(0)[hit])
+        assert not memo.lookup("k", -x[:4])[0].any()
+
     def test_oldest_batches_dropped_past_max_rows(self):
         memo = ts.fields.GradientMemo(max_rows=10)
         x = _points(2, n=12)

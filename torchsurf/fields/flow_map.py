@@ -152,7 +152,8 @@ class GradientMemo:
 
     @staticmethod
     def _hash(x: Tensor) -> Tensor:
-        bits = x.contiguous().view(torch.int64 if x.element_size() == 8 else torch.int32).to(torch.int64)
+        ints = {8: torch.int64, 4: torch.int32, 2: torch.int16}[x.element_size()]  # same-width integers
+        bits = x.contiguous().view(ints).to(torch.int64)
         h = bits[:, 0]
         for c in range(1, x.shape[1]):
             h = h * 0x100000001B3 + bits[:, c]  # wraps in int64: FNV's multiplier, only to spread the bits
