@@ -1,8 +1,9 @@
 # @package _global_
 # The Enright test with the settings under which `isometric` met the volume and angle targets together
 # (docs/deforming.md, "Curvature from the field's normals", measured 2026-12-24, session 33): +0.027 % /
-# +0.0068 % volume change at T/2 / T and a min angle >= 16.71 deg at every one of the 81 steps. Its time is
-# in that section, measured side by side with El Topo on the same machine. Edge rows only, the cheap
+# +0.0068 % volume change at T/2 / T and a min angle >= 16.71 deg at every one of the 81 steps. Its time,
+# measured side by side with El Topo on the same machine, is in that section and in the session-34 one
+# (0.80x and 0.83x El Topo's with the field memo, experiment.memo, and the session's remesher changes). Edge rows only, the cheap
 # integration, the estimators' poor corners relaxed, chord-error targets with the curvature fitted to the
 # field's normals, two eq-11 steps per new or moved vertex, a remesh every step.
 #   OMP_NUM_THREADS=1 python -m experiments.run experiment=enright_isometric_chord threads=1
