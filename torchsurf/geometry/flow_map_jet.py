@@ -211,13 +211,8 @@ def flow_map_derivatives(field, x: Tensor, t: Tensor, order: int = 3, time_deriv
             return dict(f=F0, grad=grad)
         u = field.velocity_jet(x, t, 0)[0]
         return dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
-    _, flow_jet, s_t, s_0, steps = field.integration(t)
-    X, J, *higher = flow_map_variations(flow_jet, x, s_t, s_0, steps, order)
-    t0 = torch.as_tensor(field.t0, dtype=x.dtype, device=x.device)
-    vel_jet = field.velocity_jet
-    F0, F1, F2, F3 = initial_spatial_jet(field.initial, X, t0, order)
-    grad = torch.einsum("na,nai->ni", F1, J)
-    du = vel_jet(x, t, order - 1)
+    (F0, F1, F2, F3), J, higher, grad = _integrated(field, x, t, order)
+    du = field.velocity_jet(x, t, order - 1)
     u = du[0]
     out = dict(f=F0, grad=grad, f_t=-(u * grad).sum(-1))
     H = higher[0]
@@ -272,11 +267,18 @@ def _integrate_and_store(field, memo, key, x: Tensor, t: Tensor) -> Tuple[Tensor
     return F0, grad
 
 
-def _integrated_value_and_grad(field, x: Tensor, t: Tensor) -> Tuple[Tensor, Tensor]:
+def _integrated(field, x: Tensor, t: Tensor, order: int):
+    """``Φ``'s variations up to ``order`` and ``f₀``'s jet at ``Φ(x)``: ``((F0, F1, F2, F3), J, [H, T][:order − 1],
+    ∇f = F1 J)`` (entries of ``F`` above ``order`` may be None)."""
     _, flow_jet, s_t, s_0, steps = field.integration(t)
-    X, J = flow_map_variations(flow_jet, x, s_t, s_0, steps, 1)
-    F0, F1 = initial_spatial_jet(field.initial, X, torch.as_tensor(field.t0, dtype=x.dtype, device=x.device), 1)[:2]
-    return F0, torch.einsum("na,nai->ni", F1, J)
+    X, J, *higher = flow_map_variations(flow_jet, x, s_t, s_0, steps, order)
+    F = initial_spatial_jet(field.initial, X, torch.as_tensor(field.t0, dtype=x.dtype, device=x.device), order)
+    return F, J, higher, torch.einsum("na,nai->ni", F[1], J)
+
+
+def _integrated_value_and_grad(field, x: Tensor, t: Tensor) -> Tuple[Tensor, Tensor]:
+    F, _, _, grad = _integrated(field, x, t, 1)
+    return F[0], grad
 
 
 def _spatial(d: Dict[str, Tensor]) -> Dict[str, Tensor]:

@@ -504,33 +504,30 @@ _SPLIT_BASE = 1 << 32  # edge keys of the split stage's memo: vertex ids only gr
 _SPLIT_PROJECT_ROWS = 1024
 
 
-def _split_midpoints(xd: Tensor, a: Tensor, b: Tensor, se: Tensor, cand: Tensor, rank: Tensor, ctx) -> Tuple[Tensor, Tensor]:
-    """The guard's projected midpoints ``(n, 3)`` and outward normals of the edges ``se`` (``a``, ``b`` the
-    edges' endpoints, ``cand`` every candidate of this pass, ``rank`` their claim ranks). A split stage's
-    passes keep their vertices and ids (a split only appends), so a midpoint projected in one pass serves the
-    stage's later passes (``ctx.split_memo``: sorted keys, midpoints, normals); a pass with fewer than
-    ``_SPLIT_PROJECT_ROWS`` selected edges not yet projected also projects the highest-ranked other
+def _split_midpoints(xd: Tensor, a: Tensor, b: Tensor, sel: Tensor, cand: Tensor, rank: Tensor, ctx) -> Tuple[Tensor, Tensor]:
+    """The guard's projected midpoints ``(n, 3)`` and outward normals of the selected edges (``sel``; ``a``,
+    ``b`` the edges' endpoints, ``cand`` every candidate of this pass, ``rank`` their claim ranks). A split
+    stage's passes keep their vertices and ids (a split only appends), so a midpoint projected in one pass
+    serves the stage's later passes (``ctx.split_memo``: sorted keys, midpoints, normals); a pass with fewer
+    than ``_SPLIT_PROJECT_ROWS`` selected edges not yet projected also projects the highest-ranked other
     candidates up to that many rows. Each row is the value of its own projection, so the results are those
     of projecting the selected edges in each pass."""
     if ctx.split_memo is None:
         ctx.split_memo = (a.new_zeros(0), xd.new_zeros((0, xd.shape[1])), xd.new_zeros((0, xd.shape[1])))
     keys, xs, gs = ctx.split_memo
-    ks = _edge_keys(a[se], b[se], _SPLIT_BASE)
-    need = se[~_lookup(keys, ks)[0]]
+    ci = torch.nonzero(cand).squeeze(1)
+    unknown = ~_lookup(keys, _edge_keys(a[ci], b[ci], _SPLIT_BASE))[0]
+    need, other = ci[unknown & sel[ci]], ci[unknown & ~sel[ci]]
     if need.numel():
         spare = _SPLIT_PROJECT_ROWS - need.numel()
-        if spare > 0:
-            ci = torch.nonzero(cand).squeeze(1)
-            other = ci[~_lookup(keys, _edge_keys(a[ci], b[ci], _SPLIT_BASE))[0]]
-            other = other[~torch.isin(other, need)]
-            if other.numel():
-                top = torch.argsort(rank[other], descending=True)[:spare]
-                need = torch.cat([need, other[top]])
+        if spare > 0 and other.numel():
+            need = torch.cat([need, other[torch.argsort(rank[other], descending=True)[:spare]]])
         xn = ctx.project(0.5 * (xd[a[need]] + xd[b[need]]))
         keys, order = torch.sort(torch.cat([keys, _edge_keys(a[need], b[need], _SPLIT_BASE)]))
         xs, gs = torch.cat([xs, xn])[order], torch.cat([gs, ctx.outward(xn)])[order]
         ctx.split_memo = (keys, xs, gs)
-    pos = _lookup(keys, ks)[1]
+    se = torch.nonzero(sel).squeeze(1)
+    pos = _lookup(keys, _edge_keys(a[se], b[se], _SPLIT_BASE))[1]
     return xs[pos], gs[pos]
 
 
@@ -558,7 +555,7 @@ def _split3(x, faces, attrs, tgt, ctx):
         slot = torch.full_like(rank, -1)
         slot[se] = torch.arange(se.shape[0], device=x.device)
         with torch.no_grad():
-            xg, g = _split_midpoints(xd, a, b, se, cand, rank, ctx)
+            xg, g = _split_midpoints(xd, a, b, sel, cand, rank, ctx)
             hs = torch.nonzero(sel[he.eid]).squeeze(1)
             n = _tri_normal(xd[he.src[hs]], xd[he.dst[hs]], xd[he.opp[hs]])
             wrong = _dot3(n, g[slot[he.eid[hs]]]) <= 0
@@ -572,7 +569,8 @@ def _split3(x, faces, attrs, tgt, ctx):
     ea, eb = a[se], b[se]
     w = torch.full((ns, 2), 0.5, dtype=x.dtype, device=x.device)
     idx = torch.stack([ea, eb], 1)
-    if ctx.field is not None and not ctx.needs_grad(x):
+    reuse = ctx.field is not None and not ctx.needs_grad(x)  # nothing to differentiate: the guard's values serve
+    if reuse:
         xm = xg[slot[se]]  # the guard's projected midpoints (the same bits), not a second projection
     else:
         xm = ctx.project(0.5 * (x[ea] + x[eb]))
@@ -591,7 +589,7 @@ def _split3(x, faces, attrs, tgt, ctx):
     grads = _grads(x, faces, attrs, ctx)
     am = _to_surface(_interp_at(attrs, grads, idx, w, xm, x), ctx)
     new = _touched(0.5 * (tgt[ea] + tgt[eb]))
-    if ctx.seed is not None and new.shape[1] > 2 and ctx.field is not None and not ctx.needs_grad(x):
+    if reuse and ctx.seed is not None:  # the call caches the curvature's input (new has its columns)
         # the guard's ∇f at the new vertices (−sign · outward, the same bits): their curvature input is known
         new[:, 2:] = ctx.seed(-ctx.sign * g[slot[se]])
     tgt = torch.cat([tgt, new])
