@@ -22,7 +22,8 @@ __all__ = ["DTYPES", "dtype_of", "device_of", "tensor", "setup", "method_names",
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 #: Config keys of the ``method`` group each method takes (the rest of the group is for the other methods).
-METHOD_KEYS = {"curvature": ("total_weight",), "isometric": ("isometry_weight", "preconditioner", "curvature_weight")}
+METHOD_KEYS = {"total": ("damping", "tol"), "curvature": ("total_weight", "damping", "tol"),
+               "isometric": ("isometry_weight", "preconditioner", "curvature_weight")}
 
 
 def dtype_of(cfg: DictConfig) -> torch.dtype:

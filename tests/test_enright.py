@@ -144,6 +144,20 @@ def test_isometric_edge_rows_alone_from_the_config():
     assert make_tracker(cfg, field, "curvature", None).jet_order == 3  # only isometric takes the option
 
 
+def test_damping_from_the_config():
+    """``method.damping`` and ``method.tol`` reach ``total`` and ``curvature`` (and no other method)."""
+    from experiments.enright import make_field, make_tracker
+
+    cfg = compose_cfg(FAST)
+    field = make_field(cfg)
+    assert make_tracker(cfg, field, "total", None).velocity_options == {}
+    cfg = compose_cfg(FAST + ["method.damping=0.5", "method.tol=1e-6"])
+    for method in ("total", "curvature"):
+        assert make_tracker(cfg, field, method, None).velocity_options == {"damping": 0.5, "tol": 1e-6}
+    assert "damping" not in make_tracker(cfg, field, "isometric", None).velocity_options
+    assert make_tracker(cfg, field, "normal", None).velocity_options == {}
+
+
 def test_jacobian_interpolation_from_the_config(tmp_path):
     """``experiment.remesh.interpolation: jacobian`` (the default): ``material`` carries ``J = ∂X/∂x`` and interpolates ``X``
     with it; an estimator, which has no known velocity, interpolates linearly. On the fast variant the

@@ -2,3 +2,5 @@
 names: [normal, total, curvature]
 total_weight: null  # "curvature": null = prioritised least squares (the default); a number = the weighted sum of eq 10
 isometry_weight: 10.0  # used by "isometric" only
+damping: null  # "total", "curvature": null = none (the paper); μ > 0 = damped least squares, the tangential velocity pulled toward 0 where the rows are weak (torchsurf.velocity.damping)
+tol: null  # "total", "curvature": the solver's eigenvalue threshold; null = the rank rule from the dtype

@@ -45,8 +45,8 @@ class MethodRows:
 
 
 #: The jet order each row group reads: ``"total"`` ``∇²f, ∇f_t`` (2), ``"curvature"`` the curvature rates
-#: (3). A row group registered without an entry here gets the full jet.
-ROW_GROUP_JET_ORDERS: Dict[str, int] = {"total": 2, "curvature": 3}
+#: (3), ``"damping"`` only the frame (1). A row group registered without an entry here gets the full jet.
+ROW_GROUP_JET_ORDERS: Dict[str, int] = {"total": 2, "curvature": 3, "damping": 1}
 #: Solvers that read more of the jet than the rows: ``"finite_step"`` re-evaluates the curvature.
 SOLVER_JET_ORDERS: Dict[str, int] = {"finite_step": 3}
 
@@ -86,23 +86,39 @@ def _normal() -> MethodRows:
     return MethodRows((), ())
 
 
+def _damped(level: Dict[str, float], damping: float) -> Dict[str, float]:
+    """``level`` with the damping rows (:mod:`torchsurf.velocity.damping`) at weight ``damping`` if > 0 (at
+    0 the level is exactly as before: no row added)."""
+    mu = _check_weight(damping, "damping")
+    return {**level, "damping": mu} if mu > 0 else level
+
+
 @register_method("total")
-def _total() -> MethodRows:
-    """Stam & Schmidt's Total Velocity (eq 5 with eq 2)."""
-    return MethodRows(({"total": 1.0},), ("total",))
+def _total(damping: float = 0.0) -> MethodRows:
+    """Stam & Schmidt's Total Velocity (eq 5 with eq 2).
+
+    ``damping=μ`` (default 0, beyond the paper): damped least squares, ``min ‖A a − b‖² + μ‖a‖²``, the
+    tangential velocity pulled toward zero where the rows hardly determine it
+    (:mod:`torchsurf.velocity.damping`; biased by ``λ/(λ+μ)`` even where they do, so inexact for
+    translations)."""
+    return MethodRows((_damped({"total": 1.0}, damping),), ("total",))
 
 
 @register_method("curvature")
-def _curvature(total_weight: Optional[float] = None) -> MethodRows:
+def _curvature(total_weight: Optional[float] = None, damping: float = 0.0) -> MethodRows:
     """Curvature invariance (eq 8/7) with Total Velocity to fill in (§3.3).
 
     ``total_weight=None`` (default): prioritised least squares, the curvature rows decide every direction
     they determine and Total Velocity only the rest. A number: the paper's weighted sum (eq 10) with that
     weight on the Total-Velocity rows (``1`` is the paper's plain sum, also ``method="paper"``; ``0`` pure
-    curvature invariance)."""
+    curvature invariance).
+
+    ``damping=μ`` (default 0, beyond the paper): the damping rows join the curvature rows' level
+    (:mod:`torchsurf.velocity.damping`). That level then has full rank everywhere, so with the prioritised
+    default the Total-Velocity rows decide nothing; ``determined`` still reports the curvature rows alone."""
     if total_weight is None:
-        return MethodRows(({"curvature": 1.0}, {"total": 1.0}), ("curvature",))
-    return MethodRows(({"curvature": 1.0, "total": _check_weight(total_weight)},), ("curvature",))
+        return MethodRows((_damped({"curvature": 1.0}, damping), {"total": 1.0}), ("curvature",))
+    return MethodRows((_damped({"curvature": 1.0, "total": _check_weight(total_weight)}, damping),), ("curvature",))
 
 
 @register_method("paper")
@@ -141,7 +157,7 @@ def _isometric(total_weight: float = 0.0, prioritised: bool = False, curvature_w
 
 
 #: Options some method takes (kept for callers that pick method options out of a mixed dict).
-METHOD_OPTIONS = ("total_weight", "prioritised", "curvature_weight")
+METHOD_OPTIONS = ("total_weight", "prioritised", "curvature_weight", "damping")
 
 
 def _split_options(method: str, solver: Optional[str], options: Dict) -> Tuple[Dict, Dict, str, MethodRows]:
@@ -166,7 +182,7 @@ def valid_options(method: str = "curvature", solver: Optional[str] = None) -> Tu
     Example:
         >>> import torchsurf as ts
         >>> ts.velocity.valid_options("curvature")
-        ('tol', 'total_weight')
+        ('damping', 'tol', 'total_weight')
     """
     method_fn = METHODS.get(method)
     solver = solver or method_fn().solver or "lstsq"
@@ -260,8 +276,9 @@ def surface_velocity(field: Field, x: Tensor, t: Union[float, Tensor], method: s
         jet: a precomputed :class:`~torchsurf.geometry.SurfaceJet` at ``(x, t)`` to reuse, of at least the
             method's :func:`jet_order`. Without it, the jet of exactly that order is computed.
         backend: jet backend (see :func:`torchsurf.jet`).
-        **options: the method's (``total_weight``) and the solver's keyword options (:func:`valid_options`
-            lists them): ``tol`` — ``None`` (default) for the rank rule of
+        **options: the method's (``total_weight``; ``damping`` for ``"total"`` and ``"curvature"``: the
+            weight μ of damped least squares, :mod:`torchsurf.velocity.damping`) and the solver's keyword
+            options (:func:`valid_options` lists them): ``tol`` — ``None`` (default) for the rank rule of
             :func:`torchsurf.linalg.rank_threshold` (a direction counts when its singular value exceeds
             ``100 √ε`` of the rows' size, from the dtype), or an absolute threshold on the eigenvalues of the
             dimensionless normal matrices; ``steps``; ``dt`` for ``"finite_step"``; ``edges`` ``(E, 2)``,

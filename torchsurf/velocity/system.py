@@ -4,7 +4,9 @@ Unknowns are the tangential velocity ``a`` (``D−1`` numbers) with ``v = v_n n 
 by the eq-4 normal part, as in the paper (§3.3: "unknown = tangential velocity"). Row groups:
 
 - ``"total"``: Total Velocity (eq 5), D−1 rows;
-- ``"curvature"``: curvature invariance (eq 8 / eq 7), 2 rows in 3D, 1 in 2D.
+- ``"curvature"``: curvature invariance (eq 8 / eq 7), 2 rows in 3D, 1 in 2D;
+- ``"damping"`` (beyond the paper): ``a = 0``, D−1 rows, the damped least squares of the methods'
+  ``damping=`` option (:mod:`torchsurf.velocity.damping`).
 
 The objective of a point is ``e(a) = Σ_g w_g ‖A_g a − b_g‖²`` (eq 10 with squared residuals). A system
 may also be *prioritised*: ``levels`` lists groups of row groups, earlier ones first. The rows of a level
@@ -25,6 +27,7 @@ from ..linalg.small import fma
 
 from ..geometry.jet import SurfaceJet
 from .curvature_invariance import curvature_rows
+from .damping import damping_rows
 from .frame import SurfaceFrame
 from .total_velocity import total_velocity_rows
 
@@ -32,7 +35,8 @@ __all__ = ["ROW_GROUPS", "register_row_group", "LinearSystem", "assemble"]
 
 RowBuilder = Callable[[SurfaceJet, SurfaceFrame], Tuple[Tensor, Tensor]]
 #: Registry of row groups: ``name -> fn(jet, frame) -> (A (N, m, D-1), b (N, m))``.
-ROW_GROUPS: Registry = Registry("row group", {"total": total_velocity_rows, "curvature": curvature_rows})
+ROW_GROUPS: Registry = Registry("row group", {"total": total_velocity_rows, "curvature": curvature_rows,
+                                              "damping": damping_rows})
 
 
 def register_row_group(name: str):
