@@ -234,6 +234,26 @@ def preset_equals_command(name, overrides):
     return preset
 
 
+def test_total_damped_preset_is_the_measured_command():
+    """``experiment=enright_total_damped`` is the Enright config with the overrides of the run in which damped
+    ``total`` met the volume and angle targets (docs/deforming.md, session 35), key for key; the damping
+    reaches the tracker, the estimators' relaxation its remesher."""
+    from experiments.enright import make_field, make_remesher, make_tracker
+
+    preset = compose_cfg(["experiment=enright_total_damped"])
+    cmd = compose_cfg(["experiment=enright", "method.names=[total]", "method.damping=1.0", "experiment.steps=160",
+                       "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
+                       "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals",
+                       "experiment.remesh.poor_collapse_angle=15",
+                       "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"])
+    assert preset.experiment.name == "enright_total_damped"
+    preset.experiment.name = cmd.experiment.name
+    assert preset == cmd
+    opts = make_remesher(preset, 0.01, "total").options
+    assert opts["relax_weight"] == 1.0 and opts["relax"] == "poor" and opts["poor_collapse_angle"] == 15.0
+    assert make_tracker(preset, make_field(preset), "total", None).velocity_options == {"damping": 1.0}
+
+
 def test_isometric_time_preset_is_the_measured_command():
     """``experiment=enright_isometric_time`` is the Enright config with the overrides of the run in which
     ``isometric`` kept 15° at every step within El Topo's time (docs/deforming.md), key for key, and its
