@@ -29,14 +29,19 @@ def moving_cluster(dim, seed=1, n=120, dtype=F64):
     return field, x
 
 
-def neck_scene(dtype=F64):
-    """Two overlapping blobs under a translation: at the neck a principal curvature passes through zero, so
-    the Total-Velocity rows are (nearly) singular there."""
+def neck_mesh(dtype=F64):
+    """Two overlapping blobs and the vertices and faces of their zero set: at the neck a principal curvature
+    passes through zero, so the Total-Velocity rows are (nearly) singular there."""
     blob = ts.BlobField(torch.tensor([[0.0, 0, 0], [0.6, 0.1, 0]], dtype=dtype), radii=torch.tensor([1.0, 0.8], dtype=dtype))
+    v, f = ts.mesh.from_field(blob, 0.0, resolution=12)
+    return blob, v.to(dtype), f
+
+
+def neck_scene(dtype=F64):
+    """The two blobs of :func:`neck_mesh` under a translation ``u``: ``(field, vertices, u)``."""
+    blob, x, _ = neck_mesh(dtype)
     u = torch.tensor([1.0, 0.3, 0.0], dtype=dtype)
-    field = ts.RigidMotion(blob, torch.zeros(3, dtype=dtype), linear_velocity=u)
-    x = ts.mesh.from_field(blob, 0.0, resolution=12)[0].to(dtype)
-    return field, x, u
+    return ts.RigidMotion(blob, torch.zeros(3, dtype=dtype), linear_velocity=u), x, u
 
 
 def rows(field, x, method, **options):
@@ -151,10 +156,9 @@ def test_module_equals_function_and_tracker_passes_it():
     est = ts.VelocityEstimator(method="total", damping=0.3)
     assert torch.equal(est(field, x, 0.0), ts.surface_velocity(field, x, 0.0, method="total", damping=0.3))
     assert "damping" in repr(est)
-    base = ts.BlobField(torch.tensor([[0.0, 0, 0], [0.6, 0.1, 0]], dtype=F64), radii=torch.tensor([1.0, 0.8], dtype=F64))
-    v, f = ts.mesh.from_field(base, 0.0, resolution=12)
+    _, v, f = neck_mesh()
     tracker = ts.SurfaceTracker(field, method="total", damping=0.3, fairing_iterations=0)
-    traj = tracker(v.to(F64), f, 0.0, 0.05, 2)
+    traj = tracker(v, f, 0.0, 0.05, 2)
     assert traj.shape == (3,) + v.shape and torch.isfinite(traj).all()
     with pytest.raises(ValueError, match="damping"):
         ts.SurfaceTracker(field, method="total", damping=-1.0)

@@ -221,13 +221,16 @@ def test_material_targets_preset_is_the_measured_command():
     assert preset.experiment.start_remesh_iterations == 2
 
 
-def preset_equals_command(name, overrides):
-    """Compose ``experiment=name`` and the cheap edge-row ``isometric`` command with ``overrides``; assert that
-    they are the same config key for key (but the name) and return the preset."""
+#: The cheap edge-row ``isometric`` command the isometric presets start from.
+ISOMETRIC_CHEAP = ("experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0", "integrator=euler",
+                   "integrator.projection_iterations=2", "experiment.max_step=0.04")
+
+
+def preset_equals_command(name, overrides, base=ISOMETRIC_CHEAP):
+    """Compose ``experiment=name`` and the command ``base`` with ``overrides``; assert that they are the same
+    config key for key (but the name) and return the preset."""
     preset = compose_cfg([f"experiment={name}"])
-    cmd = compose_cfg(["experiment=enright", "method.names=[isometric]", "+method.curvature_weight=0",
-                       "integrator=euler", "integrator.projection_iterations=2", "experiment.max_step=0.04"]
-                      + list(overrides))
+    cmd = compose_cfg(list(base) + list(overrides))
     assert preset.experiment.name == name
     preset.experiment.name = cmd.experiment.name
     assert preset == cmd
@@ -240,15 +243,12 @@ def test_total_damped_preset_is_the_measured_command():
     reaches the tracker, the estimators' relaxation its remesher."""
     from experiments.enright import make_field, make_remesher, make_tracker
 
-    preset = compose_cfg(["experiment=enright_total_damped"])
-    cmd = compose_cfg(["experiment=enright", "method.names=[total]", "method.damping=1.0", "experiment.steps=160",
-                       "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
-                       "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals",
-                       "experiment.remesh.poor_collapse_angle=15",
-                       "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"])
-    assert preset.experiment.name == "enright_total_damped"
-    preset.experiment.name = cmd.experiment.name
-    assert preset == cmd
+    preset = preset_equals_command("enright_total_damped", [
+        "method.names=[total]", "method.damping=1.0", "experiment.steps=160", "experiment.remesh.adaptive=true",
+        "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
+        "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
+        "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"],
+        base=("experiment=enright",))
     opts = make_remesher(preset, 0.01, "total").options
     assert opts["relax_weight"] == 1.0 and opts["relax"] == "poor" and opts["poor_collapse_angle"] == 15.0
     assert make_tracker(preset, make_field(preset), "total", None).velocity_options == {"damping": 1.0}
