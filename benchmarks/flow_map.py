@@ -2,8 +2,8 @@
 # cost per point of the "flow_map" backend vs the generic "autodiff" backend (2D and 3D), (c) one
 # SurfaceTracker(method="normal") step on ~141 vertices of the 2D single vortex with each backend, (d)
 # "layout": the order-1 derivatives (value_and_grad: projection, remesh; the order-1 jet: eq 4, edge rows)
-# and the order-2 jet (the remesher's curvature targets) on the Enright field at T/2 with the channels-first
-# RK4 against the batched (N, D, ...) one, same process, (e) "memo": the order-1 jet with FlowMapField(memo=True)
+# the order-2 jet (the remesher's curvature targets, Total Velocity) and the order-3 jet (the curvature rows)
+# on the Enright field at T/2 with the channels-first RK4 against the batched (N, D, ...) one, same process, (e) "memo": the order-1 jet with FlowMapField(memo=True)
 # holding every point asked for, none of them, and without a memo.
 # Prints one JSON object. Usage: python benchmarks/flow_map.py [--quick] [--threads N]
 from __future__ import annotations
@@ -131,7 +131,8 @@ def layout(n, t, repeat):
     out = dict(points=n, t=t, steps=fields["batched"].steps(tt), repeat=repeat)
     calls = {"value_and_grad": lambda fl: fl.value_and_grad(x, tt),
              "order1_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=1),
-             "order2_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=2)}
+             "order2_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=2),
+             "order3_jet": lambda fl: flow_map_derivatives(fl, x, tt, order=3)}
     # the two arms alternate, call by call, so that a change of the machine's speed hits both (timings on
     # the shared 2-core machine move by 20 % between runs)
     times = {(a, k): [] for a in fields for k in calls}
@@ -142,7 +143,7 @@ def layout(n, t, repeat):
                     t0 = time.perf_counter()
                     call(fl)
                     times[a, k].append(time.perf_counter() - t0)
-        vals = {a: {f"order{o}_{k}": v for o in (1, 2) for k, v in flow_map_derivatives(fl, x, tt, order=o).items()}
+        vals = {a: {f"order{o}_{k}": v for o in (1, 2, 3) for k, v in flow_map_derivatives(fl, x, tt, order=o).items()}
                 for a, fl in fields.items()}
     for (a, k), ts_ in times.items():
         out[f"{a}_{k}_seconds"] = min(ts_[1:])  # the first call of each warms up

@@ -317,18 +317,19 @@ def test_enright_field_and_its_jet_take_zero_points():
     assert [tuple(p.shape) for p in f.velocity.jet(x, 0.5, 3)] == [(0, 3), (0, 3, 3), (0, 3, 3, 3), (0, 3, 3, 3, 3)]
 
 
-@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("order", [1, 2, 3])
 @pytest.mark.parametrize("dtype", [F64, torch.float32])
 @pytest.mark.parametrize("make", [ts.fields.single_vortex, ts.fields.enright], ids=["2d", "3d"])
 def test_channels_first_path_equals_the_batched_one(make, dtype, order):
-    """The separable fields' order-1 and order-2 variations run channels first (``jet.channels_first``, D
-    multiply-adds of contiguous rows); the result is that of the batched ``(N, D, …)`` RK4 to rounding (bit
-    for bit on the CPU here, ``benchmarks/flow_map.py --parts layout``), and so are ``value_and_grad`` and
-    the jet."""
-    from torchsurf.geometry.flow_map_jet import flow_map_variations
+    """The separable fields' variations run channels first (``jet.channels_first``, D multiply-adds of
+    contiguous rows; order 3 from ``_CF3_MIN_POINTS`` points); the result is that of the batched
+    ``(N, D, …)`` RK4 to rounding (bit for bit on the CPU here, ``benchmarks/flow_map.py --parts layout``),
+    and so are ``value_and_grad`` and the jet."""
+    from torchsurf.geometry.flow_map_jet import _CF3_MIN_POINTS, flow_map_variations
 
     field = make(substeps=5, dtype=dtype)
-    x, t = _points(field.dim, n=40, dtype=dtype), torch.tensor(0.7, dtype=dtype)
+    n = 40 if order < 3 else _CF3_MIN_POINTS + 16
+    x, t = _points(field.dim, n=n, dtype=dtype), torch.tensor(0.7, dtype=dtype)
     _, jet, s_t, s_0, steps = field.integration(t)
     assert callable(jet.channels_first)
     calls = []
@@ -345,7 +346,15 @@ def test_channels_first_path_equals_the_batched_one(make, dtype, order):
     for a, b in zip(cf, batched):
         assert a.shape == b.shape and a.is_contiguous() and a.dtype == dtype
         torch.testing.assert_close(a, b, rtol=10 * eps, atol=10 * eps)
-    # through the fast path against the batched order-3 path's derivatives of the same orders
+    if order == 3:
+        # below the threshold order 3 takes the batched path: no channels-first call, the same values
+        calls.clear()
+        few = flow_map_variations(counted, x[:_CF3_MIN_POINTS - 1], s_t, s_0, steps, order=3)
+        assert not calls
+        for a, b in zip(few, cf):
+            torch.testing.assert_close(a, b[:_CF3_MIN_POINTS - 1], rtol=10 * eps, atol=10 * eps)
+        return
+    # through the fast path against the order-3 path's derivatives of the same orders
     dk, d3 = flow_map_derivatives(field, x, t, order=order), flow_map_derivatives(field, x, t, order=3)
     keys = ("f", "grad", "f_t") if order == 1 else ("f", "grad", "f_t", "hess", "grad_t")
     assert set(dk) == set(keys)

@@ -48,6 +48,10 @@ from .jet import _TAKES_ORDER, JET_BACKENDS, register_jet_backend
 __all__ = ["flow_map_derivatives", "flow_map_variations", "initial_spatial_jet"]
 
 
+#: the fewest points for which the order-3 variations run channels first (the same values either way)
+_CF3_MIN_POINTS = 64
+
+
 def _rhs(vel_jet, order: int, y: Tensor, *var: Tensor, s: Tensor):
     """Right-hand side of ``y`` and its first ``order`` variations (``var = (J, H, T)[:order]``).
 
@@ -82,8 +86,9 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
     Args:
         vel_jet: ``(y (N, D), s (), order) -> (u, Du, D²u, D³u)[:order + 1]`` (see
             :class:`~torchsurf.fields.FlowMapField`). If it has a ``channels_first`` attribute,
-            ``(yc (D, N), s (), order) -> (u (D, N), Du (D, D, N), ...)``, orders 1 and 2 run channels first
-            (the same values; the separable velocities of :mod:`torchsurf.fields.enright` provide it).
+            ``(yc (D, N), s (), order) -> (u (D, N), Du (D, D, N), ...)``, orders 1 and 2 run channels first, and
+            order 3 from ``_CF3_MIN_POINTS`` (64) points (the same values; the separable velocities of
+            :mod:`torchsurf.fields.enright` provide it).
         x: ``(N, D)``. t_from, t_to: 0-dim tensors of ``x``'s dtype. steps: number of equal RK4 steps.
         order: 1, 2 or 3.
 
@@ -106,6 +111,14 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
         state.append(x.new_zeros((D, D, D, N)))
         y, J, H = _rk4(lambda y, J, H, s: _rhs_cf2(cf, y, J, H, s), state, t_from, t_to, steps)
         return y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous()
+    if cf is not None and N >= _CF3_MIN_POINTS:
+        # order 3 (the curvature rows' jet) channels first as well: 2.0-2.6x faster from 400 points, one CPU
+        # thread; its ~50 small kernels a step cost more than the batched path's below about 60 points
+        state = [x.t().contiguous(), torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N),
+                 x.new_zeros((D, D, D, N)), x.new_zeros((D, D, D, D, N))]
+        y, J, H, T = _rk4(lambda y, J, H, T, s: _rhs_cf3(cf, y, J, H, T, s), state, t_from, t_to, steps)
+        return (y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous(),
+                T.permute(4, 0, 1, 2, 3).contiguous())
     state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
     for m in range(2, order + 1):
         state.append(x.new_zeros((N,) + (D,) * (m + 1)))
@@ -155,6 +168,42 @@ def _rhs_cf2(cf, y: Tensor, J: Tensor, H: Tensor, s: Tensor) -> Tuple[Tensor, Te
     for c in range(1, D):
         AJ = AJ + A[:, :, c, None] * J[c][None, None]
     return u, dJ, dH.reshape(D, D, D, N) + AJ
+
+
+def _rhs_cf3(cf, y: Tensor, J: Tensor, H: Tensor, T: Tensor, s: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`_rhs` at order 3 channels first: ``T (D, D, D, D, N)`` as well. The sums run in the order of
+    :func:`_rhs`'s matmuls (``Du T`` over b; ``Q_amp q = Σ_c A_amc H_cpq``; ``D³u J J J`` contracted over d,
+    then c, then b) and the three ``Q`` terms are added in its order, which gave its values bit for bit here
+    (tests/test_flow_map.py)."""
+    u, Du, D2u, D3u = cf(y, s, 3)
+    D, N = y.shape
+    Hf = H.reshape(D, D * D, N)
+    Tf = T.reshape(D, D ** 3, N)
+    dJ = Du[:, 0:1] * J[0:1]
+    dH = Du[:, 0:1] * Hf[0:1]
+    dT = Du[:, 0:1] * Tf[0:1]
+    A = J[0][None, :, None] * D2u[:, 0][:, None]  # (a, i, c, N)
+    for b in range(1, D):
+        dJ = dJ + Du[:, b:b + 1] * J[b:b + 1]
+        dH = dH + Du[:, b:b + 1] * Hf[b:b + 1]
+        dT = dT + Du[:, b:b + 1] * Tf[b:b + 1]
+        A = A + J[b][None, :, None] * D2u[:, b][:, None]
+    AJ = A[:, :, 0, None] * J[0][None, None]  # (a, i, j, N)
+    Q = A[:, :, 0, None] * Hf[0][None, None]  # (a, m, pq, N)
+    C = D3u[:, :, :, 0, None] * J[0][None, None, None]  # Σ_d D³u_abcd J_dk -> (a, b, c, k, N)
+    for c in range(1, D):
+        AJ = AJ + A[:, :, c, None] * J[c][None, None]
+        Q = Q + A[:, :, c, None] * Hf[c][None, None]
+        C = C + D3u[:, :, :, c, None] * J[c][None, None, None]
+    C2 = J[0][None, None, :, None] * C[:, :, 0, None]  # Σ_c J_cj (·) -> (a, b, j, k, N)
+    for c in range(1, D):
+        C2 = C2 + J[c][None, None, :, None] * C[:, :, c, None]
+    C3 = J[0][None, :, None, None] * C2[:, 0, None]  # Σ_b J_bi (·) -> (a, i, j, k, N)
+    for b in range(1, D):
+        C3 = C3 + J[b][None, :, None, None] * C2[:, b, None]
+    Q = Q.reshape(D, D, D, D, N)  # Q[a, m, p, q]: the m-th J column with H_·pq
+    dT = dT.reshape(D, D, D, D, N) + C3
+    return u, dJ, dH.reshape(D, D, D, N) + AJ, dT + Q + Q.permute(0, 2, 3, 1, 4) + Q.permute(0, 2, 1, 3, 4)
 
 
 def initial_spatial_jet(initial, X: Tensor, t0: Tensor, order: int = 3) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
