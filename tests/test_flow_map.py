@@ -347,6 +347,17 @@ def test_channels_first_path_equals_the_batched_one(make, dtype, order):
         assert a.shape == b.shape and a.is_contiguous() and a.dtype == dtype
         torch.testing.assert_close(a, b, rtol=10 * eps, atol=10 * eps)
     if order == 3:
+        # in blocks of points (each point's RK4 is its own): the same values as one block
+        import torchsurf.geometry.flow_map_jet as fmj
+
+        block, fmj._CF3_BLOCK = fmj._CF3_BLOCK, 24
+        try:
+            blocks = flow_map_variations(counted, x, s_t, s_0, steps, order=3)
+        finally:
+            fmj._CF3_BLOCK = block
+        for a, b in zip(blocks, cf):
+            assert a.shape == b.shape and a.is_contiguous()
+            torch.testing.assert_close(a, b, rtol=10 * eps, atol=10 * eps)
         # below the threshold order 3 takes the batched path: no channels-first call, the same values
         calls.clear()
         few = flow_map_variations(counted, x[:_CF3_MIN_POINTS - 1], s_t, s_0, steps, order=3)

@@ -50,6 +50,9 @@ __all__ = ["flow_map_derivatives", "flow_map_variations", "initial_spatial_jet"]
 
 #: the fewest points for which the order-3 variations run channels first (the same values either way)
 _CF3_MIN_POINTS = 64
+#: points per block of the channels-first order-3 variations (12,500 Enright points at T/2, one CPU thread:
+#: 19.1 s in one block, 7.8 / 7.3 / 8.1 s in blocks of 2048 / 1024 / 512; benchmarks/flow_map.py --parts layout)
+_CF3_BLOCK = 1024
 
 
 def _rhs(vel_jet, order: int, y: Tensor, *var: Tensor, s: Tensor):
@@ -112,17 +115,25 @@ def flow_map_variations(vel_jet, x: Tensor, t_from: Tensor, t_to: Tensor, steps:
         y, J, H = _rk4(lambda y, J, H, s: _rhs_cf2(cf, y, J, H, s), state, t_from, t_to, steps)
         return y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous()
     if cf is not None and N >= _CF3_MIN_POINTS:
-        # order 3 (the curvature rows' jet) channels first as well: 2.0-2.6x faster from 400 points, one CPU
-        # thread; its ~50 small kernels a step cost more than the batched path's below about 60 points
-        state = [x.t().contiguous(), torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N),
-                 x.new_zeros((D, D, D, N)), x.new_zeros((D, D, D, D, N))]
-        y, J, H, T = _rk4(lambda y, J, H, T, s: _rhs_cf3(cf, y, J, H, T, s), state, t_from, t_to, steps)
-        return (y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous(),
-                T.permute(4, 0, 1, 2, 3).contiguous())
+        # order 3 (the curvature rows' jet) channels first as well, in blocks of _CF3_BLOCK points: its
+        # (D, D, D, D, N) temporaries stay in cache (every point's RK4 is independent, so the values do not
+        # change). Its ~50 small kernels a step cost more than the batched path's below about 60 points.
+        parts = [_variations_cf3(cf, xb, t_from, t_to, steps) for xb in x.split(_CF3_BLOCK)]
+        return tuple(torch.cat(p) for p in zip(*parts)) if len(parts) > 1 else parts[0]
     state = [x, torch.eye(D, dtype=x.dtype, device=x.device).expand(N, D, D)]
     for m in range(2, order + 1):
         state.append(x.new_zeros((N,) + (D,) * (m + 1)))
     return tuple(_rk4(lambda *var, s: _rhs(vel_jet, order, *var, s=s), state, t_from, t_to, steps))
+
+
+def _variations_cf3(cf, x: Tensor, t_from: Tensor, t_to: Tensor, steps: int) -> Tuple[Tensor, ...]:
+    """:func:`flow_map_variations` at order 3, channels first, for one block of points ``x (N, D)``."""
+    N, D = x.shape
+    state = [x.t().contiguous(), torch.eye(D, dtype=x.dtype, device=x.device)[:, :, None].expand(D, D, N),
+             x.new_zeros((D, D, D, N)), x.new_zeros((D, D, D, D, N))]
+    y, J, H, T = _rk4(lambda y, J, H, T, s: _rhs_cf3(cf, y, J, H, T, s), state, t_from, t_to, steps)
+    return (y.t().contiguous(), J.permute(2, 0, 1).contiguous(), H.permute(3, 0, 1, 2).contiguous(),
+            T.permute(4, 0, 1, 2, 3).contiguous())
 
 
 def _rk4(rhs, state, t_from: Tensor, t_to: Tensor, steps: int):
