@@ -134,7 +134,9 @@ def make_remesher(cfg: DictConfig, target_length: float, method: str = "material
                             material=r.get("material", None), material_stretch=float(r.get("material_stretch", 2.0)),
                             material_exempt_angle=float(r.get("material_exempt_angle", 0.0)),
                             poor_collapse_angle=float(r.get("poor_collapse_angle", 0.0)),
-                            poor_collapse_hi=float(r.get("poor_collapse_hi", 1.5)))
+                            poor_collapse_hi=float(r.get("poor_collapse_hi", 1.5)),
+                            repair_angle=None if r.get("repair_angle", None) is None else float(r.repair_angle),
+                            repair_iterations=int(r.get("repair_iterations", 0)))
 
 
 def make_tracker(cfg: DictConfig, field, method: str, remesher) -> ts.SurfaceTracker:

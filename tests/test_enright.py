@@ -87,6 +87,12 @@ def test_remesher_attribute_options_from_the_config():
     opts = make_remesher(cfg, 0.01).options
     assert opts["poor_collapse_angle"] == 15.0 and opts["poor_collapse_hi"] == 1.6
     opts = make_remesher(compose_cfg(["experiment=enright"]), 0.01).options
+    assert opts["repair_angle"] is None and opts["repair_iterations"] == 0
+    cfg = compose_cfg(["experiment=enright", "experiment.remesh.estimators={repair_angle: 15, repair_iterations: 2}"])
+    assert make_remesher(cfg, 0.01).options["repair_angle"] is None  # material keeps the section's
+    opts = make_remesher(cfg, 0.01, method="normal").options
+    assert opts["repair_angle"] == 15.0 and opts["repair_iterations"] == 2
+    opts = make_remesher(compose_cfg(["experiment=enright"]), 0.01).options
     assert not opts["adaptive"] and opts["chord_error"] is None and opts["gradation"] is None
     cfg = compose_cfg(["experiment=enright", "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
                        "experiment.remesh.gradation=0.5", "experiment.remesh.min_scale=0.1"])

@@ -1213,6 +1213,74 @@ class TestPoorCollapse:
             Remesher(**kw)
 
 
+# ------------------------------------------------------------------------------------ repair rounds
+class TestRepairRounds:
+    """``repair_angle`` / ``repair_iterations``: more rounds only while some triangle is below the angle."""
+
+    def test_extra_rounds_are_the_plain_rounds(self):
+        v, f = stretched_sphere(2)  # min angle 19.8°: 27.3° after one round, 33.8° after two (measured)
+        plain = [remesh(v, f, ellipsoid, attributes={"X": v}, iterations=k) for k in (1, 2, 4)]
+        out = remesh(v, f, ellipsoid, attributes={"X": v}, iterations=1, repair_angle=30.0, repair_iterations=3)
+        # one extra round lifts it above 30°, so it stops there: exactly the two-round remesh
+        assert out.info["iterations"] == 2 and plain[1].info["iterations"] == 2
+        assert torch.equal(out.faces, plain[1].faces) and torch.equal(out.vertices, plain[1].vertices)
+        assert torch.equal(out.attributes["X"], plain[1].attributes["X"])
+        assert min_angle_deg(out.vertices, out.faces) >= 30.0 > min_angle_deg(plain[0].vertices, plain[0].faces)
+        # an angle no round reaches: every extra round runs, and no more
+        most = remesh(v, f, ellipsoid, attributes={"X": v}, iterations=1, repair_angle=59.0, repair_iterations=3)
+        assert most.info["iterations"] == 4
+        assert torch.equal(most.faces, plain[2].faces) and torch.equal(most.vertices, plain[2].vertices)
+
+    def test_a_good_mesh_gets_no_extra_round(self):
+        v, f = stretched_sphere(2)
+        a = remesh(v, f, ellipsoid, iterations=2)
+        b = remesh(v, f, ellipsoid, iterations=2, repair_angle=20.0, repair_iterations=5)
+        c = remesh(v, f, ellipsoid, iterations=2, repair_angle=None, repair_iterations=5)
+        for o in (b, c):
+            assert o.info["iterations"] == 2
+            assert torch.equal(a.faces, o.faces) and torch.equal(a.vertices, o.vertices)
+        # no iterations: the mesh is returned unchanged, repair or not
+        z = remesh(v, f, ellipsoid, iterations=0, repair_angle=59.0, repair_iterations=2)
+        assert z.info["iterations"] == 0 and torch.equal(z.vertices, v) and torch.equal(z.faces, f)
+
+    def test_gradient_through_the_extra_rounds(self):
+        v, f = stretched_sphere(1)
+        v = v.clone().requires_grad_(True)
+        out = remesh(v, f, ellipsoid, iterations=1, repair_angle=59.0, repair_iterations=1)
+        assert out.info["iterations"] == 2
+        (g,) = torch.autograd.grad(out.vertices.pow(2).sum(), v)
+        assert torch.isfinite(g).all() and g.abs().sum() > 0
+
+    def test_module_equals_function(self):
+        v, f = stretched_sphere(2)
+        kw = dict(iterations=1, repair_angle=30.0, repair_iterations=2)
+        a, b = Remesher(**kw)(v, f, ellipsoid), remesh(v, f, ellipsoid, **kw)
+        assert a.info["iterations"] == b.info["iterations"] == 2
+        assert torch.equal(a.faces, b.faces) and torch.equal(a.vertices, b.vertices)
+        assert "repair_angle=30.0" in repr(Remesher(**kw))
+
+    @pytest.mark.parametrize("kw, match", [(dict(repair_angle=0.0), "repair_angle"),
+                                           (dict(repair_angle=60.0), "repair_angle"),
+                                           (dict(repair_angle=True), "repair_angle"),
+                                           (dict(repair_angle=float("nan")), "repair_angle"),
+                                           (dict(repair_iterations=-1), "repair_iterations"),
+                                           (dict(repair_iterations=1.5), "repair_iterations")])
+    def test_bad_input(self, kw, match):
+        v, f = stretched_sphere(1)
+        with pytest.raises(ValueError, match=match):
+            remesh(v, f, **kw)
+        with pytest.raises(ValueError, match=match):
+            Remesher(**kw)
+
+    def test_polyline_refuses_the_angle(self):
+        th = torch.linspace(0, 2 * math.pi, 13, dtype=F64)[:-1]
+        v = torch.stack([th.cos(), th.sin()], 1)
+        e = torch.stack([torch.arange(12), torch.arange(1, 13) % 12], 1)
+        with pytest.raises(ValueError, match="polyline"):
+            remesh(v, e, circle, repair_angle=15.0, repair_iterations=1)
+        assert remesh(v, e, circle, repair_iterations=1).info["iterations"] == 5  # no angle: the plain rounds
+
+
 # ------------------------------------------------------------------------------ chord-error sizing
 def sphere(x, t):
     return 1.0 - (x * x).sum(-1)

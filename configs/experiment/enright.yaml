@@ -66,6 +66,8 @@ experiment:
     material_exempt_angle: 0.0  # degrees: stars already holding a smaller angle are exempt from that guard
     poor_collapse_angle: 0.0    # degrees: a collapse of a star holding a smaller angle (a needle) may make edges
     poor_collapse_hi: 1.5       # up to poor_collapse_hi · L instead of hi · L (docs/deforming.md); 0: off
+    repair_angle: null          # degrees: while a triangle has a smaller angle, up to repair_iterations more
+    repair_iterations: 0        # rounds after the iterations (null: off)
     estimators: null            # remesh keys set apart for normal, total, curvature and isometric (no known X to
                                 # keep), e.g. {relax_weight: 0.5, relax: poor}: relax the corners of poor triangles
   gif_fps: 4.0

@@ -103,7 +103,8 @@ class RemeshResult(NamedTuple):
         attributes: ``dict[str, (V', ...)]``, every input attribute interpolated onto the new vertices.
         info: counts and measures (Python numbers): ``splits``, ``collapses``, ``flips`` (operations done),
             ``splits_rejected``, ``collapses_rejected``, ``flips_rejected`` (guard rejections summed over passes: a candidate
-            rejected in several passes counts each time), ``iterations``, ``vertices_before``,
+            rejected in several passes counts each time), ``iterations`` (rounds run: ``repair_angle`` may add
+            some), ``vertices_before``,
             ``vertices_after``, ``faces_before``, ``faces_after``, ``target_length`` (the base ``L``),
             ``volume_before``, ``volume_after`` (enclosed volume, 2D area; ``nan`` for open meshes) and
             ``volume_change`` (relative).
@@ -1297,6 +1298,28 @@ def _check_poor(angle, poor_hi, hi) -> Tuple[float, float]:
     return float(angle), max(float(hi), float(poor_hi))  # never below the bound of other collapses
 
 
+def _check_repair(angle, rounds, D: int) -> Tuple[float, int]:
+    """Validate ``repair_angle`` / ``repair_iterations``; ``(angle in radians or −inf when off, rounds)``."""
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
+        raise ValueError(f"repair_iterations must be an int >= 0, got {rounds!r}")
+    if angle is None:
+        return -math.inf, 0
+    if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not 0.0 < float(angle) < 60.0:
+        raise ValueError(f"repair_angle must be None or a number of degrees in (0, 60), got {angle!r}")
+    if D != 3:
+        raise ValueError("repair_angle needs a triangle mesh (3D): a polyline has no angles")
+    return math.radians(float(angle)), rounds
+
+
+def _worst_angle(x: Tensor, faces: Tensor) -> float:
+    """The smallest corner angle of the triangle mesh, in radians (``inf`` without faces)."""
+    if faces.shape[0] == 0:
+        return math.inf
+    with torch.no_grad():
+        pf = x.detach()[faces]
+        return float(_tri_min_angle(pf[:, 0], pf[:, 1], pf[:, 2]).min())
+
+
 def _check_sizing(chord_error, gradation, adaptive) -> Tuple[Optional[float], Optional[float]]:
     """Validate ``chord_error`` / ``gradation``: positive finite numbers or None, and only with ``adaptive``."""
     out = []
@@ -1447,6 +1470,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
            material_exempt_angle: float = 0.0, jacobians: Optional[Dict[str, str]] = None,
            poor_collapse_angle: float = 0.0, poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
            gradation: Optional[float] = None, curvature: Optional[str] = None,
+           repair_angle: Optional[float] = None, repair_iterations: int = 0,
            gradients: Optional[Tensor] = None) -> RemeshResult:
     r"""Remesh a triangle mesh (3D) or a polyline (2D) towards edges of length ``L``, keeping it on a zero set.
 
@@ -1572,6 +1596,11 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             join to a neighbour 1.4-1.5 L away was otherwise kept by that bound alone
             (``docs/deforming.md``). Triangle meshes only.
         poor_collapse_hi: see ``poor_collapse_angle``; a finite number ``> 1`` (default 1.5).
+        repair_angle: degrees in ``(0, 60)`` or None (the default: off). After the ``iterations`` rounds, up
+            to ``repair_iterations`` more rounds run while some triangle has an angle below it, so a step
+            whose mesh came out poor gets more rounds and every other step is left as it was (a fixed
+            ``iterations + 1`` changes every step). Triangle meshes only.
+        repair_iterations: the most rounds ``repair_angle`` adds; an int ``>= 0`` (default 0).
         jacobians: with ``interpolation="jacobian"`` (and only then), ``{name: jacobian_name}``: the
             attribute ``jacobian_name`` ``(V, C, D)`` holds the Jacobian ``∂A/∂x`` of attribute ``name``
             ``(V, ...)`` (``C`` its channels, ``D`` the vertices' dimension), e.g. ``{"X": "J"}`` with
@@ -1595,6 +1624,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
             ``interpolation="jacobian"`` without ``jacobians``, ``jacobians`` with another interpolation,
             or naming attributes that are not passed or a Jacobian not of shape ``(V, C, D)``;
             ``poor_collapse_angle`` outside ``[0, 60)``, ``poor_collapse_hi`` not a finite number ``> 1``;
+            ``repair_angle`` outside ``(0, 60)`` or on a polyline, ``repair_iterations`` not an int ``>= 0``;
             ``chord_error`` or ``gradation`` not a finite number ``> 0``, or given without ``adaptive``;
             ``curvature`` not in :data:`CURVATURES`, given without ``adaptive``, or needing a field without one.
 
@@ -1615,6 +1645,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
     curvature = _check_curvature(curvature, adaptive, field is not None)
     x, faces, attrs = _check_mesh(vertices, faces, attributes)
     D = x.shape[1]
+    repair_angle, repair_iterations = _check_repair(repair_angle, repair_iterations, D)
     gradients = _check_gradients(gradients, x, field)
     surface = _check_surface_attributes(surface_attributes)
     if surface and field is None:
@@ -1673,7 +1704,10 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
         if gradients is not None and curv.from_gradient is not None:
             seed[:] = curv.from_gradient(gradients)  # the caller's ∇f: no evaluation at the input vertices
         tgt = torch.cat([tgt, seed], 1)
-    for _ in range(iterations):
+    rounds = 0
+    while rounds < iterations or (iterations > 0 and rounds < iterations + repair_iterations
+                                  and _worst_angle(x, faces) < repair_angle):
+        rounds += 1
         if adaptive:
             with torch.no_grad():
                 cache = tgt[:, 2:].clone()
@@ -1729,7 +1763,7 @@ def remesh(vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Te
                     tgt[(x.detach() != x_before.detach()).any(-1), 2:] = math.nan  # moved: its cache is stale
     with torch.no_grad():
         vol1 = float(_signed_volume(x.detach(), faces, origin)) if closed else math.nan
-    info.update(vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
+    info.update(iterations=rounds, vertices_after=int(x.shape[0]), faces_after=int(faces.shape[0]), volume_before=vol0,
                 volume_after=vol1, volume_change=(vol1 - vol0) / abs(vol0) if closed and vol0 != 0 else math.nan)
     return RemeshResult(x, faces, attrs, info)
 
@@ -1744,7 +1778,8 @@ class Remesher(nn.Module):
         target_length, lo, hi, iterations, adaptive, curvature_factor, min_scale, flip, relax_weight, relax,
         project_iterations, sliver_angle, max_normal_change, max_volume_change, max_passes, collapse,
         split_attributes, interpolation, surface_attributes, material, material_stretch, material_exempt_angle,
-        jacobians, poor_collapse_angle, poor_collapse_hi, chord_error, gradation, curvature: as :func:`remesh`.
+        jacobians, poor_collapse_angle, poor_collapse_hi, chord_error, gradation, curvature, repair_angle,
+        repair_iterations: as :func:`remesh`.
 
     Example:
         >>> import torch, torchsurf as ts
@@ -1765,6 +1800,7 @@ class Remesher(nn.Module):
                  jacobians: Optional[Dict[str, str]] = None, poor_collapse_angle: float = 0.0,
                  poor_collapse_hi: float = 1.5, chord_error: Optional[float] = None,
                  gradation: Optional[float] = None, curvature: Optional[str] = None,
+                 repair_angle: Optional[float] = None, repair_iterations: int = 0,
                  field: Optional[Field] = None) -> None:
         super().__init__()
         target_length, lo, hi = _check_options(target_length, lo, hi, iterations, adaptive, curvature_factor,
@@ -1785,6 +1821,8 @@ class Remesher(nn.Module):
                             poor_collapse_hi=poor_collapse_hi)
         self.options["chord_error"], self.options["gradation"] = _check_sizing(chord_error, gradation, adaptive)
         self.options["curvature"] = _check_curvature(curvature, adaptive)
+        _check_repair(repair_angle, repair_iterations, 3)  # the dimension is checked again in forward
+        self.options["repair_angle"], self.options["repair_iterations"] = repair_angle, repair_iterations
         self._field = [field]  # a list, so nn.Module does not register the field as a submodule
 
     def forward(self, vertices: Tensor, faces: Tensor, field: Optional[Field] = None, t: Tensor | float | None = None,
