@@ -266,7 +266,8 @@ def run(cfg: DictConfig, out_dir: Path) -> Dict:
         end_fr, end = per_frames[-1]
         # per remesh call (one per step): where a dip in the angle curve comes from without a replay
         per_call = {k: [int(r.get(k, 0)) for r in res.info.get("remesh", [])]
-                    for k in ("splits", "collapses", "flips", "splits_rejected", "collapses_rejected", "flips_rejected")}
+                    for k in ("splits", "collapses", "flips", "splits_rejected", "collapses_rejected", "flips_rejected",
+                              "iterations")}  # iterations: the rounds run (repair_angle may add some)
         m.update({
             "volume_change_half": half["volume_change"], "volume_change_end": end["volume_change"],
             "volume_error_vs_exact": {"start": (vol0 - vol_exact) / vol_exact, "half": half["volume_error_vs_exact"],

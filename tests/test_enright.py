@@ -260,6 +260,28 @@ def test_total_damped_preset_is_the_measured_command():
     assert make_tracker(preset, make_field(preset), "total", None).velocity_options == {"damping": 1.0}
 
 
+def test_normal_repair_preset_is_the_measured_command():
+    """``experiment=enright_normal_repair`` is the Enright config with the overrides of the run in which
+    ``normal`` met the volume and angle targets (docs/deforming.md, session 36), key for key: the measured
+    command was ``experiment=enright_total_damped`` with ``normal`` and the repair rounds, and its
+    ``method.damping`` reaches no option of ``normal``."""
+    from experiments.enright import make_field, make_remesher, make_tracker
+
+    measured = ["method.names=[normal]", "experiment.steps=160", "experiment.remesh.adaptive=true",
+                "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
+                "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
+                "experiment.remesh.repair_angle=15", "experiment.remesh.repair_iterations=3",
+                "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"]
+    preset = preset_equals_command("enright_normal_repair", measured, base=("experiment=enright",))
+    opts = make_remesher(preset, 0.01, "normal").options
+    assert opts["repair_angle"] == 15.0 and opts["repair_iterations"] == 3 and opts["iterations"] == 3
+    damped = compose_cfg(["experiment=enright_total_damped", "method.names=[normal]",
+                          "experiment.remesh.repair_angle=15", "experiment.remesh.repair_iterations=3"])
+    assert make_remesher(damped, 0.01, "normal").options == opts
+    for cfg in (preset, damped):
+        assert make_tracker(cfg, make_field(cfg), "normal", None).velocity_options == {}
+
+
 def test_isometric_time_preset_is_the_measured_command():
     """``experiment=enright_isometric_time`` is the Enright config with the overrides of the run in which
     ``isometric`` kept 15° at every step within El Topo's time (docs/deforming.md), key for key, and its
@@ -341,6 +363,7 @@ def test_fast_variant(tmp_path):
         per_call = m["remesh_per_call"]  # one remesh per step; the totals are its sums
         assert all(len(per_call[k]) == metrics["steps"] for k in per_call)
         assert all(sum(per_call[k]) == m["remesh_operations"][k] for k in ("splits", "collapses", "flips"))
+        assert set(per_call["iterations"]) == {2}  # the config's rounds, no repair round (repair_angle is off)
         # the remesher keeps the mesh healthy (the start mesh after its remesh has ~30°)
         assert m["min_angle_deg"] >= 15.0, (name, m["min_angle_deg"])
         assert all(np.isfinite(m[k]) for k in ("volume_change_half", "volume_change_end", "material_error_rms_half"))
