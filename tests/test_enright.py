@@ -260,6 +260,24 @@ def test_total_damped_preset_is_the_measured_command():
     assert make_tracker(preset, make_field(preset), "total", None).velocity_options == {"damping": 1.0}
 
 
+def test_curvature_damped_preset_is_the_measured_command():
+    """``experiment=enright_curvature_damped`` is the Enright config with the overrides of the run in which
+    damped ``curvature`` met the volume and angle targets (docs/deforming.md, session 36), key for key: the
+    measured command was ``experiment=enright_total_damped`` with ``curvature`` and ``method.damping=10``."""
+    from experiments.enright import make_field, make_remesher, make_tracker
+
+    preset = preset_equals_command("enright_curvature_damped", [
+        "method.names=[curvature]", "method.damping=10.0", "experiment.steps=160", "experiment.remesh.adaptive=true",
+        "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
+        "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
+        "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"],
+        base=("experiment=enright",))
+    measured = compose_cfg(["experiment=enright_total_damped", "method.names=[curvature]", "method.damping=10.0"])
+    assert make_remesher(preset, 0.01, "curvature").options == make_remesher(measured, 0.01, "curvature").options
+    for cfg in (preset, measured):
+        assert make_tracker(cfg, make_field(cfg), "curvature", None).velocity_options == {"damping": 10.0}
+
+
 def test_normal_repair_preset_is_the_measured_command():
     """``experiment=enright_normal_repair`` is the Enright config with the overrides of the run in which
     ``normal`` met the volume and angle targets (docs/deforming.md, session 36), key for key: the measured
