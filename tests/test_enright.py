@@ -243,17 +243,21 @@ def preset_equals_command(name, overrides, base=ISOMETRIC_CHEAP):
     return preset
 
 
+#: the overrides of experiment=enright_total_damped other than its method (the damped presets share them)
+DAMPED_TOTAL_SETTINGS = ("experiment.steps=160", "experiment.remesh.adaptive=true", "experiment.remesh.chord_error=0.015",
+                         "experiment.remesh.gradation=0.5", "experiment.remesh.curvature=normals",
+                         "experiment.remesh.poor_collapse_angle=15",
+                         "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}")
+
+
 def test_total_damped_preset_is_the_measured_command():
     """``experiment=enright_total_damped`` is the Enright config with the overrides of the run in which damped
     ``total`` met the volume and angle targets (docs/deforming.md, session 35), key for key; the damping
     reaches the tracker, the estimators' relaxation its remesher."""
     from experiments.enright import make_field, make_remesher, make_tracker
 
-    preset = preset_equals_command("enright_total_damped", [
-        "method.names=[total]", "method.damping=1.0", "experiment.steps=160", "experiment.remesh.adaptive=true",
-        "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
-        "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
-        "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"],
+    preset = preset_equals_command("enright_total_damped", ["method.names=[total]", "method.damping=1.0",
+                                                            *DAMPED_TOTAL_SETTINGS],
         base=("experiment=enright",))
     opts = make_remesher(preset, 0.01, "total").options
     assert opts["relax_weight"] == 1.0 and opts["relax"] == "poor" and opts["poor_collapse_angle"] == 15.0
@@ -266,11 +270,8 @@ def test_curvature_damped_preset_is_the_measured_command():
     measured command was ``experiment=enright_total_damped`` with ``curvature`` and ``method.damping=10``."""
     from experiments.enright import make_field, make_remesher, make_tracker
 
-    preset = preset_equals_command("enright_curvature_damped", [
-        "method.names=[curvature]", "method.damping=10.0", "experiment.steps=160", "experiment.remesh.adaptive=true",
-        "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
-        "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
-        "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"],
+    preset = preset_equals_command("enright_curvature_damped", ["method.names=[curvature]", "method.damping=10.0",
+                                                                *DAMPED_TOTAL_SETTINGS],
         base=("experiment=enright",))
     measured = compose_cfg(["experiment=enright_total_damped", "method.names=[curvature]", "method.damping=10.0"])
     assert make_remesher(preset, 0.01, "curvature").options == make_remesher(measured, 0.01, "curvature").options
@@ -285,11 +286,8 @@ def test_normal_repair_preset_is_the_measured_command():
     ``method.damping`` reaches no option of ``normal``."""
     from experiments.enright import make_field, make_remesher, make_tracker
 
-    measured = ["method.names=[normal]", "experiment.steps=160", "experiment.remesh.adaptive=true",
-                "experiment.remesh.chord_error=0.015", "experiment.remesh.gradation=0.5",
-                "experiment.remesh.curvature=normals", "experiment.remesh.poor_collapse_angle=15",
-                "experiment.remesh.repair_angle=15", "experiment.remesh.repair_iterations=3",
-                "experiment.remesh.estimators={relax_weight:1.0,relax:poor,iterations:3,project_iterations:2}"]
+    measured = ["method.names=[normal]", *DAMPED_TOTAL_SETTINGS, "experiment.remesh.repair_angle=15",
+                "experiment.remesh.repair_iterations=3"]
     preset = preset_equals_command("enright_normal_repair", measured, base=("experiment=enright",))
     opts = make_remesher(preset, 0.01, "normal").options
     assert opts["repair_angle"] == 15.0 and opts["repair_iterations"] == 3 and opts["iterations"] == 3
